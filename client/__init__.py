@@ -1,0 +1,1 @@
+"""wavediff client SDK and wire contract (pydantic + httpx only; never torch or fastapi)."""

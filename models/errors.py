@@ -1,0 +1,49 @@
+"""Typed errors of the numerical core.
+
+Each class carries a stable ``error_type`` string: the worker stores it on a failed job, the server
+maps it to an HTTP status and the client raises the matching exception class.
+"""
+
+from __future__ import annotations
+
+
+class WavediffError(Exception):
+    """Base class; ``error_type`` is part of the public wire contract."""
+
+    error_type = "wavediff_error"
+
+
+class InvalidMesh(WavediffError):
+    """The input cannot be read as a solid surface (no faces, NaN/Inf, zero extent, ...)."""
+
+    error_type = "invalid_mesh"
+
+
+class MeshTooLarge(InvalidMesh):
+    """More faces than the configured limit."""
+
+    error_type = "mesh_too_large"
+
+
+class EmptySurface(WavediffError):
+    """A volume has no zero level set, so there is no mesh to extract."""
+
+    error_type = "empty_surface"
+
+
+class InvalidRegion(WavediffError):
+    """A manipulation region is empty or lies outside the normalised frame."""
+
+    error_type = "invalid_region"
+
+
+class ModelNotFound(WavediffError):
+    """A checkpoint folder is missing or incomplete."""
+
+    error_type = "model_not_found"
+
+
+class Canceled(WavediffError):
+    """The progress callback asked to stop."""
+
+    error_type = "canceled"
