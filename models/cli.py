@@ -16,6 +16,13 @@ def register(app: typer.Typer) -> None:
     app.command("roundtrip")(roundtrip_cmd)
     app.command("synth")(synth_cmd)
     app.command("prepare")(prepare_cmd)
+    from models.cli_generate import export_onnx_cmd, generate_cmd
+    from models.cli_train import app as train_app
+
+    app.command("generate")(generate_cmd)
+    app.command("export-onnx")(export_onnx_cmd)
+
+    app.add_typer(train_app, name="train")
 
 
 def tsdf_cmd(

@@ -20,14 +20,17 @@ DEFAULT_MAX_FACES = 2_000_000
 
 def _to_single_mesh(loaded: object) -> trimesh.Trimesh:
     if isinstance(loaded, trimesh.Scene):
-        # to_geometry applies every node transform and merges all geometries.
-        meshes = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
+        # dump() applies every node transform; the triangle geometries are then merged.
+        dumped = loaded.dump() if loaded.geometry else []
+        meshes = [g for g in dumped if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not meshes:
             raise InvalidMesh("the file holds no triangle geometry (point cloud or empty scene)")
         return trimesh.util.concatenate(meshes)
     if isinstance(loaded, trimesh.Trimesh):
         return loaded
-    raise InvalidMesh(f"the file holds {type(loaded).__name__}, not a triangle mesh")
+    if isinstance(loaded, trimesh.PointCloud):
+        raise InvalidMesh("the file holds a point cloud with no faces, not a triangle mesh")
+    raise InvalidMesh(f"the file holds {type(loaded).__name__} with no faces, not a triangle mesh")
 
 
 def load_mesh(

@@ -10,7 +10,7 @@ Why this design:
   per connected component of the far region (the surface cannot pass between two 6-neighbours that
   are both farther than half a voxel from it, so the sign is constant on each component). A
   component whose samples disagree (it leaks through a hole) falls back to per-voxel winding
-  numbers inside the band.
+  numbers inside the band and on a stride-k subgrid beyond it.
 """
 
 from __future__ import annotations
@@ -109,9 +109,21 @@ def _sign_inside(mesh: trimesh.Trimesh, unsigned: np.ndarray, clip: float) -> np
     leaky = (votes_in > 0) & (votes_in < votes_all)
     leaky[0] = False
     if leaky.any():
-        redo = leaky[labels] & (unsigned < clip) & ~shell
+        in_leaky = leaky[labels] & ~shell
+        # Band voxels of a leaky component: exact per-voxel winding numbers.
+        redo = in_leaky & (unsigned < clip)
         ri = np.argwhere(redo)
         inside_far[redo] = winding_number(g[ri], mesh) > 0.5
+        # Farther voxels (≥ clip from the surface, where w varies slowly): winding numbers on a
+        # stride-k subgrid, spread to each voxel from its subgrid cell.
+        k = max(1, int(clip / h / 3))
+        sub = g[::k]
+        far = in_leaky & ~redo
+        fi = np.argwhere(far)
+        cell = np.minimum(fi // k, len(sub) - 1)
+        uniq, inv = np.unique(cell, axis=0, return_inverse=True)
+        w = winding_number(sub[uniq], mesh) > 0.5
+        inside_far[far] = w[inv.ravel()]
     inside[~shell] = inside_far[~shell]
     return inside
 

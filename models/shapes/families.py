@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models.shapes.primitives import Box, Cylinder, Primitive, box_from_bounds
+from models.shapes.primitives import Cylinder, Primitive, box_from_bounds
 
 HALF_EXTENT = 0.9
 

@@ -1,0 +1,442 @@
+"""Python SDK for the wavediff API: :class:`Client` (sync) and :class:`AsyncClient` (asyncio), on httpx.
+
+Submitting returns a :class:`Job` at once (the API answers 202); ``job.wait()`` polls until it
+finishes (with a tqdm bar of steps), ``job.result(k)`` downloads shape ``k``. Every API error is
+raised as the :mod:`client.errors` class of its ``error_type``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import httpx
+from pydantic import ValidationError
+
+from client.contract import (
+    GenerateRequest,
+    InvertRequest,
+    JobCreated,
+    JobInfo,
+    JobRequest,
+    JobStatus,
+    ModelInfo,
+    ModelList,
+)
+from client.errors import ConnectionFailed, InvalidRequest, WaitTimeout, WavediffAPIError, error_from_body
+
+if TYPE_CHECKING:  # pragma: no cover
+    import trimesh
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)  # per request; long jobs are polled, not awaited
+MeshSource = str | Path | bytes
+
+
+def _options(model: type[JobRequest], **values: Any) -> Any:
+    """Validate options before sending, raising the API's own ``InvalidRequest`` class."""
+    try:
+        return model(**values)
+    except ValidationError as exc:
+        raise InvalidRequest(str(exc)) from exc
+
+
+def _raise_for(resp: httpx.Response) -> None:
+    if resp.is_success:
+        return
+    try:
+        body: Any = resp.json()
+    except ValueError:
+        body = resp.text
+    raise error_from_body(body, resp.status_code, dict(resp.headers))
+
+
+def _job_error(info: JobInfo) -> WavediffAPIError:
+    """The exception a finished-but-unsuccessful job raises from ``wait``."""
+    body = info.error.model_dump() if info.error else {"error": f"job {info.status.value}",
+                                                        "error_type": info.status.value}
+    exc = error_from_body(body)
+    exc.job = info  # type: ignore[attr-defined]
+    return exc
+
+
+def _headers(api_key: str | None, extra: dict[str, str] | None = None) -> dict[str, str]:
+    headers = {"Accept": "application/json", **(extra or {})}
+    if api_key:
+        headers["Authorization"] = f"Bearer {api_key}"
+    return headers
+
+
+def _invert_form(mesh: MeshSource, options: InvertRequest, filename: str | None) -> tuple[dict, dict]:
+    if isinstance(mesh, bytes | bytearray):
+        data, name = bytes(mesh), filename or "upload"
+    else:
+        path = Path(mesh)
+        data, name = path.read_bytes(), filename or path.name
+    fields = {k: str(v) for k, v in options.model_dump(exclude_none=True).items()}
+    return fields, {"file": (name, data, "application/octet-stream")}
+
+
+def _format_of(path: Path, fmt: str | None) -> str | None:
+    return fmt or (path.suffix.lstrip(".").lower() or None)
+
+
+class _SSE:
+    """Incremental Server-Sent Events parser: feed lines, get ``(event, data)`` at each blank line."""
+
+    def __init__(self) -> None:
+        self.event, self.data = "message", []
+
+    def feed(self, line: str) -> tuple[str, str] | None:
+        if not line:
+            if not self.data:
+                self.event = "message"
+                return None
+            out = (self.event, "\n".join(self.data))
+            self.event, self.data = "message", []
+            return out
+        if line.startswith(":"):
+            return None
+        name, _, value = line.partition(":")
+        value = value[1:] if value.startswith(" ") else value
+        if name == "event":
+            self.event = value
+        elif name == "data":
+            self.data.append(value)
+        return None
+
+
+def _event_info(event: str, data: str) -> JobInfo | None:
+    if event == "error":
+        raise error_from_body(json.loads(data))
+    if event in ("progress", "done"):
+        return JobInfo.model_validate_json(data)
+    return None
+
+
+class _ProgressBar:
+    """A tqdm bar of the current stage's steps (created lazily, only if asked for)."""
+
+    def __init__(self, enabled: bool, job_id: str) -> None:
+        self.enabled, self.job_id = enabled, job_id
+        self.bar: Any = None
+        self.stage: str | None = None
+
+    def update(self, info: JobInfo) -> None:
+        if not self.enabled:
+            return
+        from tqdm.auto import tqdm
+
+        p = info.progress
+        if self.bar is None:
+            self.bar = tqdm(total=None, unit="step", desc=f"{self.job_id[:8]} {info.status.value}")
+        if p is None:
+            self.bar.set_description(f"{self.job_id[:8]} {info.status.value}")
+            if info.queue_position is not None:
+                self.bar.set_postfix(queue_position=info.queue_position)
+            return
+        if p.stage != self.stage:
+            self.stage = p.stage
+            self.bar.reset(total=max(p.total, 1))
+            self.bar.set_description(f"{self.job_id[:8]} {p.stage}")
+        self.bar.n = min(p.step, self.bar.total or p.step)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# sync
+# --------------------------------------------------------------------------------------------------
+
+
+class Job:
+    """Handle on a submitted job (cheap: holds the id and the client)."""
+
+    def __init__(self, client: Client, job_id: str, fmt: str = "glb") -> None:
+        self.client, self.id, self.format = client, job_id, fmt
+
+    def __repr__(self) -> str:
+        return f"Job({self.id!r})"
+
+    @property
+    def path(self) -> str:
+        return f"/v1/jobs/{self.id}"
+
+    def status(self) -> JobInfo:
+        return JobInfo.model_validate(self.client._request("GET", self.path).json())
+
+    def wait(self, timeout: float = 600.0, progress: bool = True, poll_interval: float = 0.5) -> JobInfo:
+        """Poll until the job finishes; returns its info, or raises the job's error (e.g.
+        ``InvalidMesh``, ``JobCanceled``) or ``WaitTimeout``."""
+        deadline, bar = time.monotonic() + timeout, _ProgressBar(progress, self.id)
+        try:
+            while True:
+                info = self.status()
+                bar.update(info)
+                if info.status.finished:
+                    break
+                if time.monotonic() > deadline:
+                    raise WaitTimeout(f"job {self.id} still {info.status.value} after {timeout:g} s")
+                time.sleep(poll_interval)
+        finally:
+            bar.close()
+        if info.status is not JobStatus.succeeded:
+            raise _job_error(info)
+        return info
+
+    def events(self) -> Iterator[JobInfo]:
+        """The job's Server-Sent Events: its info on every change, ending with the final state."""
+        parser = _SSE()
+        timeout = httpx.Timeout(self.client.timeout.connect, read=None)
+        with self.client.http.stream("GET", f"{self.path}/events", timeout=timeout,
+                                     headers={"Accept": "text/event-stream"}) as resp:
+            if not resp.is_success:
+                resp.read()
+                _raise_for(resp)
+            for line in resp.iter_lines():
+                msg = parser.feed(line)
+                if msg and (info := _event_info(*msg)) is not None:
+                    yield info
+                    if info.status.finished:
+                        return
+
+    def cancel(self) -> JobInfo:
+        return JobInfo.model_validate(self.client._request("DELETE", self.path).json())
+
+    def result(self, k: int = 0, format: str | None = None) -> bytes:
+        """Bytes of shape ``k`` in ``format`` (default: the format asked for at submission)."""
+        params = {"format": format} if format else None
+        return self.client._request("GET", f"{self.path}/results/{k}", params=params).content
+
+    def latent(self, k: int = 0) -> bytes:
+        """The latent code of shape ``k`` as .npy bytes (``numpy.load(io.BytesIO(b))``)."""
+        return self.client._request("GET", f"{self.path}/results/{k}/latent").content
+
+    def save(self, path: str | Path, k: int = 0, format: str | None = None) -> Path:
+        """Write shape ``k``; the format defaults to the file's suffix."""
+        path = Path(path)
+        path.write_bytes(self.result(k, _format_of(path, format)))
+        return path
+
+    def mesh(self, k: int = 0) -> trimesh.Trimesh:
+        """Shape ``k`` as a ``trimesh.Trimesh`` (needs trimesh installed)."""
+        return _load_mesh(self.result(k, "glb"))
+
+
+class Client:
+    """Synchronous client. ``Client("http://host:8000", api_key=...)``; use as a context manager."""
+
+    def __init__(self, base_url: str = DEFAULT_URL, api_key: str | None = None,
+                 timeout: float | httpx.Timeout = DEFAULT_TIMEOUT,
+                 transport: httpx.BaseTransport | None = None) -> None:
+        self.timeout = timeout if isinstance(timeout, httpx.Timeout) else httpx.Timeout(timeout, connect=5.0)
+        self.http = httpx.Client(base_url=base_url, headers=_headers(api_key), timeout=self.timeout,
+                                 transport=transport)
+
+    def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        try:
+            resp = self.http.request(method, path, **kwargs)
+        except httpx.TransportError as exc:
+            raise ConnectionFailed(f"cannot reach {self.http.base_url}: {exc}") from exc
+        _raise_for(resp)
+        return resp
+
+    def submit(self, job_type: str, options: JobRequest, idempotency_key: str | None = None) -> Job:
+        """Queue a JSON job of any type (``generate``; manipulation types as they are added)."""
+        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else None
+        body = options.model_dump(mode="json", exclude_none=True)
+        resp = self._request("POST", f"/v1/{job_type}", json=body, headers=headers)
+        return Job(self, JobCreated.model_validate(resp.json()).job_id, options.format)
+
+    def generate(self, n: int = 1, seed: int | None = None, sampler: str = "ddpm", steps: int | None = None,
+                 eta: float = 0.0, format: str = "glb", idempotency_key: str | None = None) -> Job:
+        """Queue ``n`` unconditional shapes (seeds ``seed .. seed+n-1``; random if ``seed`` is None)."""
+        options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,
+                           format=format)
+        return self.submit("generate", options, idempotency_key)
+
+    def invert(self, mesh: MeshSource, seed: int = 0, sampler: str = "ddpm", steps: int | None = None,
+               refine_steps: int = 0, format: str = "glb", filename: str | None = None,
+               idempotency_key: str | None = None) -> Job:
+        """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
+        options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
+                           format=format)
+        data, files = _invert_form(mesh, options, filename)
+        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else None
+        resp = self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
+        return Job(self, JobCreated.model_validate(resp.json()).job_id, format)
+
+    def job(self, job_id: str) -> Job:
+        return Job(self, job_id)
+
+    def models(self) -> list[ModelInfo]:
+        return ModelList.model_validate(self._request("GET", "/v1/models").json()).models
+
+    def health(self) -> bool:
+        return self._request("GET", "/healthz").json().get("status") == "ok"
+
+    def ready(self) -> dict[str, Any]:
+        """The /readyz body; raises ``NotReady`` / ``RedisUnavailable`` while the service is not ready."""
+        return self._request("GET", "/readyz").json()
+
+    def close(self) -> None:
+        self.http.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# async
+# --------------------------------------------------------------------------------------------------
+
+
+class AsyncJob:
+    """The asyncio twin of :class:`Job` (no progress bar: pass a callback to ``wait`` instead)."""
+
+    def __init__(self, client: AsyncClient, job_id: str, fmt: str = "glb") -> None:
+        self.client, self.id, self.format = client, job_id, fmt
+
+    def __repr__(self) -> str:
+        return f"AsyncJob({self.id!r})"
+
+    @property
+    def path(self) -> str:
+        return f"/v1/jobs/{self.id}"
+
+    async def status(self) -> JobInfo:
+        return JobInfo.model_validate((await self.client._request("GET", self.path)).json())
+
+    async def wait(self, timeout: float = 600.0, poll_interval: float = 0.5, progress: Any = None) -> JobInfo:
+        """Poll until finished; ``progress`` may be a callable receiving each JobInfo."""
+        import asyncio
+
+        deadline = time.monotonic() + timeout
+        while True:
+            info = await self.status()
+            if callable(progress):
+                progress(info)
+            if info.status.finished:
+                break
+            if time.monotonic() > deadline:
+                raise WaitTimeout(f"job {self.id} still {info.status.value} after {timeout:g} s")
+            await asyncio.sleep(poll_interval)
+        if info.status is not JobStatus.succeeded:
+            raise _job_error(info)
+        return info
+
+    async def events(self) -> AsyncIterator[JobInfo]:
+        parser = _SSE()
+        timeout = httpx.Timeout(self.client.timeout.connect, read=None)
+        async with self.client.http.stream("GET", f"{self.path}/events", timeout=timeout,
+                                           headers={"Accept": "text/event-stream"}) as resp:
+            if not resp.is_success:
+                await resp.aread()
+                _raise_for(resp)
+            async for line in resp.aiter_lines():
+                msg = parser.feed(line)
+                if msg and (info := _event_info(*msg)) is not None:
+                    yield info
+                    if info.status.finished:
+                        return
+
+    async def cancel(self) -> JobInfo:
+        return JobInfo.model_validate((await self.client._request("DELETE", self.path)).json())
+
+    async def result(self, k: int = 0, format: str | None = None) -> bytes:
+        params = {"format": format} if format else None
+        return (await self.client._request("GET", f"{self.path}/results/{k}", params=params)).content
+
+    async def latent(self, k: int = 0) -> bytes:
+        return (await self.client._request("GET", f"{self.path}/results/{k}/latent")).content
+
+    async def save(self, path: str | Path, k: int = 0, format: str | None = None) -> Path:
+        path = Path(path)
+        path.write_bytes(await self.result(k, _format_of(path, format)))
+        return path
+
+    async def mesh(self, k: int = 0) -> trimesh.Trimesh:
+        return _load_mesh(await self.result(k, "glb"))
+
+
+class AsyncClient:
+    """Asynchronous client; ``async with AsyncClient(url) as c: job = await c.generate()``."""
+
+    def __init__(self, base_url: str = DEFAULT_URL, api_key: str | None = None,
+                 timeout: float | httpx.Timeout = DEFAULT_TIMEOUT,
+                 transport: httpx.AsyncBaseTransport | None = None) -> None:
+        self.timeout = timeout if isinstance(timeout, httpx.Timeout) else httpx.Timeout(timeout, connect=5.0)
+        self.http = httpx.AsyncClient(base_url=base_url, headers=_headers(api_key), timeout=self.timeout,
+                                      transport=transport)
+
+    async def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        try:
+            resp = await self.http.request(method, path, **kwargs)
+        except httpx.TransportError as exc:
+            raise ConnectionFailed(f"cannot reach {self.http.base_url}: {exc}") from exc
+        _raise_for(resp)
+        return resp
+
+    async def submit(self, job_type: str, options: JobRequest,
+                     idempotency_key: str | None = None) -> AsyncJob:
+        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else None
+        resp = await self._request("POST", f"/v1/{job_type}",
+                                   json=options.model_dump(mode="json", exclude_none=True), headers=headers)
+        return AsyncJob(self, JobCreated.model_validate(resp.json()).job_id, options.format)
+
+    async def generate(self, n: int = 1, seed: int | None = None, sampler: str = "ddpm",
+                       steps: int | None = None, eta: float = 0.0, format: str = "glb",
+                       idempotency_key: str | None = None) -> AsyncJob:
+        options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,
+                           format=format)
+        return await self.submit("generate", options, idempotency_key)
+
+    async def invert(self, mesh: MeshSource, seed: int = 0, sampler: str = "ddpm", steps: int | None = None,
+                     refine_steps: int = 0, format: str = "glb", filename: str | None = None,
+                     idempotency_key: str | None = None) -> AsyncJob:
+        options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
+                           format=format)
+        data, files = _invert_form(mesh, options, filename)
+        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else None
+        resp = await self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
+        return AsyncJob(self, JobCreated.model_validate(resp.json()).job_id, format)
+
+    def job(self, job_id: str) -> AsyncJob:
+        return AsyncJob(self, job_id)
+
+    async def models(self) -> list[ModelInfo]:
+        return ModelList.model_validate((await self._request("GET", "/v1/models")).json()).models
+
+    async def health(self) -> bool:
+        return (await self._request("GET", "/healthz")).json().get("status") == "ok"
+
+    async def ready(self) -> dict[str, Any]:
+        return (await self._request("GET", "/readyz")).json()
+
+    async def aclose(self) -> None:
+        await self.http.aclose()
+
+    async def __aenter__(self) -> AsyncClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+
+def _load_mesh(glb: bytes) -> trimesh.Trimesh:
+    try:
+        import io
+
+        import trimesh
+    except ImportError as exc:  # pragma: no cover - trimesh is optional for the SDK
+        raise ImportError("Job.mesh() needs trimesh: pip install trimesh (or use result()/save())") from exc
+    return trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh")

@@ -1,0 +1,117 @@
+"""Presets: one frozen config per model family, saved as JSON beside every checkpoint."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+from models.wavelet import pyramid_sizes
+
+
+@dataclass(frozen=True)
+class UNetConfig:
+    base_channels: int = 64
+    channel_mult: tuple[int, ...] = (1, 2, 2, 2)
+    num_res_blocks: int = 3
+    attention: bool = True  # self-attention at the bottleneck
+    num_heads: int = 1
+    groups: int = 32
+    time_embed: bool = True  # False for the detail predictor (a plain regressor)
+    latent_dim: int = 0  # >0: AdaGN latent scale from z (DiffAE style)
+    dropout: float = 0.0
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    channels: tuple[int, ...] = (32, 64, 128, 256, 256)  # 5 conv layers, kernel 4, stride 2
+    latent_dim: int = 256
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    resolution: int
+    levels: int
+    generator: UNetConfig
+    detail: UNetConfig
+    encoder: EncoderConfig | None
+    wavelet: str = "bior6.8"
+    clip: float = 0.1
+    # Coefficients are multiplied by these before entering the networks so that the coarse volume
+    # has about the paper's range (±2.3 at 256³/J=3) whatever the grid and level count.
+    coarse_scale: float = 1.0
+    detail_scale: float = 1.0
+    timesteps: int = 1000
+    beta_start: float = 1e-4
+    beta_end: float = 0.02
+    latent_drop: float = 0.2  # fraction of training samples with z dropped → unconditional sampling
+    default_sampler: str = "ddpm"
+    default_steps: int = 100
+    category: str = "chair"
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def sizes(self) -> list[int]:
+        return pyramid_sizes(self.resolution, self.levels, self.wavelet)
+
+    @property
+    def coarse_size(self) -> int:
+        return self.sizes[-1]
+
+    @property
+    def detail_size(self) -> int:
+        return self.sizes[-2]
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Preset:
+        d = dict(d)
+        d["generator"] = UNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["generator"].items()})
+        d["detail"] = UNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["detail"].items()})
+        if d.get("encoder") is not None:
+            d["encoder"] = EncoderConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                            for k, v in d["encoder"].items()})
+        return cls(**d)
+
+    @classmethod
+    def load(cls, path: Path | str) -> Preset:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+    def with_(self, **kw: object) -> Preset:
+        return replace(self, **kw)
+
+
+PRESETS: dict[str, Preset] = {
+    # The paper: TSDF 256³, J=3 → C 46³, D 76³; ~31M-parameter generator.
+    "paper": Preset(
+        name="paper", resolution=256, levels=3,
+        generator=UNetConfig(64, (1, 2, 2, 2), 3, latent_dim=256),
+        detail=UNetConfig(64, (1, 1, 2, 4), 3, time_embed=False),
+        encoder=EncoderConfig((32, 64, 128, 256, 256), 256),
+    ),
+    # CPU: TSDF 64³, J=2 → C 28³, D 40³; trains in about two hours on 2 cores.
+    "cpu": Preset(
+        name="cpu", resolution=64, levels=2,
+        generator=UNetConfig(16, (1, 2, 4), 1, groups=8, latent_dim=64),
+        detail=UNetConfig(8, (1, 2, 4), 1, groups=4, time_embed=False),
+        encoder=EncoderConfig((8, 16, 32, 64, 64), 64),
+        coarse_scale=2.8, detail_scale=10.0,
+    ),
+    # Tests: seconds to build, train a step and sample.
+    "tiny": Preset(
+        name="tiny", resolution=32, levels=2,
+        generator=UNetConfig(8, (1, 2), 1, groups=4, latent_dim=16),
+        detail=UNetConfig(8, (1, 2), 1, groups=4, time_embed=False),
+        encoder=EncoderConfig((4, 8, 8, 16, 16), 16),
+        coarse_scale=2.8, detail_scale=10.0, default_steps=10,
+    ),
+}
+
+
+def get_preset(name: str) -> Preset:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[name]

@@ -1,0 +1,283 @@
+"""Training of the generator (optionally with the jointly trained encoder) and the detail predictor.
+
+A run folder holds ``train.json`` (the run's settings), ``log.csv`` (losses, it/s, validation loss of
+the raw and the EMA weights — the measurement that decides which weights ship), ``latest/`` (a
+checkpoint folder plus ``train_state.pt`` for ``--resume``) and ``samples/step_XXXXXX.glb``.
+
+Determinism: batch order comes from (seed, epoch) permutations and the noise/timesteps of step k
+from a generator seeded with (seed, k), so a resumed run sees the same batches and noise as an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm import tqdm
+
+from models.checkpoint import build_networks, load_state, save_state
+from models.config import Preset, get_preset
+from models.dataset import CoefficientDataset
+from models.diffusion import Schedule
+
+ROLES = ("generator", "detail")
+
+
+@dataclass
+class TrainConfig:
+    role: str
+    data: str
+    out: str
+    preset: str = "cpu"
+    encoder: bool = False
+    steps: int = 10_000
+    batch_size: int = 8
+    lr: float = 1e-4
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    ckpt_every: int = 500
+    sample_every: int = 0
+    val_data: str | None = None
+    val_size: int = 16
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 0
+    amp: bool = True  # CUDA: float16 + GradScaler; CPU: bfloat16 autocast (AMX/AVX-512 make it ~1.6x faster)
+
+
+def _step_generator(seed: int, step: int, device: str) -> torch.Generator:
+    g = torch.Generator(device=device)
+    g.manual_seed(seed * 1_000_003 + step)
+    return g
+
+
+def detail_input(coarse: torch.Tensor, size: int) -> torch.Tensor:
+    """The detail predictor sees the coarse volume upsampled (nearest, as the authors) to D's size."""
+    return F.interpolate(coarse, size=(size,) * 3, mode="nearest")
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, resume: bool = False):
+        if cfg.role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}")
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self.device = cfg.device
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.preset: Preset = get_preset(cfg.preset)
+        if cfg.role == "generator" and cfg.encoder and self.preset.encoder is None:
+            raise ValueError(f"preset {cfg.preset} has no encoder")
+        nets = build_networks(self.preset)
+        names = ["generator"] + (["encoder"] if cfg.encoder else []) if cfg.role == "generator" else ["detail"]
+        # channels-last 3-D layout: oneDNN's conv3d is ~1.5x faster with it on CPU.
+        self.nets: dict[str, nn.Module] = {n: nets[n].to(self.device, memory_format=torch.channels_last_3d)
+                                           for n in names}
+        self.ema = {n: copy.deepcopy(m).eval().requires_grad_(False) for n, m in self.nets.items()}
+        params = [p for m in self.nets.values() for p in m.parameters()]
+        self.opt = torch.optim.Adam(params, lr=cfg.lr)
+        self.amp_device = "cuda" if self.device.startswith("cuda") else "cpu"
+        self.amp_dtype = torch.float16 if self.amp_device == "cuda" else torch.bfloat16
+        self.scaler = torch.amp.GradScaler("cuda", enabled=cfg.amp and self.amp_device == "cuda")
+        self.schedule = Schedule(self.preset.timesteps, self.preset.beta_start, self.preset.beta_end)
+        self.data = CoefficientDataset(cfg.data)
+        self._check_data(self.data)
+        self.step = 0
+        if resume and (self.out / "latest" / "train_state.pt").exists():
+            self._load_state()
+        elif self.out.exists() and (self.out / "log.csv").exists() and not resume:
+            raise FileExistsError(f"{self.out} already holds a run; pass --resume or another --out")
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "train.json").write_text(json.dumps(asdict(cfg), indent=1))
+        (self.out / "config.json").write_text(self.preset.to_json())
+        self.val = self._val_batch()
+
+    def _check_data(self, ds: CoefficientDataset) -> None:
+        c = ds.config
+        if (c["coarse_size"], c["detail_size"]) != (self.preset.coarse_size, self.preset.detail_size):
+            raise ValueError(f"dataset sizes {c['coarse_size']}/{c['detail_size']} do not match preset "
+                             f"{self.preset.name} ({self.preset.coarse_size}/{self.preset.detail_size})")
+
+    # -- losses -------------------------------------------------------------------------------
+    def loss(self, nets: dict[str, nn.Module], coarse: torch.Tensor, detail: torch.Tensor | None,
+             g: torch.Generator) -> torch.Tensor:
+        p = self.preset
+        x0 = coarse * p.coarse_scale
+        if self.cfg.role == "detail":
+            pred = nets["detail"](detail_input(x0, p.detail_size))
+            return torch.mean((pred - detail * p.detail_scale) ** 2)
+        b = x0.shape[0]
+        t = torch.randint(0, self.schedule.T, (b,), generator=g, device=x0.device)
+        noise = torch.randn(x0.shape, generator=g, device=x0.device)
+        x_t = self.schedule.q_sample(x0, t, noise)
+        z = z_mask = None
+        if "encoder" in nets:
+            z = nets["encoder"](x0)
+            z_mask = (torch.rand(b, generator=g, device=x0.device) >= p.latent_drop).float()
+        return torch.mean((nets["generator"](x_t, t, z, z_mask) - noise) ** 2)
+
+    def _val_batch(self) -> tuple[torch.Tensor, torch.Tensor]:
+        ds = CoefficientDataset(self.cfg.val_data) if self.cfg.val_data else self.data
+        n = min(self.cfg.val_size, len(ds))
+        items = [ds[i] for i in range(n)]
+        c = torch.from_numpy(np.stack([i[0] for i in items]))[:, None].to(self.device)
+        d = torch.from_numpy(np.stack([i[1] for i in items]))[:, None].to(self.device)
+        return c, d
+
+    @torch.no_grad()
+    def validate(self, nets: dict[str, nn.Module]) -> float:
+        """Loss on a fixed held-out batch with fixed noise and t (comparable across steps and weights)."""
+        for m in nets.values():
+            m.eval()
+        g = _step_generator(self.cfg.seed + 7777, 0, self.device)
+        value = float(self.loss(nets, *self.val, g))
+        for m in self.nets.values():
+            m.train()
+        return value
+
+    # -- state --------------------------------------------------------------------------------
+    def save(self) -> Path:
+        ck = self.out / "latest"
+        tmp = self.out / "latest.tmp"
+        tmp.mkdir(parents=True, exist_ok=True)
+        (tmp / "config.json").write_text(self.preset.to_json())
+        for n in self.nets:
+            save_state(self.nets[n], tmp / f"{n}.safetensors")
+            save_state(self.ema[n], tmp / f"{n}_ema.safetensors")
+        torch.save({"step": self.step, "opt": self.opt.state_dict(), "scaler": self.scaler.state_dict()},
+                   tmp / "train_state.pt")
+        if ck.exists():
+            old = self.out / "latest.old"
+            ck.rename(old)
+            tmp.rename(ck)
+            for f in old.iterdir():
+                f.unlink()
+            old.rmdir()
+        else:
+            tmp.rename(ck)
+        return ck
+
+    def _load_state(self) -> None:
+        ck = self.out / "latest"
+        for n in self.nets:
+            load_state(self.nets[n], ck / f"{n}.safetensors")
+            load_state(self.ema[n], ck / f"{n}_ema.safetensors")
+        state = torch.load(ck / "train_state.pt", map_location=self.device, weights_only=True)
+        self.opt.load_state_dict(state["opt"])
+        self.scaler.load_state_dict(state["scaler"])
+        self.step = int(state["step"])
+
+    # -- loop ---------------------------------------------------------------------------------
+    def _update_ema(self) -> None:
+        d = self.cfg.ema_decay
+        with torch.no_grad():
+            for n, m in self.nets.items():
+                for pe, pm in zip(self.ema[n].parameters(), m.parameters(), strict=True):
+                    pe.lerp_(pm, 1 - d)
+
+    def _dump_sample(self) -> None:
+        from models.pipeline import Pipeline
+
+        if self.cfg.role != "generator":
+            return
+        pipe = Pipeline(self.preset, {"generator": self.ema["generator"]}, device=self.device)
+        try:
+            shape = pipe.generate([0], sampler="ddim", steps=20)[0]
+        except Exception as exc:  # an untrained model may have no surface yet
+            tqdm.write(f"sample at step {self.step}: {exc}")
+            return
+        (self.out / "samples").mkdir(exist_ok=True)
+        shape.mesh.export(self.out / "samples" / f"step_{self.step:06d}.glb")
+
+    def train(self, steps: int | None = None) -> dict:
+        cfg = self.cfg
+        total = steps if steps is not None else cfg.steps
+        log_path = self.out / "log.csv"
+        new_log = not log_path.exists()
+        log = open(log_path, "a", newline="")  # noqa: SIM115 - kept open for the whole loop
+        writer = csv.writer(log)
+        if new_log:
+            writer.writerow(["step", "loss", "it_per_s", "val_loss", "val_loss_ema", "wall_s"])
+        batches = self.data.batches(cfg.batch_size, cfg.seed, start_step=self.step,
+                                    with_detail=cfg.role == "detail")
+        for m in self.nets.values():
+            m.train()
+        bar = tqdm(total=total, initial=self.step, desc=f"train {cfg.role}", unit="it")
+        t_start = time.perf_counter()
+        losses: list[float] = []
+        last = {"loss": float("nan")}
+        try:
+            while self.step < total:
+                coarse, detail = next(batches)
+                coarse = coarse.to(self.device, memory_format=torch.channels_last_3d)
+                detail = detail.to(self.device) if detail is not None else None
+                g = _step_generator(cfg.seed, self.step, self.device)
+                with torch.autocast(self.amp_device, dtype=self.amp_dtype, enabled=cfg.amp):
+                    loss = self.loss(self.nets, coarse, detail, g).float()
+                self.opt.zero_grad(set_to_none=True)
+                self.scaler.scale(loss).backward()
+                self.scaler.unscale_(self.opt)
+                if cfg.grad_clip > 0:
+                    nn.utils.clip_grad_norm_([p for m in self.nets.values() for p in m.parameters()], cfg.grad_clip)
+                self.scaler.step(self.opt)
+                self.scaler.update()
+                self._update_ema()
+                self.step += 1
+                losses.append(float(loss))
+                bar.update(1)
+                rate = bar.format_dict.get("rate") or 0.0
+                bar.set_postfix(loss=f"{losses[-1]:.4f}")
+                if self.step % cfg.ckpt_every == 0 or self.step == total:
+                    v, ve = self.validate(self.nets), self.validate(self.ema)
+                    mean_loss = sum(losses) / len(losses)
+                    writer.writerow([self.step, f"{mean_loss:.6f}", f"{rate:.3f}", f"{v:.6f}", f"{ve:.6f}",
+                                     f"{time.perf_counter() - t_start:.1f}"])
+                    log.flush()
+                    losses.clear()
+                    last = {"loss": mean_loss, "val_loss": v, "val_loss_ema": ve}
+                    self.save()
+                if cfg.sample_every and self.step % cfg.sample_every == 0:
+                    self._dump_sample()
+        finally:
+            bar.close()
+            log.close()
+        return {"step": self.step, **last, "out": str(self.out)}
+
+
+def export_model(generator_run: Path | str, detail_run: Path | str, out: Path | str, weights: str = "auto",
+                 half: bool = True) -> dict:
+    """Assemble a servable checkpoint folder from a generator run and a detail run.
+
+    ``weights='auto'`` takes, per run, EMA or raw weights by the lower final validation loss.
+    """
+    from models.checkpoint import save_checkpoint
+
+    choice: dict[str, str] = {}
+    nets: dict[str, nn.Module] = {}
+    preset = Preset.load(Path(generator_run) / "config.json")
+    built = build_networks(preset)
+    for run in (Path(generator_run), Path(detail_run)):
+        with open(run / "log.csv") as f:
+            rows = list(csv.DictReader(f))
+        use_ema = weights == "ema" or (weights == "auto" and rows and
+                                       float(rows[-1]["val_loss_ema"]) <= float(rows[-1]["val_loss"]))
+        for f in sorted((run / "latest").glob("*.safetensors")):
+            name = f.stem.removesuffix("_ema")
+            if f.stem.endswith("_ema") != use_ema:
+                continue
+            load_state(built[name], f)
+            nets[name] = built[name]
+            choice[name] = "ema" if use_ema else "raw"
+    save_checkpoint(out, preset, nets, half=half)
+    (Path(out) / "weights.json").write_text(json.dumps(choice, indent=1))
+    return choice

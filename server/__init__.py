@@ -1,0 +1,1 @@
+"""The HTTP API (FastAPI): queues jobs in Redis, serves their state and results; never imports torch."""

@@ -1,0 +1,52 @@
+"""The FastAPI application: routes, error handlers, upload limit, optional CORS, the Redis client.
+
+Never imports the numerical core (or torch): jobs are stored in Redis and run by workers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import redis.asyncio as aioredis
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+
+from server import ops, routes
+from server.errors import install_error_handlers
+from server.limits import BodySizeLimit
+from server.settings import ServerSettings
+from worker.queue import AsyncJobStore, Keys
+
+_MULTIPART_SLACK = 64 * 1024  # form fields and boundaries around the file itself
+
+
+def create_app(settings: ServerSettings | None = None) -> FastAPI:
+    settings = settings or ServerSettings.from_env()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # Connections are opened lazily: the API starts (and answers 503s) while Redis is down.
+        client = aioredis.Redis.from_url(settings.redis_url, socket_connect_timeout=settings.redis_timeout_s,
+                                         socket_timeout=settings.redis_timeout_s, health_check_interval=15)
+        app.state.store = AsyncJobStore(client, Keys(settings.namespace))
+        try:
+            yield
+        finally:
+            await client.aclose()
+
+    app = FastAPI(title="wavediff", version="0.1.0", lifespan=lifespan,
+                  description="Neural Wavelet-domain Diffusion 3D shape generation, served. Jobs are queued "
+                              "(202 + status URL); poll or stream their progress, then download the meshes.")
+    app.state.settings = settings
+    install_error_handlers(app)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes + _MULTIPART_SLACK,
+                       path_prefixes=("/v1/invert",))
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
+                           allow_methods=["GET", "POST", "DELETE"],
+                           allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
+                           expose_headers=["Location", "Retry-After", "Idempotent-Replayed"])
+    app.include_router(routes.router)
+    app.include_router(ops.router)
+    return app

@@ -1,0 +1,73 @@
+"""``wavediff serve``: the HTTP API; with no ``--redis-url`` also an embedded queue and worker.
+
+Imports nothing heavy at module level, so ``wavediff --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("serve")(serve_cmd)
+
+
+def serve_cmd(
+    host: str = typer.Option("127.0.0.1", "--host", envvar="WAVEDIFF_HOST", help="Bind address."),
+    port: int = typer.Option(8000, "--port", envvar="WAVEDIFF_PORT"),
+    redis_url: str | None = typer.Option(
+        None, "--redis-url", envvar="WAVEDIFF_REDIS_URL",
+        help="Queue in this Redis and only enqueue (run `wavediff worker` beside it). Unset: start a "
+             "private redis-server and an in-process-tree worker (the embedded default)."),
+    model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL",
+                                     help="Embedded worker's checkpoint folder (default: bundled model)."),
+    device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="Embedded worker's device."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Embedded worker processes."),
+    api_key: str | None = typer.Option(None, "--api-key", envvar="WAVEDIFF_API_KEY",
+                                       help="Require 'Authorization: Bearer KEY' on /v1."),
+    max_upload_mb: float | None = typer.Option(None, "--max-upload-mb", min=0.001, help="Default 32."),
+    max_queue: int | None = typer.Option(None, "--max-queue", min=1,
+                                         help="Queued jobs before 429; default 256."),
+    cors_origin: list[str] = typer.Option([], "--cors-origin", help="Allowed CORS origin (repeatable)."),
+    namespace: str | None = typer.Option(None, "--namespace", envvar="WAVEDIFF_NAMESPACE",
+                                         help="Redis key prefix (default wavediff)."),
+    log_level: str = typer.Option("info", "--log-level"),
+) -> None:
+    """Serve the HTTP API (OpenAPI at /docs)."""
+    try:
+        import uvicorn
+
+        from server.app import create_app
+        from server.embedded import EmbeddedError, EmbeddedQueue
+        from server.settings import ServerSettings
+    except ImportError as exc:  # the light install has the SDK only
+        hint = f"the server needs its extras: pip install 'wavediff[server]' ({exc})"
+        raise typer.BadParameter(hint) from exc
+
+    logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    overrides = {"api_key": api_key, "max_upload_mb": max_upload_mb, "max_queue": max_queue,
+                 "namespace": namespace, "cors_origins": cors_origin or None}
+
+    def run(url: str) -> None:
+        settings = ServerSettings.from_env(**overrides, redis_url=url)
+        uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level.lower())
+
+    if redis_url:
+        run(redis_url)
+        return
+    typer.echo("no --redis-url: starting an embedded redis-server and worker (loading the model...)")
+    embedded = EmbeddedQueue(model=model, device=device, n_workers=workers,
+                             namespace=namespace or os.environ.get("WAVEDIFF_NAMESPACE") or "wavediff")
+    try:
+        embedded.start()
+    except EmbeddedError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    try:
+        typer.echo(f"embedded queue at {embedded.url}; API on http://{host}:{port} (docs: /docs)")
+        run(embedded.url)
+    finally:
+        embedded.stop()

@@ -1,0 +1,325 @@
+"""``/v1`` routes: submit jobs (one route per job type), read, stream, cancel, download.
+
+No ``from __future__ import annotations`` here: the JSON submit routes are built per job type from
+the registry, and FastAPI must see each one's body model as a real annotation.
+"""
+
+import asyncio
+import re
+import secrets
+import time
+from collections.abc import AsyncIterator
+from typing import Any, Literal
+
+import redis
+from fastapi import APIRouter, Depends, Header, Query, Request, Response
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, StreamingResponse
+from pydantic import ValidationError
+from starlette.datastructures import UploadFile
+
+from client.contract import (
+    JOB_TYPES,
+    UPLOAD_JOB_TYPES,
+    InvertRequest,
+    JobCreated,
+    JobInfo,
+    JobRequest,
+    JobStatus,
+    ModelInfo,
+    ModelList,
+)
+from client.errors import (
+    BadRequest,
+    JobFinished,
+    JobNotFound,
+    JobNotReady,
+    JobNotSucceeded,
+    QueueFull,
+    ResultExpired,
+    ResultNotFound,
+    Unauthorized,
+    UnsupportedMediaType,
+)
+from client.formats import MIME_TYPES, UPLOAD_FORMATS, sniff_format
+from server.errors import error_response
+from server.limits import _BodyTooLarge
+from server.settings import ServerSettings
+from server.views import job_info, job_path
+from worker.queue import AsyncJobStore, JobRecord, request_fingerprint
+
+_JOB_ID = re.compile(r"[A-Za-z0-9_-]{8,64}")
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"description": text,
+           "content": {"application/json": {"example": {"error": "...", "error_type": kind}}}}
+    for code, text, kind in [(401, "Missing or wrong API key", "unauthorized"),
+                             (422, "Invalid request", "validation_error"),
+                             (429, "Queue full (see Retry-After)", "queue_full"),
+                             (503, "Redis unavailable", "redis_unavailable")]
+}
+
+
+def settings_of(request: Request) -> ServerSettings:
+    return request.app.state.settings
+
+
+def store_of(request: Request) -> AsyncJobStore:
+    return request.app.state.store
+
+
+def require_api_key(request: Request,
+                    authorization: str | None = Header(None, include_in_schema=False)) -> None:
+    """Bearer auth on every /v1 route when an API key is configured (constant-time comparison)."""
+    expected = settings_of(request).api_key
+    if not expected:
+        return
+    scheme, _, token = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not secrets.compare_digest(token.strip().encode(), expected.encode()):
+        raise Unauthorized("missing or wrong API key: send 'Authorization: Bearer <key>'",
+                           headers={"WWW-Authenticate": "Bearer"})
+
+
+router = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)], responses=_ERRORS)
+
+
+async def load_job(request: Request, job_id: str) -> JobRecord:
+    record = await store_of(request).get(job_id) if _JOB_ID.fullmatch(job_id) else None
+    if record is None:
+        ttl = settings_of(request).job_ttl
+        raise JobNotFound(f"no job {job_id!r}: unknown id, or it expired (jobs are kept {ttl} s)")
+    return record
+
+
+async def current_info(request: Request, record: JobRecord) -> JobInfo:
+    position = None
+    if record.status is JobStatus.queued:
+        position = await store_of(request).queue_position(record.id)
+    return job_info(record, position)
+
+
+async def enqueue(request: Request, job_type: str, options: JobRequest, idempotency_key: str | None,
+                  payload: bytes | None = None, extra: dict[str, Any] | None = None) -> JSONResponse:
+    """Store the job and put it on the stream; 202 with its status URL (the same job on a replay)."""
+    settings = settings_of(request)
+    key_ok = idempotency_key is None or (0 < len(idempotency_key) <= 255 and idempotency_key.isprintable())
+    if not key_ok:
+        raise BadRequest("Idempotency-Key must be 1-255 printable characters")
+    extra = extra or {}
+    fingerprint = request_fingerprint(job_type, {**options.model_dump(mode="json"), **extra}, payload)
+    params = {**options.finalize().model_dump(mode="json"), **extra}
+    try:
+        job_id, created = await store_of(request).submit(
+            secrets.token_urlsafe(16), job_type, params, job_ttl=settings.job_ttl,
+            max_queue=settings.max_queue, payload=payload, idempotency_key=idempotency_key,
+            fingerprint=fingerprint)
+    except QueueFull as exc:
+        exc.headers["Retry-After"] = str(settings.retry_after_s)
+        raise
+    body = JobCreated(job_id=job_id, status_url=job_path(job_id))
+    headers = {"Location": body.status_url}
+    if not created:
+        headers["Idempotent-Replayed"] = "true"
+    return JSONResponse(body.model_dump(mode="json"), status_code=202, headers=headers)
+
+
+def _json_submit_route(job_type: str, model: type[JobRequest]) -> None:
+    async def submit(request: Request, body: model | None = None,  # type: ignore[valid-type]
+                     idempotency_key: str | None = Header(None)) -> JSONResponse:
+        return await enqueue(request, job_type, body or model(), idempotency_key)
+
+    submit.__doc__ = f"Queue a {job_type} job: {model.__doc__ or ''}"
+    router.add_api_route(f"/{job_type}", submit, methods=["POST"], status_code=202, response_model=JobCreated,
+                         summary=f"Submit a {job_type} job", name=f"submit_{job_type}")
+
+
+for _name, _model in JOB_TYPES.items():
+    if _name not in UPLOAD_JOB_TYPES:
+        _json_submit_route(_name, _model)
+
+
+def _invert_openapi() -> dict[str, Any]:
+    schema = InvertRequest.model_json_schema()
+    schema["properties"] = {"file": {"type": "string", "format": "binary",
+                                     "description": f"mesh file: {', '.join(UPLOAD_FORMATS)}"},
+                            **schema.get("properties", {})}
+    schema["required"] = ["file"]
+    return {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": schema}}}}
+
+
+@router.post("/invert", status_code=202, response_model=JobCreated, openapi_extra=_invert_openapi(),
+             summary="Submit an invert job (multipart upload)",
+             responses={413: {"description": "Upload too large"}, 415: {"description": "Not a mesh file"}})
+async def submit_invert(request: Request, idempotency_key: str | None = Header(None)) -> JSONResponse:
+    """Encode an uploaded mesh into the model's latent space and decode it back.
+
+    The format is sniffed from the content, never trusted from the file name or Content-Type.
+    """
+    settings = settings_of(request)
+    try:
+        form = await request.form(max_files=1, max_fields=32)
+    except _BodyTooLarge:
+        raise
+    except Exception as exc:  # malformed multipart
+        raise BadRequest(f"expected a multipart/form-data upload with a 'file' field ({exc})") from exc
+    upload = form.get("file")
+    if not isinstance(upload, UploadFile):
+        raise RequestValidationError([{"loc": ("body", "file"), "msg": "Field required", "type": "missing"}])
+    fields = {k: v for k, v in form.multi_items() if k != "file" and isinstance(v, str)}
+    try:
+        options = InvertRequest.model_validate(fields)
+    except ValidationError as exc:
+        raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]) from exc
+    data = await upload.read(settings.max_upload_bytes + 1)
+    await form.close()
+    if len(data) > settings.max_upload_bytes:
+        raise _BodyTooLarge(settings.max_upload_bytes)
+    if not data:
+        raise BadRequest("the uploaded file is empty")
+    file_type = sniff_format(data)
+    if file_type is None:
+        raise UnsupportedMediaType(f"unrecognised mesh content; upload one of {', '.join(UPLOAD_FORMATS)}")
+    filename = (upload.filename or "upload")[-200:]
+    extra = {"file_type": file_type, "filename": filename, "upload_bytes": len(data)}
+    return await enqueue(request, "invert", options, idempotency_key, payload=data, extra=extra)
+
+
+@router.get("/jobs/{job_id}", response_model=JobInfo, summary="Job status, progress, timings and results")
+async def get_job(request: Request, job_id: str) -> JobInfo:
+    return await current_info(request, await load_job(request, job_id))
+
+
+@router.delete("/jobs/{job_id}", response_model=JobInfo, summary="Cancel a job",
+               responses={202: {"description": "Running: it stops at its next step"},
+                          409: {"description": "Already finished"}})
+async def cancel_job(request: Request, job_id: str) -> JSONResponse:
+    """A queued job is canceled at once and never runs (200); a running one stops at its next step (202)."""
+    record = await load_job(request, job_id)
+    outcome = await store_of(request).cancel(job_id)
+    if outcome == "missing":
+        raise JobNotFound(f"no job {job_id!r}")
+    if outcome not in ("canceled", "canceling"):
+        raise JobFinished(f"job {job_id} already {outcome.partition(':')[2]}; nothing to cancel")
+    record = await load_job(request, job_id)
+    info = await current_info(request, record)
+    return JSONResponse(info.model_dump(mode="json"), status_code=200 if outcome == "canceled" else 202)
+
+
+ResultFormat = Literal["glb", "obj", "ply", "stl", "off"]
+
+
+async def _finished_record(request: Request, job_id: str, k: int) -> JobRecord:
+    record = await load_job(request, job_id)
+    if not record.status.finished:
+        raise JobNotReady(f"job {job_id} is {record.status.value}; poll {job_path(job_id)} until it succeeds")
+    if record.status is not JobStatus.succeeded:
+        reason = f": {record.error['error']}" if record.error else ""
+        raise JobNotSucceeded(f"job {job_id} {record.status.value}{reason}")
+    if not 0 <= k < len(record.results):
+        raise ResultNotFound(f"job {job_id} has results 0..{len(record.results) - 1}, not {k}")
+    return record
+
+
+def _expired(record: JobRecord) -> ResultExpired:
+    when = f" at {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime(record.results_expire_at))}" \
+        if record.results_expire_at else ""
+    return ResultExpired(f"the results of job {record.id} expired{when}; submit the job again")
+
+
+@router.get("/jobs/{job_id}/results/{k}", summary="Download shape k",
+            responses={200: {"content": {m: {} for m in MIME_TYPES.values()}},
+                       410: {"description": "Expired"}},
+            response_class=Response)
+async def get_result(request: Request, job_id: str, k: int,
+                     format: ResultFormat | None = Query(None, description="Default: the job's format")
+                     ) -> Response:
+    record = await _finished_record(request, job_id, k)
+    fmt = format or str(record.params.get("format", "glb"))
+    exists, data = await store_of(request).result_file(job_id, k, fmt)
+    if not exists:
+        raise _expired(record)
+    if data is None:
+        stored = record.results[k].get("formats", [])
+        raise ResultNotFound(f"format {fmt!r} was not stored for this job (over the result size cap); "
+                             f"available: {', '.join(stored)}")
+    return Response(data, media_type=MIME_TYPES[fmt],
+                    headers={"Content-Disposition": f'attachment; filename="{job_id}_{k}.{fmt}"'})
+
+
+@router.get("/jobs/{job_id}/result", summary="Download the first shape", response_class=Response,
+            responses={200: {"content": {m: {} for m in MIME_TYPES.values()}}})
+async def get_first_result(request: Request, job_id: str,
+                           format: ResultFormat | None = Query(None)) -> Response:
+    return await get_result(request, job_id, 0, format)
+
+
+@router.get("/jobs/{job_id}/results/{k}/latent", summary="Latent code of shape k (.npy)",
+            response_class=Response)
+async def get_latent(request: Request, job_id: str, k: int) -> Response:
+    record = await _finished_record(request, job_id, k)
+    exists, data = await store_of(request).result_file(job_id, k, "latent")
+    if not exists:
+        raise _expired(record)
+    if data is None:
+        raise ResultNotFound(f"job {job_id} stored no latent code for shape {k}")
+    return Response(data, media_type="application/octet-stream",
+                    headers={"Content-Disposition": f'attachment; filename="{job_id}_{k}_latent.npy"'})
+
+
+def _sse(event: str, data: str, event_id: int | None = None) -> bytes:
+    head = f"id: {event_id}\n" if event_id is not None else ""
+    return f"{head}event: {event}\ndata: {data}\n\n".encode()
+
+
+@router.get("/jobs/{job_id}/events", summary="Server-Sent Events: the job on every change",
+            response_class=StreamingResponse,
+            responses={200: {"content": {"text/event-stream": {}},
+                             "description": "`progress` events carry the JobInfo; `done` is the last."}})
+async def job_events(request: Request, job_id: str) -> StreamingResponse:
+    """Each change of the job (progress step, status) is one ``progress`` event whose data is the
+    JobInfo JSON; the final state is sent as ``done`` and the stream ends."""
+    await load_job(request, job_id)
+    settings, store = settings_of(request), store_of(request)
+
+    async def stream() -> AsyncIterator[bytes]:
+        seen, last_send = -1, time.monotonic()
+        yield b"retry: 1000\n\n"
+        while not await request.is_disconnected():
+            try:
+                record = await store.get(job_id)
+            except redis.RedisError as exc:  # Redis went away mid-stream: say so, end cleanly
+                yield _sse("error", error_response(503, "redis_unavailable", str(exc)).body.decode())
+                return
+            if record is None:
+                yield _sse("error", '{"error": "the job expired", "error_type": "job_not_found"}')
+                return
+            if record.version != seen:
+                seen = record.version
+                data = (await current_info(request, record)).model_dump_json()
+                yield _sse("done" if record.status.finished else "progress", data, record.version)
+                last_send = time.monotonic()
+                if record.status.finished:
+                    return
+            elif time.monotonic() - last_send > settings.sse_keepalive_s:
+                yield b": keep-alive\n\n"
+                last_send = time.monotonic()
+            await asyncio.sleep(settings.sse_poll_s)
+
+    return StreamingResponse(stream(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+@router.get("/models", response_model=ModelList, summary="Models served by live workers")
+async def list_models(request: Request) -> ModelList:
+    by_name: dict[str, ModelInfo] = {}
+    for w in await store_of(request).live_workers():
+        info = w.get("info") or {}
+        name = str(info.get("name") or w.get("model") or "unknown")
+        entry = by_name.setdefault(name, ModelInfo(name=name, **{
+            k: info.get(k) for k in ("preset", "category", "resolution", "has_encoder", "default_steps")},
+            samplers=list(info.get("samplers") or [])))
+        if w.get("state") == "ready":
+            entry.workers += 1
+        device = w.get("device")
+        if device and device not in entry.devices:
+            entry.devices.append(device)
+    return ModelList(models=sorted(by_name.values(), key=lambda m: m.name))

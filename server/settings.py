@@ -1,0 +1,55 @@
+"""API settings: a dataclass filled from ``WAVEDIFF_*`` environment variables, overridden by CLI flags.
+
+(pydantic-settings is not a dependency; the handful of fields below do not need it.)
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from worker.queue import DEFAULT_REDIS_URL
+
+
+def env_value(name: str, default: Any) -> Any:
+    """``WAVEDIFF_<NAME>`` parsed to the type of ``default``."""
+    raw = os.environ.get(f"WAVEDIFF_{name.upper()}")
+    if raw is None:
+        return default
+    if isinstance(default, bool):
+        return raw.strip().lower() in ("1", "true", "yes", "on")
+    if isinstance(default, int | float):
+        return type(default)(raw)
+    return raw or None
+
+
+@dataclass
+class ServerSettings:
+    redis_url: str = DEFAULT_REDIS_URL
+    namespace: str = "wavediff"
+    api_key: str | None = None  # when set, /v1/* needs "Authorization: Bearer <key>"
+    max_upload_mb: float = 32.0
+    max_queue: int = 256  # queued (not yet running) jobs; beyond, POST answers 429
+    retry_after_s: int = 5
+    job_ttl: int = 86400  # seconds a job's state is kept
+    cors_origins: list[str] = field(default_factory=list)  # closed by default
+    sse_poll_s: float = 0.25
+    sse_keepalive_s: float = 15.0
+    redis_timeout_s: float = 2.0  # a dead Redis answers 503 after this, not a hung request
+
+    @classmethod
+    def from_env(cls, **overrides: Any) -> ServerSettings:
+        values: dict[str, Any] = {}
+        for f in fields(cls):
+            if f.name == "cors_origins":
+                raw = env_value("cors_origins", "")
+                values[f.name] = [o.strip() for o in raw.split(",") if o.strip()] if raw else []
+            else:
+                values[f.name] = env_value(f.name, f.default)
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**values)
+
+    @property
+    def max_upload_bytes(self) -> int:
+        return int(self.max_upload_mb * 2**20)

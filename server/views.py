@@ -1,0 +1,54 @@
+"""Stored job records -> wire models (links are relative to the API root, so they survive proxies)."""
+
+from __future__ import annotations
+
+from client.contract import ErrorBody, JobInfo, Progress, ResultInfo
+from worker.queue import JobRecord
+
+
+def job_path(job_id: str) -> str:
+    return f"/v1/jobs/{job_id}"
+
+
+def job_info(record: JobRecord, queue_position: int | None = None) -> JobInfo:
+    base = job_path(record.id)
+    results = []
+    for meta in record.results:
+        k = int(meta.get("index", len(results)))
+        url = f"{base}/results/{k}"
+        results.append(ResultInfo(
+            index=k,
+            url=url,
+            formats={fmt: f"{url}?format={fmt}" for fmt in meta.get("formats", [])},
+            latent_url=f"{url}/latent" if meta.get("latent") else None,
+            seed=meta.get("seed"),
+            vertices=meta.get("vertices"),
+            faces=meta.get("faces"),
+            chamfer=meta.get("chamfer"),
+        ))
+    progress = None
+    if record.progress:
+        p = record.progress
+        progress = Progress(stage=str(p.get("stage", "")), step=int(p.get("step", 0)),
+                            total=int(p.get("total", 0)))
+    return JobInfo(
+        id=record.id,
+        type=record.type,
+        status=record.status,
+        created_at=record.created_at,
+        started_at=record.started_at,
+        finished_at=record.finished_at,
+        queue_position=queue_position,
+        progress=progress,
+        timings=record.timings,
+        error=ErrorBody(**record.error) if record.error else None,
+        params=record.params,
+        attempts=record.attempts,
+        batch_size=record.batch_size,
+        worker=record.worker,
+        cancel_requested=record.cancel_requested,
+        results=results,
+        result_url=f"{base}/result" if results else None,
+        events_url=f"{base}/events",
+        results_expire_at=record.results_expire_at,
+    )

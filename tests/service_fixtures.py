@@ -1,0 +1,192 @@
+"""Real-process fixtures for the service tests: a throwaway ``redis-server`` on a free port (never the
+machine's shared Redis), the API under uvicorn in a subprocess, and worker subprocesses running the
+tiny random model saved to a temp folder. Use with ``pytest_plugins = ["tests.service_fixtures"]``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from server.embedded import RedisServer, free_port, ready_workers, worker_command
+
+REPO = Path(__file__).resolve().parents[1]
+# Short timings so reclaim/heartbeat tests take seconds, and one torch thread per worker on 2 cores.
+FAST_WORKER_ARGS = ["--threads", "1", "--heartbeat-ms", "200", "--reclaim-idle-ms", "1500",
+                    "--max-wait-ms", "150", "--log-level", "info"]
+
+
+def wait_until(predicate: Callable[[], object], timeout: float, what: str, interval: float = 0.05) -> object:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(interval)
+
+
+def _env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO)}
+    env.update(extra or {})
+    return env
+
+
+class ApiProcess:
+    """``python -m server --redis-url URL`` (the `wavediff serve --redis-url` code path)."""
+
+    def __init__(self, redis_url: str, log_dir: Path, env: dict[str, str] | None = None) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log = log_dir / f"api-{self.port}.log"
+        cmd = [sys.executable, "-m", "server", "--redis-url", redis_url, "--host", "127.0.0.1",
+               "--port", str(self.port), "--log-level", "warning"]
+        with self.log.open("wb") as out:
+            self.proc = subprocess.Popen(cmd, cwd=REPO, env=_env(env), stdout=out, stderr=subprocess.STDOUT)
+        wait_until(self._healthy, 30, "the API to answer /healthz")
+
+    def _healthy(self) -> bool:
+        if self.proc.poll() is not None:
+            raise AssertionError(f"API exited: {self.log.read_text()[-2000:]}")
+        try:
+            return httpx.get(f"{self.url}/healthz", timeout=1).status_code == 200
+        except httpx.TransportError:
+            return False
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+class WorkerProcess:
+    """``python -m worker`` on the tiny model; ``log_text()`` for assertions and failure messages."""
+
+    def __init__(self, redis_url: str, model: Path, log_dir: Path, args: list[str] | None = None) -> None:
+        self.log = log_dir / f"worker-{time.monotonic_ns()}.log"
+        cmd = worker_command(redis_url, str(model), extra=args if args is not None else FAST_WORKER_ARGS)
+        with self.log.open("wb") as out:
+            self.proc = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=out, stderr=subprocess.STDOUT)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log_text(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def kill9(self) -> None:
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=10)
+
+    def stop(self, timeout: float = 30) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+
+class Stack:
+    """Redis + API + workers, torn down in reverse order."""
+
+    def __init__(self, redis: RedisServer, model: Path, log_dir: Path,
+                 api_env: dict[str, str] | None = None) -> None:
+        self.redis, self.model, self.log_dir = redis, model, log_dir
+        self.api = ApiProcess(redis.url, log_dir, api_env)
+        self.workers: list[WorkerProcess] = []
+
+    @property
+    def url(self) -> str:
+        return self.api.url
+
+    def add_worker(self, args: list[str] | None = None, wait: bool = True) -> WorkerProcess:
+        w = WorkerProcess(self.redis.url, self.model, self.log_dir, args)
+        self.workers.append(w)
+        if wait:
+            self.wait_ready(sum(x.alive() for x in self.workers))
+        return w
+
+    def wait_ready(self, n: int, timeout: float = 90) -> None:
+        def ready() -> bool:
+            for w in self.workers:
+                if not w.alive() and w.proc.returncode not in (0, -9):
+                    raise AssertionError(f"worker exited {w.proc.returncode}: {w.log_text()[-2000:]}")
+            return ready_workers(self.redis.url) >= n
+
+        wait_until(ready, timeout, f"{n} ready worker(s)", interval=0.2)
+
+    wait_until = staticmethod(wait_until)
+    fast_worker_args = FAST_WORKER_ARGS
+
+    def worker_by_id(self, worker_id: str) -> WorkerProcess:
+        pid = int(worker_id.rsplit("-", 2)[1])
+        return next(w for w in self.workers if w.pid == pid)
+
+    def stop(self) -> None:
+        for w in self.workers:
+            w.stop()
+        self.api.stop()
+
+
+@pytest.fixture(scope="session")
+def redis_binary() -> str:
+    binary = shutil.which("redis-server")
+    if binary is None:
+        pytest.skip("redis-server is not installed (apt-get install redis-server)")
+    return binary
+
+
+@pytest.fixture(scope="module")
+def redis_server(redis_binary: str) -> Iterator[RedisServer]:
+    """A private redis-server (free port, temp dir, --save '' --appendonly no) for one test module."""
+    server = RedisServer().start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny random model saved as a checkpoint folder, as a worker loads it with --model."""
+    pipeline = pytest.importorskip("models.pipeline")
+    path = tmp_path_factory.mktemp("model") / "tiny"
+    pipeline.Pipeline.random("tiny", seed=0).save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def log_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("logs")
+
+
+@pytest.fixture(scope="module")
+def make_stack(redis_server: RedisServer, tiny_model: Path, log_dir: Path) -> Iterator[Callable[..., Stack]]:
+    """``make_stack(api_env=None)``: the API on this module's Redis; add workers with ``add_worker``."""
+    stacks: list[Stack] = []
+
+    def make(api_env: dict[str, str] | None = None) -> Stack:
+        stacks.append(Stack(redis_server, tiny_model, log_dir, api_env))
+        return stacks[-1]
+
+    yield make
+    for s in stacks:
+        s.stop()

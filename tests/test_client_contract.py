@@ -1,0 +1,86 @@
+"""The wire contract and SDK pieces that need no server: bounds, error classes, SSE parsing, imports."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from pydantic import ValidationError
+
+from client import errors
+from client.contract import JOB_TYPES, MAX_SHAPES, SEED_MAX, GenerateRequest, InvertRequest, JobStatus
+from client.sdk import _SSE, Client
+
+
+def test_generate_bounds() -> None:
+    assert GenerateRequest().n == 1
+    for bad in ({"n": 0}, {"n": MAX_SHAPES + 1}, {"steps": 0}, {"steps": 1001}, {"seed": -1},
+                {"seed": SEED_MAX + 1}, {"sampler": "euler"}, {"format": "fbx"}, {"eta": 2}, {"bogus": 1}):
+        with pytest.raises(ValidationError):
+            GenerateRequest(**bad)
+    with pytest.raises(ValidationError):
+        InvertRequest(refine_steps=-1)
+
+
+def test_finalize_fixes_a_random_seed_once() -> None:
+    req = GenerateRequest(n=3).finalize()
+    assert req.seed is not None and req.finalize().seed == req.seed
+    assert req.seeds() == [req.seed, req.seed + 1, req.seed + 2]
+    assert GenerateRequest(seed=5).finalize().seed == 5
+
+
+def test_status_finished() -> None:
+    assert {s for s in JobStatus if s.finished} == {JobStatus.succeeded, JobStatus.failed, JobStatus.canceled}
+
+
+def test_every_job_type_has_an_options_model() -> None:
+    assert {"generate", "invert"} <= set(JOB_TYPES)
+
+
+def test_error_classes_by_type() -> None:
+    exc = errors.error_from_body({"error": "bad", "error_type": "mesh_too_large"}, 422)
+    assert isinstance(exc, errors.MeshTooLarge) and isinstance(exc, errors.InvalidMesh)
+    assert isinstance(exc, errors.WavediffAPIError) and str(exc) == "bad" and exc.status_code == 422
+    full = errors.error_from_body({"error": "full", "error_type": "queue_full"}, 429, {"retry-after": "7"})
+    assert isinstance(full, errors.QueueFull) and full.retry_after == 7
+    odd = errors.error_from_body({"error": "x", "error_type": "from_the_future"}, 418)
+    assert type(odd) is errors.WavediffAPIError and odd.error_type == "from_the_future"
+    assert errors.error_from_body("<html>oops</html>", 502).error_type == "wavediff_error"
+
+
+def test_model_error_types_all_have_a_client_class() -> None:
+    model_errors = pytest.importorskip("models.errors")
+    types = {cls.error_type for cls in vars(model_errors).values()
+             if isinstance(cls, type) and issubclass(cls, model_errors.WavediffError)}
+    assert types - {"wavediff_error"} <= set(errors.ERROR_CLASSES)
+
+
+def test_sse_parser() -> None:
+    parser, events = _SSE(), []
+    lines = ["retry: 1000", "", ": keep-alive", "", "id: 3", "event: progress", 'data: {"a":', "data: 1}", "",
+             "event: done", "data: x", ""]
+    for line in lines:
+        msg = parser.feed(line)
+        if msg:
+            events.append(msg)
+    assert events == [("progress", '{"a":\n1}'), ("done", "x")]
+
+
+def test_client_validates_before_sending() -> None:
+    with Client("http://127.0.0.1:9") as c, pytest.raises(errors.InvalidRequest):
+        c.generate(n=MAX_SHAPES + 1)
+
+
+def test_unreachable_api_is_a_connection_error() -> None:
+    with Client("http://127.0.0.1:9", timeout=2) as c, pytest.raises(errors.ConnectionFailed):
+        c.health()
+
+
+def test_client_imports_neither_torch_nor_fastapi() -> None:
+    code = ("import sys, client, client.sdk, client.errors, client.contract; "
+            "heavy = ('torch', 'fastapi', 'models', 'server', 'worker', 'redis'); "
+            "bad = [m for m in heavy if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr

@@ -1,0 +1,185 @@
+"""End to end: a private redis-server, the API under uvicorn and one worker subprocess on the tiny random
+model, driven through the SDK and plain HTTP. Steps are kept tiny (1-4) so the module runs in ~1-2 min."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import time
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+
+from client import AsyncClient, Client, JobStatus
+from client.errors import JobNotFound, ResultNotFound
+from client.formats import sniff_format
+
+pytest_plugins = ["service_fixtures"]
+pytestmark = pytest.mark.slow
+trimesh = pytest.importorskip("trimesh")
+
+# Job errors a bad upload may end in: all typed, none internal.
+UPLOAD_ERRORS = {"invalid_mesh", "mesh_too_large", "empty_surface"}
+# The cheap formats only (OBJ/OFF text export is ~10x slower); also exercises --formats.
+STORED = ["--formats", "glb,ply,stl"]
+
+
+@pytest.fixture(scope="module")
+def stack(make_stack: Any) -> Any:
+    s = make_stack()
+    s.add_worker(args=[*s.fast_worker_args, *STORED])
+    return s
+
+
+@pytest.fixture
+def client(stack: Any) -> Iterator[Client]:
+    with Client(stack.url, timeout=30) as c:
+        yield c
+
+
+def _mesh(data: bytes) -> Any:
+    return trimesh.load(io.BytesIO(data), file_type="glb", force="mesh")
+
+
+def test_generate_poll_download(client: Client, stack: Any) -> None:
+    assert client.ready()["status"] == "ready"
+    assert [m.name for m in client.models()] == ["tiny"]
+    job = client.generate(n=2, seed=11, steps=2)
+    info = job.wait(timeout=120, progress=False)
+    assert info.status is JobStatus.succeeded and info.attempts == 1 and info.batch_size == 2
+    assert [r.seed for r in info.results] == [11, 12]
+    assert {"sampling", "meshing", "queue_wait", "total"} <= set(info.timings)
+    for k in (0, 1):
+        mesh = job.mesh(k)
+        assert len(mesh.faces) > 0 and len(mesh.vertices) == info.results[k].vertices
+    raw = httpx.get(f"{stack.url}{info.result_url}")
+    assert raw.headers["content-type"] == "model/gltf-binary" and raw.content[:4] == b"glTF"
+    assert sniff_format(job.result(0, "ply")) == "ply" and sniff_format(job.result(1, "stl")) == "stl"
+    with pytest.raises(ResultNotFound, match="available: glb, ply, stl"):
+        job.result(0, "obj")  # not in this worker's --formats
+    with pytest.raises(ResultNotFound):
+        job.result(2)
+    obj_job = client.generate(seed=11, steps=2, format="obj")  # the job's own format is always stored
+    obj_job.wait(timeout=120, progress=False)
+    assert sniff_format(obj_job.result()) == "obj"
+    with pytest.raises(ResultNotFound):
+        job.latent(0)  # unconditional generation has no latent code
+    metrics = httpx.get(f"{stack.url}/metrics").text
+    assert 'wavediff_jobs_total{status="succeeded",type="generate"}' in metrics
+    assert 'wavediff_workers{state="ready"} 1.0' in metrics and "wavediff_batch_size_bucket" in metrics
+
+
+def test_invert_an_uploaded_chair(client: Client, furniture_dir: Path, tmp_path: Path) -> None:
+    job = client.invert(furniture_dir / "kenney_chair.glb", seed=1, steps=2)
+    info = job.wait(timeout=120, progress=False)
+    assert info.params["file_type"] == "glb" and info.results[0].chamfer is not None
+    assert len(job.mesh().faces) > 0
+    latent = np.load(io.BytesIO(job.latent(0)))
+    assert latent.ndim >= 1 and np.isfinite(latent).all()
+    saved = job.save(tmp_path / "chair.stl")
+    assert sniff_format(saved.read_bytes()) == "stl"
+
+
+def test_sse_progress_arrives(client: Client) -> None:
+    job = client.generate(seed=5, steps=4)
+    events = list(job.events())
+    assert events[-1].status is JobStatus.succeeded
+    steps = [(e.progress.stage, e.progress.step) for e in events if e.progress]
+    assert any(stage == "sampling" for stage, _ in steps), steps
+    assert any(e.status is JobStatus.running for e in events)
+
+
+def test_cancel_queued_and_running(client: Client, stack: Any) -> None:
+    running = client.generate(seed=1, steps=1000)
+    stack.wait_until(lambda: (i := running.status()).status is JobStatus.running and i.progress, 60,
+                     "the long job to run")
+    queued = client.generate(seed=2, steps=2)  # the only worker is busy: this one waits
+    assert queued.status().status is JobStatus.queued
+    assert queued.cancel().status is JobStatus.canceled
+    assert running.cancel().cancel_requested
+    final = stack.wait_until(lambda: (i := running.status()).status.finished and i, 30, "cancel to land")
+    assert final.status is JobStatus.canceled and final.error.error_type == "canceled"  # type: ignore[union-attr]
+    assert final.progress is not None and final.progress.step < 1000
+    # the canceled queued job is skipped by the worker, never started
+    after = client.generate(seed=3, steps=1)
+    after.wait(timeout=60, progress=False)
+    q = queued.status()
+    assert q.status is JobStatus.canceled and q.started_at is None and q.attempts == 0
+
+
+def test_twenty_concurrent_jobs_are_batched_and_exact(stack: Any) -> None:
+    async def run() -> list[tuple[Any, bytes]]:
+        async with AsyncClient(stack.url) as c:
+            jobs = await asyncio.gather(*(c.generate(seed=100 + i % 4, steps=2) for i in range(20)))
+            infos = await asyncio.gather(*(j.wait(timeout=240, poll_interval=0.3) for j in jobs))
+            glbs = await asyncio.gather(*(j.result() for j in jobs))
+            return list(zip(infos, glbs, strict=True))
+
+    done = asyncio.run(run())
+    assert all(info.status is JobStatus.succeeded for info, _ in done)
+    assert max(info.batch_size or 0 for info, _ in done) > 1, "jobs should have shared batches"
+    by_seed: dict[int, list[tuple[Any, bytes]]] = {}
+    for info, glb in done:
+        by_seed.setdefault(info.params["seed"], []).append((info, glb))
+    for twins in by_seed.values():
+        ref = _mesh(twins[0][1])
+        for _, glb in twins[1:]:
+            other = _mesh(glb)  # same seed, whatever batch it landed in: the same shape
+            np.testing.assert_array_equal(other.faces, ref.faces)
+            np.testing.assert_allclose(other.vertices, ref.vertices, rtol=0, atol=1e-5)
+
+
+def test_every_awkward_file_ends_cleanly(stack: Any, awkward_dir: Path) -> None:
+    worker = stack.workers[0]
+    files = sorted(p for p in awkward_dir.iterdir() if p.is_file())
+    submitted: dict[str, str] = {}
+    with httpx.Client(base_url=stack.url, timeout=30) as http:
+        for path in files:
+            upload = {"file": (path.name, path.read_bytes())}
+            resp = http.post("/v1/invert", files=upload, data={"steps": "1"})
+            assert resp.status_code in (202, 400, 413, 415, 422), (path.name, resp.status_code, resp.text)
+            if resp.status_code == 202:
+                submitted[path.name] = resp.json()["job_id"]
+            else:
+                assert resp.json()["error_type"] and resp.json()["error"], path.name
+        deadline = time.monotonic() + 240
+        pending = dict(submitted)
+        outcomes: dict[str, dict[str, Any]] = {}
+        while pending and time.monotonic() < deadline:
+            for name, job_id in list(pending.items()):
+                info = http.get(f"/v1/jobs/{job_id}").json()
+                if info["status"] in ("succeeded", "failed", "canceled"):
+                    outcomes[name] = info
+                    del pending[name]
+            time.sleep(0.5)
+    assert not pending, f"hung jobs: {sorted(pending)}"
+    for name, info in outcomes.items():
+        if info["status"] == "failed":
+            error = info["error"]
+            assert error["error_type"] in UPLOAD_ERRORS and error["error"], (name, error)
+        else:
+            assert info["status"] == "succeeded", (name, info)
+    assert sum(i["status"] == "succeeded" for i in outcomes.values()) > len(outcomes) // 2
+    assert worker.alive() and "ERROR wavediff" not in worker.log_text()
+    assert stack.workers == [worker]  # one worker did them all, and is still ready
+    stack.wait_ready(1, timeout=5)
+
+
+def test_unknown_job_through_the_sdk(client: Client) -> None:
+    with pytest.raises(JobNotFound):
+        client.job("A" * 22).status()
+
+
+def test_many_sdk_clients_at_once(stack: Any) -> None:
+    """Sync clients from threads (the way a web backend would call the API)."""
+    def one(seed: int) -> int:
+        with Client(stack.url) as c:
+            return len(c.generate(seed=seed, steps=1).wait(timeout=120, progress=False).results)
+
+    with ThreadPoolExecutor(4) as pool:
+        assert list(pool.map(one, range(4))) == [1, 1, 1, 1]

@@ -1,0 +1,193 @@
+"""The Redis queue protocol against a real, private redis-server: submission, the bound, idempotency,
+cancel, start/finish/ack, heartbeats, reclaim of a dead consumer's jobs, dead letters, hand-back."""
+
+from __future__ import annotations
+
+import asyncio
+import secrets
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import pytest
+import redis
+import redis.asyncio as aioredis
+
+from client.contract import JobStatus
+from client.errors import IdempotencyConflict, QueueFull, ResultTooLarge
+from worker.queue import GROUP, AsyncJobStore, JobQueue, Keys, StoredShape, fit_results
+
+pytest_plugins = ["service_fixtures"]
+
+
+class Harness:
+    """The API side (async store) and the worker side (sync queue) on one fresh namespace."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.keys = Keys(f"t{secrets.token_hex(4)}")
+        self.r = redis.Redis.from_url(url)
+        self.q = JobQueue(self.r, self.keys)
+        self.q.ensure_group()
+
+    def api(self, fn: Callable[[AsyncJobStore], Awaitable[Any]]) -> Any:
+        async def main() -> Any:
+            client = aioredis.Redis.from_url(self.url)
+            try:
+                return await fn(AsyncJobStore(client, self.keys))
+            finally:
+                await client.aclose()
+
+        return asyncio.run(main())
+
+    def submit(self, params: dict[str, Any] | None = None, max_queue: int = 100, idem: str | None = None,
+               fingerprint: str = "fp") -> tuple[str, bool]:
+        job_id = secrets.token_urlsafe(16)
+        params = params or {"n": 1, "seed": 1}
+        return self.api(lambda s: s.submit(job_id, "generate", params, job_ttl=60, max_queue=max_queue,
+                                           idempotency_key=idem, fingerprint=fingerprint))
+
+    def pending(self) -> int:
+        return int(self.r.xpending(self.keys.stream, GROUP)["pending"])
+
+
+@pytest.fixture
+def h(redis_server: Any) -> Harness:
+    return Harness(redis_server.url)
+
+
+def test_submit_read_start_finish_ack(h: Harness) -> None:
+    job_id, created = h.submit()
+    assert created
+    record = h.q.get(job_id)
+    assert record is not None and record.status is JobStatus.queued and record.params["seed"] == 1
+    assert h.api(lambda s: s.queue_position(job_id)) == 0
+    (d,) = h.q.read("w1", 8, 100)
+    assert d.job_id == job_id
+    assert h.q.start(d, "w1", max_deliveries=3) == 1
+    assert h.api(lambda s: s.queue_position(job_id)) is None
+    assert h.q.report_progress([job_id], {"stage": "sampling", "step": 1, "total": 4}) == {job_id: "0"}
+    assert h.q.get(job_id).progress == {"stage": "sampling", "step": 1, "total": 4}  # type: ignore[union-attr]
+    assert h.pending() == 1
+    shape = StoredShape({"glb": b"glTF-bytes", "obj": b"v 0 0 0"}, b"npy", {"seed": 1})
+    assert h.q.finish(d, "w1", [shape], timings={"sampling": 0.5}, batch_size=3, result_ttl=30, job_ttl=60)
+    done = h.q.get(job_id)
+    assert done is not None and done.status is JobStatus.succeeded and done.batch_size == 3
+    assert done.results[0]["formats"] == ["glb", "obj"] and done.timings == {"sampling": 0.5}
+    assert h.pending() == 0 and h.r.xlen(h.keys.stream) == 0  # acknowledged and deleted
+    assert h.api(lambda s: s.result_file(job_id, 0, "glb")) == (True, b"glTF-bytes")
+    assert h.api(lambda s: s.result_file(job_id, 0, "ply")) == (True, None)
+    assert 0 < h.r.ttl(h.keys.result(job_id, 0)) <= 30
+    assert not h.r.exists(h.keys.input(job_id))
+    counters = h.api(lambda s: s.metrics()).counters
+    assert counters["jobs_total|generate|submitted"] == 1 and counters["jobs_total|generate|succeeded"] == 1
+
+
+def test_bounded_queue(h: Harness) -> None:
+    h.submit(max_queue=2)
+    h.submit(max_queue=2)
+    with pytest.raises(QueueFull):
+        h.submit(max_queue=2)
+    assert h.api(lambda s: s.metrics()).queue_depth == 2
+
+
+def test_idempotency_key(h: Harness) -> None:
+    first, created = h.submit(idem="k1", fingerprint="same")
+    again, created_again = h.submit(idem="k1", fingerprint="same")
+    assert created and not created_again and again == first
+    with pytest.raises(IdempotencyConflict):
+        h.submit(idem="k1", fingerprint="different")
+    assert h.r.xlen(h.keys.stream) == 1
+
+
+def test_cancel_queued_never_runs(h: Harness) -> None:
+    job_id, _ = h.submit()
+    assert h.api(lambda s: s.cancel(job_id)) == "canceled"
+    assert h.api(lambda s: s.cancel(job_id)) == "finished:canceled"
+    (d,) = h.q.read("w1", 8, 100)
+    assert h.q.start(d, "w1", 3) == "skip"
+    record = h.q.get(job_id)
+    assert record is not None and record.status is JobStatus.canceled and record.started_at is None
+    assert record.error == {"error": "canceled before it ran", "error_type": "canceled"}
+    assert h.pending() == 0
+    assert h.api(lambda s: s.cancel("nope")) == "missing"
+
+
+def test_cancel_running_is_seen_by_progress(h: Harness) -> None:
+    job_id, _ = h.submit()
+    (d,) = h.q.read("w1", 8, 100)
+    h.q.start(d, "w1", 3)
+    assert h.api(lambda s: s.cancel(job_id)) == "canceling"
+    assert h.q.report_progress([job_id], {"stage": "sampling", "step": 2, "total": 4}) == {job_id: "1"}
+    assert h.q.cancel_running(d, "w1")
+    assert h.q.get(job_id).status is JobStatus.canceled  # type: ignore[union-attr]
+    assert h.pending() == 0
+
+
+def test_progress_never_recreates_a_vanished_job(h: Harness) -> None:
+    assert h.q.report_progress(["gone-job"], {"stage": "s", "step": 1, "total": 2}) == {"gone-job": "gone"}
+    assert not h.r.exists(h.keys.job("gone-job"))
+
+
+def test_only_the_owner_writes_the_result(h: Harness) -> None:
+    job_id, _ = h.submit()
+    (d,) = h.q.read("w1", 8, 100)
+    h.q.start(d, "w1", 3)
+    assert not h.q.finish(d, "someone-else", [StoredShape({"glb": b"x"})], timings={}, batch_size=1,
+                          result_ttl=30, job_ttl=60)
+    assert h.q.get(job_id).status is JobStatus.running  # type: ignore[union-attr]
+
+
+def test_dead_consumer_is_reclaimed_then_dead_lettered(h: Harness) -> None:
+    job_id, _ = h.submit()
+    (d,) = h.q.read("dead-1", 8, 100)
+    assert h.q.start(d, "dead-1", max_deliveries=2) == 1  # ... and the worker dies
+    assert h.q.reclaim("w2", min_idle_ms=10_000) == []  # not idle long enough
+    time.sleep(0.25)
+    (d2,) = h.q.reclaim("w2", min_idle_ms=200)
+    assert d2.job_id == job_id and d2.reclaimed
+    assert h.q.start(d2, "w2", max_deliveries=2) == 2  # ... and this worker dies too
+    time.sleep(0.25)
+    (d3,) = h.q.reclaim("w3", min_idle_ms=200)
+    assert h.q.start(d3, "w3", max_deliveries=2) == "dead"
+    record = h.q.get(job_id)
+    assert record is not None and record.status is JobStatus.failed
+    assert record.error is not None and record.error["error_type"] == "worker_lost"
+    assert "2 attempts" in record.error["error"]
+    assert h.pending() == 0 and h.r.xlen(h.keys.dead) == 1
+
+
+def test_heartbeat_keeps_a_live_consumer_s_jobs(h: Harness) -> None:
+    h.submit()
+    (d,) = h.q.read("alive", 8, 100)
+    h.q.start(d, "alive", 3)
+    for _ in range(5):
+        time.sleep(0.08)
+        h.q.heartbeat("alive", {"state": "ready"}, [d.msg_id], ttl_ms=1000)
+    assert h.q.reclaim("thief", min_idle_ms=200) == []
+    workers = h.api(lambda s: s.live_workers())
+    assert [w["state"] for w in workers] == ["ready"]
+    h.q.deregister("alive")
+    assert h.api(lambda s: s.live_workers()) == []
+
+
+def test_hand_back_requeues_without_counting_an_attempt(h: Harness) -> None:
+    first, _ = h.submit()
+    second, _ = h.submit()
+    d1, _d2 = h.q.read("w1", 8, 100)
+    h.q.start(d1, "w1", 3)
+    h.q.hand_back(d1, "w1")
+    record = h.q.get(first)
+    assert record is not None and record.status is JobStatus.queued and record.attempts == 0
+    assert h.api(lambda s: s.queue_position(first)) == 0  # keeps its place: ordered by submission
+    assert h.api(lambda s: s.queue_position(second)) == 1
+    (again,) = h.q.read("w2", 8, 100)
+    assert again.job_id == first and again.msg_id != d1.msg_id
+
+
+def test_fit_results_under_the_cap() -> None:
+    shape = StoredShape({"obj": b"o" * 50, "glb": b"g" * 30, "stl": b"s" * 40, "ply": b"p" * 10})
+    kept = fit_results([shape], cap_bytes=95, primary="obj")
+    assert list(kept[0].files) == ["obj", "glb", "ply"]  # stl did not fit, ply did
+    with pytest.raises(ResultTooLarge):
+        fit_results([shape], cap_bytes=60, primary="obj")

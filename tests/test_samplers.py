@@ -1,0 +1,70 @@
+"""Samplers against the closed-form case: with the exact ε of a Gaussian data set they must
+recover that distribution; and per-sample seeds must not depend on batch composition."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from models.diffusion import Schedule
+from models.errors import Canceled
+from models.samplers import make_sampler, sample, space_timesteps
+
+MU, SD = 0.7, 0.4
+
+
+def exact_eps(schedule: Schedule):
+    """E[ε | x_t] for data x₀ ~ N(MU, SD²) iid per voxel."""
+
+    def eps(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        a = schedule.abar(t, x)
+        return (1 - a).sqrt() * (x - a.sqrt() * MU) / (a * SD**2 + 1 - a)
+
+    return eps
+
+
+@pytest.mark.parametrize(
+    "name,steps,eta,tol",
+    [("ddpm", 100, 0.0, 0.03), ("ddpm", 20, 0.0, 0.05), ("ddim", 50, 0.0, 0.03), ("ddim", 50, 1.0, 0.05),
+     ("dpmsolver", 20, 0.0, 0.03), ("dpmsolver", 10, 0.0, 0.05)],
+)
+def test_sampler_recovers_gaussian(name: str, steps: int, eta: float, tol: float) -> None:
+    schedule = Schedule()
+    sampler = make_sampler(name, schedule, steps, eta)
+    x = sample(exact_eps(schedule), (16, 16, 16), seeds=range(8), sampler=sampler)
+    assert abs(x.mean().item() - MU) < tol
+    assert abs(x.std().item() - SD) < tol * 2
+
+
+def test_wrong_model_is_detected() -> None:
+    """The check above can fail: a model that ignores the data (ε = x) lands elsewhere."""
+    schedule = Schedule()
+    x = sample(lambda x, t: torch.zeros_like(x), (8, 8, 8), seeds=[0, 1], sampler=make_sampler("ddim", schedule, 20))
+    assert abs(x.std().item() - SD) > 0.2 or abs(x.mean().item() - MU) > 0.2
+
+
+@pytest.mark.parametrize("name", ["ddpm", "ddim", "dpmsolver"])
+def test_per_sample_seed_invariant_to_batch(name: str) -> None:
+    schedule = Schedule()
+    eps = exact_eps(schedule)
+    seeds = [11, 12, 13, 14, 15, 16, 17, 18]
+    batch = sample(eps, (6, 6, 6), seeds=seeds, sampler=make_sampler(name, schedule, 10, 1.0))
+    alone = sample(eps, (6, 6, 6), seeds=[13], sampler=make_sampler(name, schedule, 10, 1.0))
+    torch.testing.assert_close(batch[2], alone[0])
+    assert not torch.allclose(batch[0], batch[1])
+
+
+def test_respacing_matches_paper() -> None:
+    ts = space_timesteps(1000, 100)
+    assert ts[:3] == [0, 10, 20] and ts[-1] == 990 and len(ts) == 100
+
+
+def test_progress_and_cancel() -> None:
+    schedule = Schedule()
+    seen: list[tuple[str, int, int]] = []
+    sample(exact_eps(schedule), (4, 4, 4), [0], make_sampler("ddim", schedule, 5),
+           progress=lambda s, i, n: seen.append((s, i, n)))
+    assert seen[0] == ("sampling", 0, 5) and seen[-1] == ("sampling", 5, 5)
+    with pytest.raises(Canceled):
+        sample(exact_eps(schedule), (4, 4, 4), [0], make_sampler("ddim", schedule, 5),
+               progress=lambda s, i, n: i < 2)

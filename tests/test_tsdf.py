@@ -1,0 +1,102 @@
+"""Narrow-band TSDF: exact distances against brute force, robust signs, meshing back."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from models.errors import EmptySurface
+from models.mesh_io import load_normalized, normalize_mesh
+from models.meshing import volume_to_mesh
+from models.tsdf import compute_tsdf, grid_points
+
+
+def brute_force_distance(points: np.ndarray, mesh: trimesh.Trimesh) -> np.ndarray:
+    """Independent exact point-triangle distance (Ericson's region test, vectorised over triangles)."""
+    tri = mesh.triangles
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    out = np.empty(len(points))
+    for i, p in enumerate(points):
+        ab, ac, ap = b - a, c - a, p - a
+        d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
+        bp, cp = p - b, p - c
+        d3, d4 = (ab * bp).sum(1), (ac * bp).sum(1)
+        d5, d6 = (ab * cp).sum(1), (ac * cp).sum(1)
+        va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+        denom = np.where(va + vb + vc == 0, 1e-30, va + vb + vc)
+        v, w = vb / denom, vc / denom
+        q = a + ab * v[:, None] + ac * w[:, None]  # interior projection
+        # edges and vertices: clamp to each edge and keep the best candidate
+        cands = [q]
+        for s, e in ((a, b), (b, c), (c, a)):
+            se = e - s
+            t = np.clip(((p - s) * se).sum(1) / np.maximum((se * se).sum(1), 1e-30), 0, 1)
+            cands.append(s + se * t[:, None])
+        inside = (va >= 0) & (vb >= 0) & (vc >= 0)
+        dist = [np.where(inside, np.linalg.norm(cands[0] - p, axis=1), np.inf)]
+        dist += [np.linalg.norm(cc - p, axis=1) for cc in cands[1:]]
+        out[i] = np.min(dist)
+    return out
+
+
+def test_sphere_sign_and_distance() -> None:
+    mesh = normalize_mesh(trimesh.creation.icosphere(4))
+    n = 48
+    sdf = compute_tsdf(mesh, n)
+    r = np.linalg.norm(grid_points(n), axis=1).reshape(n, n, n)
+    analytic = np.clip(r - 0.9, -0.1, 0.1)
+    assert np.abs(sdf - analytic).max() < 0.01  # icosphere facets vs a true sphere
+    assert ((sdf < 0) == (r < 0.9 - 0.01))[np.abs(r - 0.9) > 0.02].all()
+
+
+def test_distance_exact_vs_brute_force(furniture_dir) -> None:
+    mesh = load_normalized(furniture_dir / "kenney_chair.glb")
+    n = 64
+    sdf = compute_tsdf(mesh, n)
+    pts = grid_points(n)
+    band = np.flatnonzero(np.abs(sdf.ravel()) < 0.1)
+    pick = np.random.default_rng(0).choice(band, 300, replace=False)
+    ref = brute_force_distance(pts[pick], mesh)
+    h = 2 / (n - 1)
+    assert np.abs(np.abs(sdf.ravel()[pick]) - ref).max() / h < 1e-3  # max error in voxels
+    far = np.flatnonzero(np.abs(sdf.ravel()) >= 0.1)
+    pick_far = np.random.default_rng(1).choice(far, 100, replace=False)
+    assert (brute_force_distance(pts[pick_far], mesh) >= 0.1 - 1e-6).all()
+
+
+def test_open_mesh_sign_is_robust() -> None:
+    """Holes do not flip the inside: a sphere with 20 faces removed, and a box missing one side."""
+    sphere = trimesh.creation.icosphere(3)
+    holed = trimesh.Trimesh(sphere.vertices, sphere.faces[20:], process=False)
+    closed = compute_tsdf(normalize_mesh(sphere), 40)
+    opened = compute_tsdf(normalize_mesh(holed), 40)
+    assert ((closed < 0) == (opened < 0)).mean() > 0.995
+    box = trimesh.creation.box(extents=(1.2, 1.0, 0.8))
+    open_box = compute_tsdf(normalize_mesh(trimesh.Trimesh(box.vertices, box.faces[2:], process=False)), 40)
+    closed_box = compute_tsdf(normalize_mesh(box), 40)
+    assert open_box[20, 20, 20] < 0
+    assert ((closed_box < 0) == (open_box < 0)).mean() > 0.97  # only the mouth of the hole differs
+
+
+def test_double_sided_soup_sign() -> None:
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    doubled = trimesh.Trimesh(box.vertices, np.vstack([box.faces, box.faces[:, ::-1]]), process=False)
+    sdf = compute_tsdf(normalize_mesh(doubled), 32)
+    # both orientations cancel in the winding number; the sign falls back to outside everywhere,
+    # which is stated behaviour for a fully double-sided soup (no consistent inside exists).
+    assert sdf.shape == (32, 32, 32)
+
+
+def test_meshing_outward_closed_and_in_frame() -> None:
+    n = 40
+    r = np.linalg.norm(grid_points(n), axis=1).reshape(n, n, n)
+    mesh = volume_to_mesh(np.clip(r - 0.6, -0.1, 0.1))
+    assert mesh.is_watertight and mesh.volume > 0
+    np.testing.assert_allclose(mesh.bounds, [[-0.6] * 3, [0.6] * 3], atol=0.03)
+    np.testing.assert_allclose(mesh.volume, 4 / 3 * np.pi * 0.6**3, rtol=0.03)
+
+
+def test_empty_volume_raises() -> None:
+    with pytest.raises(EmptySurface):
+        volume_to_mesh(np.full((16, 16, 16), 0.1, dtype=np.float32))

@@ -1,0 +1,76 @@
+"""Job runners on the real tiny model, in-process: batching keeps each seed's shape, errors keep their type.
+
+"Identical" is up to float32 rounding: oneDNN's convolution kernels block the batch dimension, so the
+network's output for one sample differs from the batched one by ~1e-7 relative; the marching-cubes
+topology is the same and vertices agree to ~1e-6 in the normalised [-1, 1] frame.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+
+from client.contract import JOB_TYPES, GenerateRequest
+from worker.runner import RUNNERS, JobInput, RunOptions, describe_error, run_generate
+
+pipeline = pytest.importorskip("models.pipeline")
+trimesh = pytest.importorskip("trimesh")
+
+
+@pytest.fixture(scope="module")
+def pipe() -> object:
+    return pipeline.Pipeline.random("tiny", seed=0)
+
+
+def _job(job_id: str, **options: object) -> JobInput:
+    return JobInput(job_id, GenerateRequest(steps=2, **options), {})
+
+
+VERTEX_ATOL = 1e-5
+
+
+def _mesh(glb: bytes) -> object:
+    return trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh")
+
+
+def assert_same_shape(glb_a: bytes, glb_b: bytes) -> None:
+    a, b = _mesh(glb_a), _mesh(glb_b)
+    np.testing.assert_array_equal(a.faces, b.faces)  # type: ignore[attr-defined]
+    np.testing.assert_allclose(a.vertices, b.vertices, rtol=0, atol=VERTEX_ATOL)  # type: ignore[attr-defined]
+
+
+def test_every_job_type_has_a_runner() -> None:
+    assert set(RUNNERS) == set(JOB_TYPES)
+
+
+def test_describe_error_keeps_the_models_error_type() -> None:
+    errors = pytest.importorskip("models.errors")
+    assert describe_error(errors.MeshTooLarge("3M faces")) == ("mesh_too_large", "3M faces")
+    assert describe_error(errors.Canceled("stop"))[0] == "canceled"
+    assert describe_error(ValueError("boom")) == ("internal_error", "ValueError: boom")
+
+
+def test_a_seed_gives_the_same_shape_alone_or_in_a_batch(pipe: object) -> None:
+    steps: list[tuple[str, int, int]] = []
+    options = RunOptions(max_batch=8, formats=("glb",))
+    (alone,) = run_generate(pipe, [_job("a", seed=7)], lambda *s: steps.append(s), options)  # type: ignore[arg-type]
+    batch = run_generate(pipe, [_job("b", seed=3), _job("c", seed=6, n=2), _job("d", seed=11)],  # type: ignore[arg-type]
+                         lambda *s: None, options)
+    assert [s.meta["seed"] for s in batch[1].shapes] == [6, 7]
+    same = batch[1].shapes[1].files["glb"]
+    assert_same_shape(same, alone.shapes[0].files["glb"])
+    assert len(_mesh(batch[0].shapes[0].files["glb"]).faces) != len(_mesh(same).faces)  # type: ignore[attr-defined]
+    assert ("sampling", 2, 2) in steps or any(stage == "meshing" for stage, _, _ in steps)
+    # a job bigger than max_batch is sampled in chunks, with the same result
+    (chunked,) = run_generate(pipe, [_job("e", seed=6, n=3)], lambda *s: None,  # type: ignore[arg-type]
+                              RunOptions(max_batch=2, formats=("glb", "obj")))
+    assert_same_shape(chunked.shapes[1].files["glb"], same)
+    assert list(chunked.shapes[0].files) == ["glb", "obj"]
+
+
+def test_progress_returning_false_cancels(pipe: object) -> None:
+    errors = pytest.importorskip("models.errors")
+    with pytest.raises(errors.Canceled):
+        run_generate(pipe, [_job("x", seed=1)], lambda *s: False, RunOptions())  # type: ignore[arg-type]

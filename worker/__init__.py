@@ -1,0 +1,1 @@
+"""Job workers: consume the Redis queue, run the numerical pipeline, store results (never HTTP)."""

@@ -1,0 +1,53 @@
+"""``wavediff worker``: one long-lived process that loads the model once and consumes jobs from Redis."""
+
+from __future__ import annotations
+
+import logging
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("worker")(worker_cmd)
+
+
+def worker_cmd(
+    redis_url: str | None = typer.Option(None, "--redis-url", envvar="WAVEDIFF_REDIS_URL",
+                                         help="Redis holding the queue [default: redis://127.0.0.1:6379/0]."),
+    model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL",
+                                     help="Checkpoint folder; the bundled model if unset."),
+    device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="cpu or cuda[:N]."),
+    max_batch: int = typer.Option(8, "--max-batch", min=1, help="Shapes sampled together."),
+    threads: int | None = typer.Option(None, "--threads", min=1, envvar="WAVEDIFF_THREADS",
+                                       help="Torch CPU threads (default: torch's choice)."),
+    max_wait_ms: int = typer.Option(50, "--max-wait-ms", min=0, help="How long a batch waits to fill."),
+    namespace: str = typer.Option("wavediff", "--namespace", envvar="WAVEDIFF_NAMESPACE",
+                                  help="Redis key prefix (must match the API's)."),
+    heartbeat_ms: int | None = typer.Option(None, "--heartbeat-ms", min=50),
+    reclaim_idle_ms: int | None = typer.Option(None, "--reclaim-idle-ms", min=150,
+                                               help="Idle ms after which a dead worker's job is re-run."),
+    max_deliveries: int | None = typer.Option(None, "--max-deliveries", min=1,
+                                              help="Attempts before a job fails as worker_lost."),
+    result_ttl: int | None = typer.Option(None, "--result-ttl", min=1, help="Seconds results are kept."),
+    drain_timeout: float | None = typer.Option(None, "--drain-timeout", help="Seconds a SIGTERM waits for "
+                                               "the running batch before handing it back."),
+    heartbeat_file: str | None = typer.Option(None, "--heartbeat-file", help="Touched on every heartbeat."),
+    formats: str | None = typer.Option(None, "--formats", help="Formats stored per shape, comma-separated "
+                                       "[default: glb,obj,ply,stl,off]; the job's own format always is."),
+    log_level: str = typer.Option("info", "--log-level"),
+) -> None:
+    """Consume jobs: generate and invert shapes, with dynamic batching of compatible jobs."""
+    from worker.service import Worker
+    from worker.settings import WorkerSettings
+
+    logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        settings = WorkerSettings.from_env(
+            redis_url=redis_url, model=model, device=device, threads=threads, max_batch=max_batch,
+            max_wait_ms=max_wait_ms,
+            namespace=namespace, heartbeat_ms=heartbeat_ms, reclaim_idle_ms=reclaim_idle_ms,
+            max_deliveries=max_deliveries, result_ttl=result_ttl, drain_timeout_s=drain_timeout,
+            heartbeat_file=heartbeat_file, formats=formats)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    raise typer.Exit(Worker(settings).run())

@@ -1,0 +1,364 @@
+"""The worker loop: load the model once, take jobs from the stream, pack compatible ones into batches,
+run them, store results; heartbeat from a side thread; drain on SIGTERM.
+
+Never speaks HTTP: everything goes through :class:`worker.queue.JobQueue`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import secrets
+import signal
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+import redis
+from pydantic import ValidationError
+
+from client.contract import JOB_TYPES, JobRequest
+from client.errors import ResultTooLarge
+from worker.queue import Delivery, JobQueue, JobRecord, Keys, fit_results
+from worker.runner import RUNNERS, JobInput, JobOutput, JobRunner, RunOptions, describe_error, load_pipeline
+from worker.settings import WorkerSettings
+
+log = logging.getLogger("wavediff.worker")
+T = TypeVar("T")
+
+
+@dataclass
+class Pending:
+    """A held delivery with its decoded job, waiting in this worker's buffer or running."""
+
+    d: Delivery
+    record: JobRecord
+    request: JobRequest | None
+    runner: JobRunner | None
+    key: Hashable | None
+    size: int
+    problem: tuple[str, str] | None = None  # (error_type, message) when the job cannot run here
+    done: bool = False  # canceled or vanished while running: no result is written for it
+    started_at: float = 0.0
+
+    @property
+    def job_id(self) -> str:
+        return self.d.job_id
+
+
+class Worker:
+    def __init__(self, settings: WorkerSettings, pipeline: Any | None = None) -> None:
+        self.s = settings
+        self.id = f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
+        self.r = redis.Redis.from_url(settings.redis_url, socket_connect_timeout=2,
+                                      socket_timeout=max(10.0, settings.poll_ms / 1000 + 5))
+        self.q = JobQueue(self.r, Keys(settings.namespace))
+        self.pipe = pipeline
+        self.info: dict[str, Any] = dict(pipeline.info) if pipeline is not None else {}
+        self.options = RunOptions(settings.max_batch, tuple(settings.format_list))
+        self.state = "loading"
+        self.jobs_done = 0
+        self._stop = threading.Event()  # stop taking jobs
+        self._abort = threading.Event()  # stop the running batch too, and hand it back
+        self._hb_stop = threading.Event()
+        self._lock = threading.Lock()
+        self._held: dict[str, Delivery] = {}
+        self._buffer: deque[Pending] = deque()
+        self._next_reclaim = 0.0
+        self._next_prune = 0.0
+
+    # -- lifecycle -----------------------------------------------------------------------------------
+    def run(self) -> int:
+        """Serve until stopped; returns the process exit code."""
+        self._install_signals()
+        hb = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
+        hb.start()
+        try:
+            if self.pipe is None:
+                log.info("loading model %s on %s", self.s.model or "(bundled)", self.s.device)
+                self.pipe = load_pipeline(self.s.model, self.s.device, self.s.detail_backend, self.s.threads)
+                self.info = dict(self.pipe.info)
+        except Exception as exc:  # no model, no worker: say why and exit non-zero
+            error_type, message = describe_error(exc)
+            log.error("cannot load the model (%s): %s", error_type, message)
+            self._hb_stop.set()
+            self._safely(lambda: self.q.deregister(self.id))
+            return 2
+        self.state = "ready"
+        self._beat()
+        log.info("worker %s ready: model %s, max batch %d", self.id, self.info.get("name"), self.s.max_batch)
+        backoff = 0.2
+        while not self._stop.is_set():
+            try:
+                self._tick()
+                backoff = 0.2
+            except redis.RedisError as exc:
+                log.warning("redis unavailable (%s); retrying in %.1fs", exc, backoff)
+                self._stop.wait(backoff)
+                backoff = min(backoff * 2, 5.0)
+        self.state = "stopping"
+        self._shutdown()
+        self._hb_stop.set()
+        hb.join(timeout=5)
+        return 0
+
+    def stop(self, abort: bool = False) -> None:
+        """Stop taking jobs; ``abort`` also interrupts the running batch (it is handed back)."""
+        if self._stop.is_set() and not abort:
+            abort = True  # a second request means: now
+        self._stop.set()
+        if abort:
+            self._abort.set()
+        elif self.s.drain_timeout_s >= 0:
+            timer = threading.Timer(self.s.drain_timeout_s, self._abort.set)
+            timer.daemon = True
+            timer.start()
+
+    def _install_signals(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+
+        def handler(signum: int, _frame: Any) -> None:
+            log.info("signal %d: %s", signum, "aborting" if self._stop.is_set() else "draining")
+            self.stop()
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    def _shutdown(self) -> None:
+        """Hand back every job taken but not finished, then leave the fleet."""
+        while self._buffer:
+            p = self._buffer.popleft()
+            self._retry(lambda p=p: self.q.hand_back(p.d, self.id), "hand back")
+            self._release(p.d)
+        self._safely(lambda: self.q.deregister(self.id))
+        log.info("worker %s stopped after %d jobs", self.id, self.jobs_done)
+
+    # -- heartbeat -----------------------------------------------------------------------------------
+    def _heartbeat_loop(self) -> None:
+        while True:
+            self._beat()
+            if self._hb_stop.wait(self.s.heartbeat_ms / 1000):
+                return
+
+    def _beat(self) -> None:
+        with self._lock:
+            held = list(self._held)
+        info = {"state": self.state, "model": str(self.info.get("name", "")), "device": self.s.device,
+                "host": socket.gethostname(), "pid": str(os.getpid()), "max_batch": str(self.s.max_batch),
+                "jobs_done": str(self.jobs_done), "info": _dumps(self.info)}
+        try:
+            self.q.heartbeat(self.id, info, held, self.s.worker_ttl_ms)
+        except redis.RedisError:
+            return
+        if self.s.heartbeat_file:
+            Path(self.s.heartbeat_file).touch()
+
+    # -- taking jobs ---------------------------------------------------------------------------------
+    def _tick(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_reclaim:
+            self._next_reclaim = now + max(0.5, self.s.reclaim_idle_ms / 2000)
+            self._take(self.q.reclaim(self.id, self.s.reclaim_idle_ms), front=True)
+        if now >= self._next_prune:
+            self._next_prune = now + 60
+            self.q.prune_consumers(idle_ms=max(600_000, 10 * self.s.reclaim_idle_ms))
+        batch = self._next_batch()
+        if batch:
+            self._run_batch(batch)
+
+    def _take(self, deliveries: list[Delivery], front: bool = False) -> None:
+        for d in deliveries:
+            with self._lock:
+                self._held[d.msg_id] = d
+            record = self.q.get(d.job_id)
+            if record is None or record.status.finished:
+                self.q.ack(d.msg_id)
+                self._release(d)
+                continue
+            p = self._prepare(d, record)
+            if front:
+                self._buffer.appendleft(p)
+            else:
+                self._buffer.append(p)
+
+    def _prepare(self, d: Delivery, record: JobRecord) -> Pending:
+        runner, model = RUNNERS.get(record.type), JOB_TYPES.get(record.type)
+        if runner is None or model is None:
+            return Pending(d, record, None, None, None, 1,
+                           ("unsupported_job_type", f"this worker cannot run {record.type!r} jobs"))
+        try:
+            known = {k: v for k, v in record.params.items() if k in model.model_fields}
+            request = model.model_validate(known)
+        except ValidationError as exc:
+            return Pending(d, record, None, runner, None, 1, ("validation_error", str(exc)))
+        return Pending(d, record, request, runner, runner.batch_key(request, self.info), request.shapes())
+
+    def _next_batch(self) -> list[Pending]:
+        """The oldest held job plus compatible ones, waiting up to ``max_wait_ms`` for more."""
+        if not self._buffer:
+            self._take(self.q.read(self.id, self.s.max_batch, self.s.poll_ms))
+        if not self._buffer:
+            return []
+        first = self._buffer.popleft()
+        batch, size = [first], first.size
+        if first.key is None:
+            return batch
+        deadline = time.monotonic() + self.s.max_wait_ms / 1000
+        while size < self.s.max_batch:
+            for p in list(self._buffer):
+                if p.key == first.key and size + p.size <= self.s.max_batch:
+                    self._buffer.remove(p)
+                    batch.append(p)
+                    size += p.size
+            left_ms = int((deadline - time.monotonic()) * 1000)
+            if size >= self.s.max_batch or left_ms <= 0 or len(self._buffer) >= self.s.max_batch:
+                break
+            fresh = self.q.read(self.id, self.s.max_batch - size, left_ms)
+            if not fresh:
+                break
+            self._take(fresh)
+        return batch
+
+    # -- running -------------------------------------------------------------------------------------
+    def _run_batch(self, batch: list[Pending]) -> None:
+        started: list[Pending] = []
+        for p in batch:
+            outcome = self.q.start(p.d, self.id, self.s.max_deliveries)
+            if isinstance(outcome, int):
+                started.append(p)
+                p.started_at = time.time()
+                wait = max(0.0, p.started_at - p.record.created_at)
+                self._safely(lambda p=p, wait=wait: self.q.observe("queue_wait_seconds", p.record.type, wait))
+            else:
+                if outcome == "dead":
+                    log.error("job %s dead-lettered after %d attempts", p.job_id, p.record.attempts)
+                self._release(p.d)
+        for p in [p for p in started if p.problem]:
+            started.remove(p)
+            self._end(p, lambda p=p: self.q.fail(p.d, self.id, *p.problem))  # type: ignore[misc]
+        if started:
+            self._execute(started)
+
+    def _execute(self, jobs: list[Pending]) -> None:
+        runner = jobs[0].runner
+        assert runner is not None and self.pipe is not None
+        inputs = [JobInput(p.job_id, p.request, p.record.params,  # type: ignore[arg-type]
+                           self.q.payload(p.job_id) if p.record.type == "invert" else None) for p in jobs]
+        size = sum(p.size for p in jobs)
+        t0 = time.perf_counter()
+        try:
+            outputs = runner.run(self.pipe, inputs, self._progress_fn(jobs), self.options)
+        except Exception as exc:
+            error_type, message = describe_error(exc)
+            if self._abort.is_set():
+                self._hand_back(jobs)
+            elif error_type == "canceled":
+                self._settle_canceled(jobs)
+            elif len(jobs) > 1:  # one bad job must not fail its batch-mates: rerun each alone
+                log.info("batch of %d failed (%s); rerunning its jobs one by one", len(jobs), error_type)
+                for p in jobs:
+                    if not p.done and not self._abort.is_set():
+                        self._execute([p])
+                    elif not p.done:
+                        self._hand_back([p])
+            else:
+                if error_type == "internal_error":
+                    log.exception("job %s failed", jobs[0].job_id)
+                self._end(jobs[0], lambda: self.q.fail(jobs[0].d, self.id, error_type, message,
+                                                       {"total": time.perf_counter() - t0}))
+            return
+        self._safely(lambda: self.q.observe("batch_size", jobs[0].record.type, size))
+        for stage, seconds in outputs[0].timings.items():
+            self._safely(lambda stage=stage, seconds=seconds: self.q.observe("stage_seconds", stage, seconds))
+        for p, out in zip(jobs, outputs, strict=True):
+            if not p.done:
+                self._store(p, out, size, time.perf_counter() - t0)
+
+    def _store(self, p: Pending, out: JobOutput, batch_size: int, seconds: float) -> None:
+        assert p.request is not None
+        try:
+            shapes = fit_results(out.shapes, int(self.s.max_result_mb * 2**20), p.request.format)
+        except ResultTooLarge as exc:
+            error_type, message = exc.error_type, exc.message
+            self._end(p, lambda: self.q.fail(p.d, self.id, error_type, message, out.timings))
+            return
+        wait = max(0.0, p.started_at - p.record.created_at)
+        timings = {**out.timings, "queue_wait": wait, "total": seconds}
+        self._end(p, lambda: self.q.finish(p.d, self.id, shapes, timings=timings, batch_size=batch_size,
+                                           result_ttl=self.s.result_ttl, job_ttl=self.s.job_ttl))
+        self.jobs_done += 1
+
+    def _progress_fn(self, jobs: list[Pending]) -> Callable[[str, int, int], bool]:
+        """Report a step to every job of the batch; cancel the ones asked to stop. Returns False (stop
+        sampling) when the worker aborts or no job of the batch still wants its result."""
+
+        def progress(stage: str, step: int, total: int) -> bool:
+            if self._abort.is_set():
+                return False
+            live = [p for p in jobs if not p.done]
+            try:
+                flags = self.q.report_progress([p.job_id for p in live],
+                                               {"stage": stage, "step": int(step), "total": int(total)})
+            except redis.RedisError:
+                return True  # progress is best effort; the result is written with retries
+            for p in live:
+                flag = flags.get(p.job_id, "0")
+                if flag == "1":
+                    self._end(p, lambda p=p: self.q.cancel_running(p.d, self.id))
+                    log.info("job %s canceled at %s step %d/%d", p.job_id, stage, step, total)
+                elif flag == "gone":
+                    self._end(p, lambda p=p: self.q.ack(p.d.msg_id))
+            return any(not p.done for p in jobs)
+
+        return progress
+
+    def _settle_canceled(self, jobs: list[Pending]) -> None:
+        for p in jobs:
+            if not p.done:
+                self._end(p, lambda p=p: self.q.cancel_running(p.d, self.id))
+
+    def _hand_back(self, jobs: list[Pending]) -> None:
+        for p in jobs:
+            if not p.done:
+                log.info("handing back job %s", p.job_id)
+                self._end(p, lambda p=p: self.q.hand_back(p.d, self.id))
+
+    def _end(self, p: Pending, write: Callable[[], object]) -> None:
+        """A terminal write for one job (retried through Redis outages), then forget its delivery."""
+        p.done = True
+        self._retry(write, f"update job {p.job_id}")
+        self._release(p.d)
+
+    def _release(self, d: Delivery) -> None:
+        with self._lock:
+            self._held.pop(d.msg_id, None)
+
+    def _retry(self, fn: Callable[[], T], what: str, budget_s: float = 60.0) -> T | None:
+        """Redis may be restarting: keep trying for ``budget_s``. Giving up is safe: the entry stays
+        pending, goes idle and is reclaimed (the job re-runs)."""
+        deadline, delay = time.monotonic() + budget_s, 0.1
+        while True:
+            try:
+                return fn()
+            except redis.RedisError as exc:
+                if time.monotonic() > deadline:
+                    log.error("giving up on %s: %s", what, exc)
+                    return None
+                time.sleep(delay)
+                delay = min(delay * 2, 2.0)
+
+    def _safely(self, fn: Callable[[], object]) -> None:
+        with contextlib.suppress(redis.RedisError):
+            fn()
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(value, default=str)

@@ -1,0 +1,73 @@
+"""Worker settings: a dataclass filled from ``WAVEDIFF_*`` environment variables, overridden by CLI flags."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, fields
+from typing import Any
+
+from client.formats import EXPORT_FORMATS
+from worker.queue import DEFAULT_REDIS_URL
+
+
+def env_value(name: str, default: Any) -> Any:
+    """``WAVEDIFF_<NAME>`` parsed to the type of ``default`` (bools accept 1/true/yes)."""
+    raw = os.environ.get(f"WAVEDIFF_{name.upper()}")
+    if raw is None:
+        return default
+    if isinstance(default, bool):
+        return raw.strip().lower() in ("1", "true", "yes", "on")
+    if isinstance(default, int):
+        return int(raw)
+    if isinstance(default, float):
+        return float(raw)
+    return raw or None if default is None else raw
+
+
+@dataclass
+class WorkerSettings:
+    redis_url: str = DEFAULT_REDIS_URL
+    namespace: str = "wavediff"
+    model: str | None = None  # checkpoint folder; None = the bundled model
+    device: str = "cpu"
+    threads: int = 0  # torch CPU threads; 0 = torch's default
+    detail_backend: str = "torch"
+    max_batch: int = 8  # shapes sampled together
+    max_wait_ms: int = 50  # how long a batch waits for compatible jobs
+    heartbeat_ms: int = 2000
+    reclaim_idle_ms: int = 30000  # an entry idle this long belongs to a dead worker
+    max_deliveries: int = 3  # attempts before a job is dead-lettered as worker_lost
+    result_ttl: int = 3600
+    job_ttl: int = 86400
+    max_result_mb: float = 64.0
+    formats: str = "glb,obj,ply,stl,off"  # stored per shape (the job's own format always is)
+    drain_timeout_s: float = 60.0  # after SIGTERM, how long the current batch may run before hand-back
+    heartbeat_file: str | None = None  # touched every heartbeat, for container health checks
+    poll_ms: int = 1000  # blocking read time; bounds how fast a stop request is noticed
+
+    @classmethod
+    def from_env(cls, **overrides: Any) -> WorkerSettings:
+        values = {f.name: env_value(f.name, f.default) for f in fields(cls)}
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**values).validated()
+
+    def validated(self) -> WorkerSettings:
+        if self.max_batch < 1:
+            raise ValueError("max_batch must be at least 1")
+        if self.reclaim_idle_ms < 3 * self.heartbeat_ms:
+            raise ValueError("reclaim_idle_ms must be at least 3x heartbeat_ms, or live jobs get reclaimed")
+        if self.max_deliveries < 1:
+            raise ValueError("max_deliveries must be at least 1")
+        unknown = set(self.format_list) - set(EXPORT_FORMATS)
+        if unknown:
+            raise ValueError(f"unknown formats {sorted(unknown)}; choose from {', '.join(EXPORT_FORMATS)}")
+        return self
+
+    @property
+    def format_list(self) -> list[str]:
+        return [f.strip().lower() for f in self.formats.split(",") if f.strip()]
+
+    @property
+    def worker_ttl_ms(self) -> int:
+        """A worker missing three heartbeats is dead for /readyz and the fleet metrics."""
+        return 3 * self.heartbeat_ms
