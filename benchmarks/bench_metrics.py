@@ -51,6 +51,13 @@ def fmt_s(seconds: float) -> str:
     return f"{seconds / 86400:.1f} days"
 
 
+def extrapolations(per_pair: float, s: int) -> str:
+    """Seconds per pair → the S×S and 200×200 matrices and the full metrics at S+S and 2000+2000."""
+    targets = {f"{s}x{s}": s * s, "200x200": 200 * 200, f"full MMD/COV/1-NNA at {s}+{s}": pairs_full_metrics(s, s),
+               "full at 2000+2000": pairs_full_metrics(2000, 2000)}
+    return "; ".join(f"{k}: {fmt_s(per_pair * n)}" for k, n in targets.items())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shapes", type=int, default=200, help="S: generated and reference sets of S shapes")
@@ -79,8 +86,9 @@ def main() -> None:
     cpu_note = f"; CPU time of this process {cd_cpu / d.size * 1e3:.2f} ms/pair" if args.workers == 1 else ""
     print(f"CD  {s}x{s} ({d.size} pairs, backend={args.backend}) MEASURED: {cd_s:.2f} s wall "
           f"({per_pair * 1e3:.2f} ms/pair{cpu_note})")
-    print(f"    extrapolated: full MMD/COV/1-NNA at {s}+{s}: {fmt_s(per_pair * pairs_full_metrics(s, s))}; "
-          f"at 2000+2000: {fmt_s(per_pair * pairs_full_metrics(2000, 2000))}")
+    bases = [("wall", per_pair)] + ([("CPU", cd_cpu / d.size)] if args.workers == 1 else [])
+    for basis, per in bases:
+        print(f"    EXTRAPOLATED ({basis}-time basis): {extrapolations(per, s)}")
     if args.compare_torch:
         k = min(10, s)
         t0 = time.perf_counter()
@@ -110,9 +118,8 @@ def main() -> None:
         print(f"EMD exact, {len(idx)} random pairs MEASURED: {per:.3f} s/pair wall, {cpu:.3f} s/pair CPU "
               f"(one process; first call incl. POT import {warm:.1f} s)")
         w = max(1, args.workers)
-        print(f"    EXTRAPOLATED from those pairs, {w} worker(s): {s}x{s}: {fmt_s(per * s * s / w)}; "
-              f"full MMD/COV/1-NNA at {s}+{s}: {fmt_s(per * pairs_full_metrics(s, s) / w)}; "
-              f"at 2000+2000: {fmt_s(per * pairs_full_metrics(2000, 2000) / w)}")
+        for basis, t in (("wall", per), ("CPU", cpu)):
+            print(f"    EXTRAPOLATED ({basis}-time basis, {w} worker(s)): {extrapolations(t / w, s)}")
 
 
 if __name__ == "__main__":

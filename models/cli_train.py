@@ -34,7 +34,7 @@ _VAL = typer.Option(None, "--val-data", help="Held-out prepared set for the raw-
 _DEVICE = typer.Option("cpu", "--device")
 _THREADS = typer.Option(0, "--threads", help="torch CPU threads (0 = torch default).")
 _RESUME = typer.Option(False, "--resume", help="Continue from OUT/latest.")
-_AMP = typer.Option(True, "--amp/--no-amp", help="Mixed precision: bf16 on CPU, fp16 on CUDA.")
+_AMP = typer.Option(True, "--amp/--no-amp", help="float16 mixed precision on CUDA (ignored on CPU).")
 
 
 @app.command("generator")

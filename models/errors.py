@@ -47,3 +47,9 @@ class Canceled(WavediffError):
     """The progress callback asked to stop."""
 
     error_type = "canceled"
+
+
+class InvalidRequest(WavediffError):
+    """Options that the model or algorithm cannot honour (e.g. a sampler a job type does not support)."""
+
+    error_type = "invalid_request"

@@ -51,7 +51,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     threads: int = 0
-    amp: bool = True  # CUDA: float16 + GradScaler; CPU: bfloat16 autocast (AMX/AVX-512 make it ~1.6x faster)
+    # float16 autocast + GradScaler on CUDA. Not used on CPU: bfloat16 autocast was measured slower there
+    # (GroupNorm's bf16 backward dominates the step).
+    amp: bool = True
 
 
 def _step_generator(seed: int, step: int, device: str) -> torch.Generator:
@@ -86,9 +88,8 @@ class Trainer:
         self.ema = {n: copy.deepcopy(m).eval().requires_grad_(False) for n, m in self.nets.items()}
         params = [p for m in self.nets.values() for p in m.parameters()]
         self.opt = torch.optim.Adam(params, lr=cfg.lr)
-        self.amp_device = "cuda" if self.device.startswith("cuda") else "cpu"
-        self.amp_dtype = torch.float16 if self.amp_device == "cuda" else torch.bfloat16
-        self.scaler = torch.amp.GradScaler("cuda", enabled=cfg.amp and self.amp_device == "cuda")
+        self.amp = cfg.amp and self.device.startswith("cuda")
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.schedule = Schedule(self.preset.timesteps, self.preset.beta_start, self.preset.beta_end)
         self.data = CoefficientDataset(cfg.data)
         self._check_data(self.data)
@@ -222,7 +223,7 @@ class Trainer:
                 coarse = coarse.to(self.device, memory_format=torch.channels_last_3d)
                 detail = detail.to(self.device) if detail is not None else None
                 g = _step_generator(cfg.seed, self.step, self.device)
-                with torch.autocast(self.amp_device, dtype=self.amp_dtype, enabled=cfg.amp):
+                with torch.autocast("cuda", dtype=torch.float16, enabled=self.amp):
                     loss = self.loss(self.nets, coarse, detail, g).float()
                 self.opt.zero_grad(set_to_none=True)
                 self.scaler.scale(loss).backward()
@@ -233,7 +234,7 @@ class Trainer:
                 self.scaler.update()
                 self._update_ema()
                 self.step += 1
-                losses.append(float(loss))
+                losses.append(float(loss.detach()))
                 bar.update(1)
                 rate = bar.format_dict.get("rate") or 0.0
                 bar.set_postfix(loss=f"{losses[-1]:.4f}")

@@ -173,11 +173,12 @@ def test_emd_matches_permutation_enumeration() -> None:
         emd(a, b[:50])
 
 
-def test_pairwise_emd_workers_agree_with_reference() -> None:
+def test_pairwise_emd_workers_agree_with_reference(capsys: pytest.CaptureFixture[str]) -> None:
     rng = np.random.default_rng(4)
     a = rng.random((3, 40, 3)).astype(np.float32)
     b = rng.random((2, 40, 3)).astype(np.float32)
-    serial = pairwise_emd(a, b)
+    serial = pairwise_emd(a, b, progress=True)
+    assert "EMD" in capsys.readouterr().err  # the tqdm bar (with its ETA) goes to stderr
     assert np.allclose(serial, [[bf_emd_hungarian(x, y) for y in b] for x in a], rtol=1e-6)
     assert np.array_equal(pairwise_emd(a, b, workers=2), serial)  # spawn pool: same numbers
     sym = pairwise_emd(a)

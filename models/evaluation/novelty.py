@@ -68,14 +68,14 @@ def write_report(out_dir: str | Path, gen: ShapeSet, train: ShapeSet, result: No
     scaled = result.distance * CD_SCALE
     marks = {f"p{p}": float(np.percentile(scaled, p)) for p in result.picks}
     hist = histogram_image(scaled, title=f"CD to the nearest training shape ({len(gen)} generated)",
-                           xlabel="CD × 10³ (squared distances, sum of both directions)", marks=marks)
+                           xlabel="CD x 10^3 (squared distances, sum of both directions)", marks=marks)
     save_png(hist, out / "histogram.png")
     items: list[object] = []
     labels: list[str] = []
     for p, g in result.picks.items():
         t = int(result.nearest[g])
         items += [_displayable(gen, g), _displayable(train, t)]
-        labels += [f"p{p} generated {gen.names[g]}", f"train {train.names[t]}  CD×10³ {scaled[g]:.3g}"]
+        labels += [f"p{p} generated: {gen.names[g]}", f"train: {train.names[t]}, CD {scaled[g]:.3g}e-3"]
     save_png(render_grid(items, cols=2, size=tile, labels=labels), out / "percentile_pairs.png")
     report: dict[str, object] = {
         "settings": settings,

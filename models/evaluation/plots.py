@@ -51,7 +51,7 @@ def histogram_image(values: np.ndarray, *, bins: int = 30, title: str = "", xlab
         x = to_x(v)
         draw.line([x, top + ph, x, top + ph + 4], fill=(0, 0, 0))
         draw.text((x, top + ph + 6), _fmt(v), fill=(0, 0, 0), font=small, anchor="ma")
-    for c in (0, cmax // 2, cmax):
+    for c in sorted({0, cmax // 2, cmax}):
         y = top + ph * (1 - c / cmax)
         draw.line([left - 4, y, left, y], fill=(0, 0, 0))
         draw.text((left - 6, y), str(c), fill=(0, 0, 0), font=small, anchor="rm")
@@ -59,7 +59,10 @@ def histogram_image(values: np.ndarray, *, bins: int = 30, title: str = "", xlab
         x, color = to_x(float(v)), _MARK_COLORS[k % len(_MARK_COLORS)]
         for y in range(top, top + ph, 8):
             draw.line([x, y, x, min(y + 4, top + ph)], fill=color, width=2)
-        draw.text((x + 3, top + 2 + 14 * k), f"{name} {_fmt(float(v))}", fill=color, font=small)
+        text, ty = f"{name} {_fmt(float(v))}", top + 2 + 16 * k
+        box = draw.textbbox((x + 3, ty), text, font=small)
+        draw.rectangle([box[0] - 1, box[1] - 1, box[2] + 1, box[3] + 1], fill=(255, 255, 255))
+        draw.text((x + 3, ty), text, fill=color, font=small)
     draw.text((width / 2, 8), title, fill=(0, 0, 0), font=font, anchor="ma")
     draw.text((left + pw / 2, height - 20), xlabel, fill=(0, 0, 0), font=small, anchor="ma")
     return np.asarray(img).copy()

@@ -1,0 +1,73 @@
+"""TSDF speed and accuracy: wavediff's narrow-band TSDF vs ``mesh2sdf.compute`` side by side.
+
+    .venv/bin/python benchmarks/bench_tsdf.py [--resolution 256] [--meshes kenney_chair.glb,...] [--limit 3]
+
+For each real furniture mesh in ../shared/meshes/furniture it times both at the same resolution on the
+same normalised mesh, then checks accuracy on a random subsample of voxels against an exact brute-force
+point-triangle distance (max error in voxels) and the sign agreement between the two methods. mesh2sdf
+is a dev dependency (``pip install mesh2sdf``); its grid is cell-centred, so only the timing is
+compared with it, not its values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from test_tsdf import brute_force_distance  # noqa: E402
+
+from models.mesh_io import load_normalized  # noqa: E402
+from models.tsdf import compute_tsdf, grid_points  # noqa: E402
+
+DEFAULT = "kenney_chair.glb,kaykit_armchair.glb,kenney_table.glb"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--resolution", type=int, default=256)
+    ap.add_argument("--meshes", default=DEFAULT)
+    ap.add_argument("--samples", type=int, default=2000)
+    ap.add_argument("--no-mesh2sdf", action="store_true")
+    args = ap.parse_args()
+    folder = ROOT.parent / "shared" / "meshes" / "furniture"
+    n = args.resolution
+    h = 2.0 / (n - 1)
+    print(f"{'mesh':32s} {'faces':>6s} {'ours s':>8s} {'mesh2sdf s':>10s} {'ratio':>7s} {'max err vox':>11s}")
+    ratios = []
+    for name in args.meshes.split(","):
+        path = folder / name
+        if not path.is_file():
+            print(f"{name}: missing, skipped")
+            continue
+        mesh = load_normalized(path)
+        t0 = time.perf_counter()
+        sdf = compute_tsdf(mesh, n)
+        ours = time.perf_counter() - t0
+        theirs = float("nan")
+        if not args.no_mesh2sdf:
+            import mesh2sdf
+
+            t0 = time.perf_counter()
+            mesh2sdf.compute(mesh.vertices, mesh.faces, n, fix=False, level=2.0 / n)
+            theirs = time.perf_counter() - t0
+            ratios.append(theirs / ours)
+        pts = grid_points(n)
+        band = np.flatnonzero(np.abs(sdf.ravel()) < 0.1)
+        pick = np.random.default_rng(0).choice(band, min(args.samples, len(band)), replace=False)
+        ref = brute_force_distance(pts[pick], mesh)
+        err = np.abs(np.abs(sdf.ravel()[pick]) - ref).max() / h
+        print(f"{name:32s} {len(mesh.faces):6d} {ours:8.2f} {theirs:10.2f} {theirs / ours:7.1f} {err:11.2e}")
+    if ratios:
+        print(f"geometric-mean speed ratio (mesh2sdf / ours) at {n}^3: {float(np.exp(np.mean(np.log(ratios)))):.1f}x")
+
+
+if __name__ == "__main__":
+    main()

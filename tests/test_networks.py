@@ -1,0 +1,51 @@
+"""Networks: presets build, odd sizes, parameter counts, latent conditioning, detail at any size."""
+
+from __future__ import annotations
+
+import torch
+
+from models.checkpoint import build_networks
+from models.config import PRESETS, UNetConfig
+from models.networks import Encoder, UNet3D, count_parameters
+
+
+def test_paper_preset_builds_and_runs_one_forward() -> None:
+    p = PRESETS["paper"]
+    assert p.sizes == [256, 136, 76, 46]
+    nets = build_networks(p)
+    n_gen = count_parameters(nets["generator"])
+    assert 30e6 < n_gen < 34e6  # ~31M + the latent projections (the authors' conditional model: 32.9M)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        x = torch.randn(1, 1, 46, 46, 46)
+        z = nets["encoder"](x)
+        assert z.shape == (1, 256)
+        eps = nets["generator"](x, torch.tensor([500]), z)
+        assert eps.shape == x.shape
+
+
+def test_odd_sizes_and_detail_at_any_size() -> None:
+    cfg = UNetConfig(8, (1, 2, 2, 2), 1, groups=4, time_embed=False)
+    net = UNet3D(cfg)
+    for n in (23, 30, 40):
+        assert net(torch.randn(2, 1, n, n, n)).shape == (2, 1, n, n, n)
+
+
+def test_latent_changes_output_and_none_is_unconditional() -> None:
+    torch.manual_seed(0)
+    cfg = UNetConfig(8, (1, 2), 1, groups=4, latent_dim=6)
+    net = UNet3D(cfg)
+    for prm in net.parameters():  # move away from the zero init so every path is live
+        prm.data.add_(0.05 * torch.randn_like(prm))
+    x, t = torch.randn(2, 1, 12, 12, 12), torch.tensor([3, 700])
+    z = torch.randn(2, 6)
+    a, b = net(x, t, z), net(x, t, None)
+    assert not torch.allclose(a, b)
+    masked = net(x, t, z, torch.zeros(2))
+    torch.testing.assert_close(masked, b)
+
+
+def test_encoder_pads_to_power_of_two() -> None:
+    enc = Encoder(PRESETS["cpu"].encoder, 28)
+    assert enc.pad_to == 64
+    assert enc(torch.randn(3, 1, 28, 28, 28)).shape == (3, PRESETS["cpu"].encoder.latent_dim)

@@ -1,0 +1,59 @@
+"""The inference façade: per-sample seeds under batching, ONNX parity, inversion, progress/cancel."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from models.errors import Canceled
+from models.mesh_io import export_mesh
+from models.pipeline import Pipeline
+
+
+@pytest.fixture(scope="module")
+def pipe() -> Pipeline:
+    return Pipeline.random("tiny", seed=0)
+
+
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim", "dpmsolver"])
+def test_seed_invariant_under_batching(pipe: Pipeline, sampler: str) -> None:
+    batch = pipe.sample_coarse(list(range(100, 108)), sampler, 6, eta=1.0)
+    alone = pipe.sample_coarse([103], sampler, 6, eta=1.0)
+    # identical noise; only float summation order inside batched conv kernels may differ
+    torch.testing.assert_close(batch[3], alone[0], rtol=1e-4, atol=1e-4)
+    assert (batch[0] - batch[1]).abs().max() > 1e-2
+
+
+def test_generate_meshes_and_cancel(pipe: Pipeline) -> None:
+    shapes = pipe.generate([1, 2], "ddim", 4)
+    assert [s.seed for s in shapes] == [1, 2]
+    assert all(len(s.mesh.faces) > 0 and {"sampling", "detail", "meshing"} <= set(s.timings) for s in shapes)
+    seen: list[tuple[str, int, int]] = []
+    pipe.generate([1], "ddim", 3, progress=lambda st, i, n: seen.append((st, i, n)))
+    assert ("sampling", 0, 3) in seen and ("meshing", 1, 1) in seen
+    with pytest.raises(Canceled):
+        pipe.generate([1], "ddim", 5, progress=lambda st, i, n: not (st == "sampling" and i == 2))
+
+
+def test_onnx_detail_parity(pipe: Pipeline, tmp_path: Path, furniture_dir) -> None:
+    pipe.save(tmp_path / "m")
+    onnx_pipe = Pipeline.load(tmp_path / "m", detail_backend="onnx")
+    torch_pipe = Pipeline.load(tmp_path / "m")
+    d = pipe.preset.coarse_size
+    rand = torch.randn(3, 1, d, d, d) * pipe.preset.coarse_scale
+    real = torch_pipe.coarse_of_mesh(trimesh.load(furniture_dir / "kenney_chair.glb", force="mesh"))
+    for x in (rand, real * pipe.preset.coarse_scale):
+        a, b = torch_pipe.predict_detail(x), onnx_pipe.predict_detail(x)
+        assert (a - b).abs().max().item() * pipe.preset.detail_scale <= 1e-4
+
+
+def test_invert_encoder_only_and_refined(pipe: Pipeline) -> None:
+    data = export_mesh(trimesh.creation.box(extents=(1.0, 0.6, 0.4)), "glb")
+    res = pipe.invert(data, seed=0, sampler="ddim", steps=3)
+    assert res.latent.shape == (pipe.preset.encoder.latent_dim,) and np.isfinite(res.chamfer)
+    refined = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=5)
+    assert len(refined.refine_losses) == 5 and not np.allclose(refined.latent, res.latent)

@@ -1,0 +1,70 @@
+"""Tiny-config training: loss goes down, checkpoints round-trip, resume equals an uninterrupted run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from models.checkpoint import load_checkpoint
+from models.prepare import prepare
+from models.train import TrainConfig, Trainer, export_model
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("data") / "tiny"
+    prepare("synth:chair:6:0", out, resolution=32, levels=2, chunk_size=4)
+    return out
+
+
+def _cfg(role: str, data: Path, out: Path, **kw) -> TrainConfig:
+    base = dict(role=role, data=str(data), out=str(out), preset="tiny", batch_size=4, lr=2e-3,
+                ckpt_every=5, val_size=4, seed=0, encoder=role == "generator")
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_detail_training_reduces_loss(tiny_data: Path, tmp_path: Path) -> None:
+    tr = Trainer(_cfg("detail", tiny_data, tmp_path / "d", steps=30, ckpt_every=30))
+    before = tr.validate(tr.nets)
+    result = tr.train()
+    assert result["val_loss"] < 0.7 * before
+
+
+def test_generator_training_reduces_loss(tiny_data: Path, tmp_path: Path) -> None:
+    tr = Trainer(_cfg("generator", tiny_data, tmp_path / "g", steps=40, ckpt_every=40))
+    before = tr.validate(tr.nets)
+    result = tr.train()
+    assert result["val_loss"] < before
+    assert (tmp_path / "g" / "latest" / "encoder_ema.safetensors").is_file()
+
+
+def test_resume_matches_uninterrupted(tiny_data: Path, tmp_path: Path) -> None:
+    straight = Trainer(_cfg("generator", tiny_data, tmp_path / "a", steps=10))
+    straight.train()
+    part = Trainer(_cfg("generator", tiny_data, tmp_path / "b", steps=10))
+    part.train(steps=5)
+    resumed = Trainer(_cfg("generator", tiny_data, tmp_path / "b", steps=10), resume=True)
+    assert resumed.step == 5
+    resumed.train()
+    for k, v in straight.nets["generator"].state_dict().items():
+        torch.testing.assert_close(resumed.nets["generator"].state_dict()[k], v, rtol=1e-4, atol=1e-5)
+    with pytest.raises(FileExistsError):
+        Trainer(_cfg("generator", tiny_data, tmp_path / "b", steps=10))
+
+
+def test_export_round_trip(tiny_data: Path, tmp_path: Path) -> None:
+    g = Trainer(_cfg("generator", tiny_data, tmp_path / "g", steps=5))
+    g.train()
+    d = Trainer(_cfg("detail", tiny_data, tmp_path / "d", steps=5))
+    d.train()
+    choice = export_model(tmp_path / "g", tmp_path / "d", tmp_path / "model", half=True)
+    assert set(choice) == {"generator", "encoder", "detail"}
+    preset, nets = load_checkpoint(tmp_path / "model")
+    assert preset.name == "tiny" and set(nets) == {"generator", "encoder", "detail"}
+    src = g.ema if choice["generator"] == "ema" else g.nets
+    ref = src["generator"].state_dict()
+    for k, v in nets["generator"].state_dict().items():
+        torch.testing.assert_close(v, ref[k].float(), rtol=1e-2, atol=1e-3)  # float16 storage
