@@ -158,7 +158,7 @@ class UnsupportedMediaType(WavediffAPIError):
 
 
 @_register
-class InvalidRequest(WavediffAPIError):
+class ValidationFailed(WavediffAPIError):
     """A field is missing, malformed or out of bounds."""
 
     error_type = "validation_error"
@@ -231,7 +231,7 @@ class WaitTimeout(WavediffAPIError):
     status = 408
 
 
-# --- job errors: stored on a failed job; the first six mirror models.errors --------------------------
+# --- job errors: stored on a failed job; these mirror models.errors --------------------------
 
 @_register
 class InvalidMesh(WavediffAPIError):
@@ -254,6 +254,14 @@ class EmptySurface(WavediffAPIError):
     """The sampled volume has no surface to extract."""
 
     error_type = "empty_surface"
+    status = 422
+
+
+@_register
+class InvalidRequest(WavediffAPIError):
+    """Options the model or algorithm cannot honour (e.g. a sampler a job type does not support)."""
+
+    error_type = "invalid_request"
     status = 422
 
 

@@ -7,8 +7,10 @@ raised as the :mod:`client.errors` class of its ``error_type``.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import time
+import uuid
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -26,22 +28,26 @@ from client.contract import (
     ModelInfo,
     ModelList,
 )
-from client.errors import ConnectionFailed, InvalidRequest, WaitTimeout, WavediffAPIError, error_from_body
+from client.errors import ConnectionFailed, ValidationFailed, WaitTimeout, WavediffAPIError, error_from_body
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)  # per request; long jobs are polled, not awaited
+# A stale keep-alive connection or a restarting API fails before any response; every request is safe to
+# resend (GET/DELETE are idempotent and each POST carries an Idempotency-Key), so the SDK retries these.
+RETRYABLE = (httpx.ConnectError, httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError)
+RETRIES = 2
 MeshSource = str | Path | bytes
 
 
 def _options(model: type[JobRequest], **values: Any) -> Any:
-    """Validate options before sending, raising the API's own ``InvalidRequest`` class."""
+    """Validate options before sending, raising the class of the API's own 422 (``validation_error``)."""
     try:
         return model(**values)
     except ValidationError as exc:
-        raise InvalidRequest(str(exc)) from exc
+        raise ValidationFailed(str(exc)) from exc
 
 
 def _raise_for(resp: httpx.Response) -> None:
@@ -61,6 +67,11 @@ def _job_error(info: JobInfo) -> WavediffAPIError:
     exc = error_from_body(body)
     exc.job = info  # type: ignore[attr-defined]
     return exc
+
+
+def _idempotency(key: str | None) -> dict[str, str]:
+    """Every submission carries a key (a fresh one unless given), so a resent POST is the same job."""
+    return {"Idempotency-Key": key or uuid.uuid4().hex}
 
 
 def _headers(api_key: str | None, extra: dict[str, str] | None = None) -> dict[str, str]:
@@ -121,28 +132,29 @@ class _ProgressBar:
     """A tqdm bar of the current stage's steps (created lazily, only if asked for)."""
 
     def __init__(self, enabled: bool, job_id: str) -> None:
-        self.enabled, self.job_id = enabled, job_id
+        self.enabled, self.label = enabled, job_id[:8]
         self.bar: Any = None
         self.stage: str | None = None
 
     def update(self, info: JobInfo) -> None:
         if not self.enabled:
             return
-        from tqdm.auto import tqdm
-
-        p = info.progress
         if self.bar is None:
-            self.bar = tqdm(total=None, unit="step", desc=f"{self.job_id[:8]} {info.status.value}")
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=None, unit="step", desc=f"{self.label} {info.status.value}")
+        p = info.progress
         if p is None:
-            self.bar.set_description(f"{self.job_id[:8]} {info.status.value}")
             if info.queue_position is not None:
-                self.bar.set_postfix(queue_position=info.queue_position)
+                self.bar.set_postfix(queue_position=info.queue_position, refresh=False)
+            self.bar.set_description(f"{self.label} {info.status.value}")
             return
         if p.stage != self.stage:
             self.stage = p.stage
+            self.bar.set_description(f"{self.label} {p.stage}", refresh=False)
+            self.bar.set_postfix({}, refresh=False)
             self.bar.reset(total=max(p.total, 1))
-            self.bar.set_description(f"{self.job_id[:8]} {p.stage}")
-        self.bar.n = min(p.step, self.bar.total or p.step)
+        self.bar.n = min(p.step, self.bar.total)
         self.bar.refresh()
 
     def close(self) -> None:
@@ -240,16 +252,22 @@ class Client:
                                  transport=transport)
 
     def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
-        try:
-            resp = self.http.request(method, path, **kwargs)
-        except httpx.TransportError as exc:
-            raise ConnectionFailed(f"cannot reach {self.http.base_url}: {exc}") from exc
+        for attempt in range(RETRIES + 1):
+            try:
+                resp = self.http.request(method, path, **kwargs)
+                break
+            except RETRYABLE as exc:
+                if attempt == RETRIES:
+                    raise ConnectionFailed(f"cannot reach {self.http.base_url}: {exc!r}") from exc
+                time.sleep(0.2 * (attempt + 1))
+            except httpx.TransportError as exc:
+                raise ConnectionFailed(f"cannot reach {self.http.base_url}: {exc!r}") from exc
         _raise_for(resp)
         return resp
 
     def submit(self, job_type: str, options: JobRequest, idempotency_key: str | None = None) -> Job:
         """Queue a JSON job of any type (``generate``; manipulation types as they are added)."""
-        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else None
+        headers = _idempotency(idempotency_key)
         body = options.model_dump(mode="json", exclude_none=True)
         resp = self._request("POST", f"/v1/{job_type}", json=body, headers=headers)
         return Job(self, JobCreated.model_validate(resp.json()).job_id, options.format)
@@ -268,7 +286,7 @@ class Client:
         options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
                            format=format)
         data, files = _invert_form(mesh, options, filename)
-        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else None
+        headers = _idempotency(idempotency_key)
         resp = self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
         return Job(self, JobCreated.model_validate(resp.json()).job_id, format)
 
@@ -318,8 +336,6 @@ class AsyncJob:
 
     async def wait(self, timeout: float = 600.0, poll_interval: float = 0.5, progress: Any = None) -> JobInfo:
         """Poll until finished; ``progress`` may be a callable receiving each JobInfo."""
-        import asyncio
-
         deadline = time.monotonic() + timeout
         while True:
             info = await self.status()
@@ -379,16 +395,22 @@ class AsyncClient:
                                       transport=transport)
 
     async def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
-        try:
-            resp = await self.http.request(method, path, **kwargs)
-        except httpx.TransportError as exc:
-            raise ConnectionFailed(f"cannot reach {self.http.base_url}: {exc}") from exc
+        for attempt in range(RETRIES + 1):
+            try:
+                resp = await self.http.request(method, path, **kwargs)
+                break
+            except RETRYABLE as exc:
+                if attempt == RETRIES:
+                    raise ConnectionFailed(f"cannot reach {self.http.base_url}: {exc!r}") from exc
+                await asyncio.sleep(0.2 * (attempt + 1))
+            except httpx.TransportError as exc:
+                raise ConnectionFailed(f"cannot reach {self.http.base_url}: {exc!r}") from exc
         _raise_for(resp)
         return resp
 
     async def submit(self, job_type: str, options: JobRequest,
                      idempotency_key: str | None = None) -> AsyncJob:
-        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else None
+        headers = _idempotency(idempotency_key)
         resp = await self._request("POST", f"/v1/{job_type}",
                                    json=options.model_dump(mode="json", exclude_none=True), headers=headers)
         return AsyncJob(self, JobCreated.model_validate(resp.json()).job_id, options.format)
@@ -406,7 +428,7 @@ class AsyncClient:
         options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
                            format=format)
         data, files = _invert_form(mesh, options, filename)
-        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else None
+        headers = _idempotency(idempotency_key)
         resp = await self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
         return AsyncJob(self, JobCreated.model_validate(resp.json()).job_id, format)
 

@@ -174,6 +174,8 @@ class Pipeline:
         t1 = time.perf_counter()
         _check(progress, "detail", 0, 1)
         volumes = self.decode(coarse, use_detail=use_detail)
+        if latent is None and "encoder" in self.nets:
+            latent = self.encode(coarse / self.preset.coarse_scale)  # every shape gets a reusable latent
         t2 = time.perf_counter()
         out = []
         for k, s in enumerate(seeds):

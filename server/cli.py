@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+from typing import Any
 
 import typer
 
@@ -21,7 +23,7 @@ def serve_cmd(
     redis_url: str | None = typer.Option(
         None, "--redis-url", envvar="WAVEDIFF_REDIS_URL",
         help="Queue in this Redis and only enqueue (run `wavediff worker` beside it). Unset: start a "
-             "private redis-server and an in-process-tree worker (the embedded default)."),
+             "private redis-server and a worker subprocess (the embedded default)."),
     model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL",
                                      help="Embedded worker's checkpoint folder (default: bundled model)."),
     device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="Embedded worker's device."),
@@ -53,7 +55,10 @@ def serve_cmd(
 
     def run(url: str) -> None:
         settings = ServerSettings.from_env(**overrides, redis_url=url)
-        uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level.lower())
+        # keep-alive longer than clients' idle expiry (httpx: 5 s), so the server never closes a
+        # connection at the moment a client reuses it
+        uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level.lower(),
+                    timeout_keep_alive=30)
 
     if redis_url:
         run(redis_url)
@@ -61,6 +66,9 @@ def serve_cmd(
     typer.echo("no --redis-url: starting an embedded redis-server and worker (loading the model...)")
     embedded = EmbeddedQueue(model=model, device=device, n_workers=workers,
                              namespace=namespace or os.environ.get("WAVEDIFF_NAMESPACE") or "wavediff")
+    # uvicorn re-raises the SIGTERM it handled once it has shut down; make that an exception so the
+    # `finally` below still stops the embedded worker and redis-server (SIGINT already is one).
+    signal.signal(signal.SIGTERM, _exit_cleanly)
     try:
         embedded.start()
     except EmbeddedError as exc:
@@ -71,3 +79,7 @@ def serve_cmd(
         run(embedded.url)
     finally:
         embedded.stop()
+
+
+def _exit_cleanly(signum: int, _frame: Any) -> None:
+    raise SystemExit(0)

@@ -89,9 +89,10 @@ class RedisServer:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        if self._tmp is not None:
+        if self._tmp is not None:  # a restart (same port) gets a fresh temp dir
             self._tmp.cleanup()
             self._tmp = None
+            self.workdir = None
 
 
 def worker_command(redis_url: str, model: str | None = None, device: str = "cpu",

@@ -9,7 +9,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from server.errors import error_response
 
 
-class _BodyTooLarge(HTTPException):
+class BodyTooLarge(HTTPException):
     """An HTTPException so that FastAPI's body parsing re-raises it to the 413 handler unchanged."""
 
     def __init__(self, limit: int) -> None:
@@ -31,7 +31,7 @@ class BodySizeLimit:
             return
         length = Headers(scope=scope).get("content-length")
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
-            exc = _BodyTooLarge(self.max_bytes)
+            exc = BodyTooLarge(self.max_bytes)
             await error_response(413, "payload_too_large", exc.detail)(scope, receive, send)
             return
         received = 0
@@ -42,7 +42,7 @@ class BodySizeLimit:
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > self.max_bytes:
-                    raise _BodyTooLarge(self.max_bytes)
+                    raise BodyTooLarge(self.max_bytes)
             return message
 
         await self.app(scope, limited_receive, send)

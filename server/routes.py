@@ -43,7 +43,7 @@ from client.errors import (
 )
 from client.formats import MIME_TYPES, UPLOAD_FORMATS, sniff_format
 from server.errors import error_response
-from server.limits import _BodyTooLarge
+from server.limits import BodyTooLarge
 from server.settings import ServerSettings
 from server.views import job_info, job_path
 from worker.queue import AsyncJobStore, JobRecord, request_fingerprint
@@ -157,7 +157,7 @@ async def submit_invert(request: Request, idempotency_key: str | None = Header(N
     settings = settings_of(request)
     try:
         form = await request.form(max_files=1, max_fields=32)
-    except _BodyTooLarge:
+    except BodyTooLarge:
         raise
     except Exception as exc:  # malformed multipart
         raise BadRequest(f"expected a multipart/form-data upload with a 'file' field ({exc})") from exc
@@ -172,7 +172,7 @@ async def submit_invert(request: Request, idempotency_key: str | None = Header(N
     data = await upload.read(settings.max_upload_bytes + 1)
     await form.close()
     if len(data) > settings.max_upload_bytes:
-        raise _BodyTooLarge(settings.max_upload_bytes)
+        raise BodyTooLarge(settings.max_upload_bytes)
     if not data:
         raise BadRequest("the uploaded file is empty")
     file_type = sniff_format(data)

@@ -68,7 +68,7 @@ def test_sse_parser() -> None:
 
 
 def test_client_validates_before_sending() -> None:
-    with Client("http://127.0.0.1:9") as c, pytest.raises(errors.InvalidRequest):
+    with Client("http://127.0.0.1:9") as c, pytest.raises(errors.ValidationFailed):
         c.generate(n=MAX_SHAPES + 1)
 
 

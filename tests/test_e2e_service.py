@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from client import AsyncClient, Client, JobStatus
-from client.errors import JobNotFound, ResultNotFound
+from client.errors import InvalidMesh, JobCanceled, JobNotFound, ResultNotFound
 from client.formats import sniff_format
 
 pytest_plugins = ["service_fixtures"]
@@ -83,6 +83,10 @@ def test_invert_an_uploaded_chair(client: Client, furniture_dir: Path, tmp_path:
     assert latent.ndim >= 1 and np.isfinite(latent).all()
     saved = job.save(tmp_path / "chair.stl")
     assert sniff_format(saved.read_bytes()) == "stl"
+    flat = client.invert(b"v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", steps=1)  # all vertices coincide
+    with pytest.raises(InvalidMesh, match="zero extent"):
+        flat.wait(timeout=60, progress=False)
+    assert flat.status().error.error_type == "invalid_mesh"  # type: ignore[union-attr]
 
 
 def test_sse_progress_arrives(client: Client) -> None:
@@ -110,6 +114,8 @@ def test_cancel_queued_and_running(client: Client, stack: Any) -> None:
     after.wait(timeout=60, progress=False)
     q = queued.status()
     assert q.status is JobStatus.canceled and q.started_at is None and q.attempts == 0
+    with pytest.raises(JobCanceled):
+        queued.wait(timeout=5, progress=False)
 
 
 def test_twenty_concurrent_jobs_are_batched_and_exact(stack: Any) -> None:

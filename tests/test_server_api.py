@@ -10,10 +10,12 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
+import redis
 
 from server.app import create_app
 from server.embedded import free_port
 from server.settings import ServerSettings
+from worker.queue import JobQueue, Keys, StoredShape
 
 with warnings.catch_warnings():  # starlette's note about httpx versions is not ours to fix
     warnings.simplefilter("ignore")
@@ -65,6 +67,29 @@ def test_generate_then_status_then_cancel(make_client: Any) -> None:
     assert_error(c.get(f"/v1/jobs/{job_id}/results/0"), 409, "job_not_succeeded")
     events = c.get(f"/v1/jobs/{job_id}/events").text
     assert "event: done" in events and '"status":"canceled"' in events
+
+
+def test_results_download_then_expire_as_410(make_client: Any, redis_server: Any) -> None:
+    c = make_client()
+    job_id = c.post("/v1/generate", json={"seed": 4}).json()["job_id"]
+    keys = Keys(c.app.state.settings.namespace)
+    q = JobQueue(redis.Redis.from_url(redis_server.url), keys)  # play the worker's part by hand
+    q.ensure_group()
+    (d,) = q.read("w", 8, 100)
+    q.start(d, "w", 3)
+    q.finish(d, "w", [StoredShape({"glb": b"glTF-fake", "ply": b"ply-fake"}, b"npy", {"seed": 4})],
+             timings={"sampling": 1.0}, batch_size=1, result_ttl=60, job_ttl=60)
+    info = c.get(f"/v1/jobs/{job_id}").json()
+    assert info["status"] == "succeeded" and info["results"][0]["latent_url"].endswith("/results/0/latent")
+    glb = c.get(f"/v1/jobs/{job_id}/result")
+    assert glb.content == b"glTF-fake" and glb.headers["content-type"] == "model/gltf-binary"
+    assert c.get(f"/v1/jobs/{job_id}/results/0?format=ply").content == b"ply-fake"
+    assert c.get(f"/v1/jobs/{job_id}/results/0/latent").content == b"npy"
+    assert_error(c.get(f"/v1/jobs/{job_id}/results/0?format=obj"), 404, "result_not_found")
+    assert_error(c.get(f"/v1/jobs/{job_id}/results/1"), 404, "result_not_found")
+    q.r.delete(keys.result(job_id, 0))  # what the result TTL does
+    assert_error(c.get(f"/v1/jobs/{job_id}/result"), 410, "result_expired")
+    assert_error(c.get(f"/v1/jobs/{job_id}/results/0/latent"), 410, "result_expired")
 
 
 def test_a_seed_is_chosen_when_none_is_given(make_client: Any) -> None:

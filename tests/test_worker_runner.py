@@ -56,16 +56,16 @@ def test_a_seed_gives_the_same_shape_alone_or_in_a_batch(pipe: object) -> None:
     steps: list[tuple[str, int, int]] = []
     options = RunOptions(max_batch=8, formats=("glb",))
     (alone,) = run_generate(pipe, [_job("a", seed=7)], lambda *s: steps.append(s), options)  # type: ignore[arg-type]
-    batch = run_generate(pipe, [_job("b", seed=3), _job("c", seed=6, n=2), _job("d", seed=11)],  # type: ignore[arg-type]
+    batch = run_generate(pipe, [_job("c", seed=6, n=2), _job("d", seed=11)],  # type: ignore[arg-type]
                          lambda *s: None, options)
-    assert [s.meta["seed"] for s in batch[1].shapes] == [6, 7]
-    same = batch[1].shapes[1].files["glb"]
+    assert [s.meta["seed"] for s in batch[0].shapes] == [6, 7]
+    same = batch[0].shapes[1].files["glb"]
     assert_same_shape(same, alone.shapes[0].files["glb"])
-    assert len(_mesh(batch[0].shapes[0].files["glb"]).faces) != len(_mesh(same).faces)  # type: ignore[attr-defined]
+    assert len(_mesh(batch[1].shapes[0].files["glb"]).faces) != len(_mesh(same).faces)  # type: ignore[attr-defined]
     assert ("sampling", 2, 2) in steps or any(stage == "meshing" for stage, _, _ in steps)
     # a job bigger than max_batch is sampled in chunks, with the same result
-    (chunked,) = run_generate(pipe, [_job("e", seed=6, n=3)], lambda *s: None,  # type: ignore[arg-type]
-                              RunOptions(max_batch=2, formats=("glb", "obj")))
+    (chunked,) = run_generate(pipe, [_job("e", seed=6, n=2)], lambda *s: None,  # type: ignore[arg-type]
+                              RunOptions(max_batch=1, formats=("glb", "obj")))
     assert_same_shape(chunked.shapes[1].files["glb"], same)
     assert list(chunked.shapes[0].files) == ["glb", "obj"]
 

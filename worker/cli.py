@@ -13,7 +13,7 @@ def register(app: typer.Typer) -> None:
 
 def worker_cmd(
     redis_url: str | None = typer.Option(None, "--redis-url", envvar="WAVEDIFF_REDIS_URL",
-                                         help="Redis holding the queue [default: redis://127.0.0.1:6379/0]."),
+                                         help="Redis holding the queue (default redis://127.0.0.1:6379/0)."),
     model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL",
                                      help="Checkpoint folder; the bundled model if unset."),
     device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="cpu or cuda[:N]."),
@@ -33,7 +33,7 @@ def worker_cmd(
                                                "the running batch before handing it back."),
     heartbeat_file: str | None = typer.Option(None, "--heartbeat-file", help="Touched on every heartbeat."),
     formats: str | None = typer.Option(None, "--formats", help="Formats stored per shape, comma-separated "
-                                       "[default: glb,obj,ply,stl,off]; the job's own format always is."),
+                                       "(default glb,obj,ply,stl,off); the job's own format always is."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
     """Consume jobs: generate and invert shapes, with dynamic batching of compatible jobs."""

@@ -63,6 +63,7 @@ class JobRunner:
 
     run: RunFn
     batch_key: Callable[[JobRequest, dict[str, Any]], Hashable | None] = _not_batchable
+    uses_upload: bool = False  # the job's input bytes are fetched from Redis for it
 
 
 def load_pipeline(model: str | None, device: str = "cpu", detail_backend: str = "torch",
@@ -169,5 +170,5 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
 
 RUNNERS: dict[str, JobRunner] = {
     "generate": JobRunner(run_generate, batch_key=_generate_key),
-    "invert": JobRunner(run_invert),
+    "invert": JobRunner(run_invert, uses_upload=True),
 }

@@ -103,6 +103,11 @@ class Worker:
                 log.warning("redis unavailable (%s); retrying in %.1fs", exc, backoff)
                 self._stop.wait(backoff)
                 backoff = min(backoff * 2, 5.0)
+            except Exception:  # a bug outside any job: keep serving
+                log.exception("worker loop error; continuing")
+                self._forget_in_flight()
+                self._stop.wait(backoff)
+                backoff = min(backoff * 2, 5.0)
         self.state = "stopping"
         self._shutdown()
         self._hb_stop.set()
@@ -171,7 +176,9 @@ class Worker:
             self._next_prune = now + 60
             self.q.prune_consumers(idle_ms=max(600_000, 10 * self.s.reclaim_idle_ms))
         batch = self._next_batch()
-        if batch:
+        if batch and self._stop.is_set():  # stopped while waiting for jobs: hand these back unstarted
+            self._buffer.extendleft(reversed(batch))
+        elif batch:
             self._run_batch(batch)
 
     def _take(self, deliveries: list[Delivery], front: bool = False) -> None:
@@ -251,7 +258,7 @@ class Worker:
         runner = jobs[0].runner
         assert runner is not None and self.pipe is not None
         inputs = [JobInput(p.job_id, p.request, p.record.params,  # type: ignore[arg-type]
-                           self.q.payload(p.job_id) if p.record.type == "invert" else None) for p in jobs]
+                           self.q.payload(p.job_id) if runner.uses_upload else None) for p in jobs]
         size = sum(p.size for p in jobs)
         t0 = time.perf_counter()
         try:
@@ -336,6 +343,14 @@ class Worker:
         p.done = True
         self._retry(write, f"update job {p.job_id}")
         self._release(p.d)
+
+    def _forget_in_flight(self) -> None:
+        """Stop heartbeating entries whose batch broke: they go idle and are reclaimed (and re-run, or
+        dead-lettered after max_deliveries) instead of staying ``running`` under a live worker."""
+        buffered = {p.d.msg_id for p in self._buffer}
+        with self._lock:
+            for msg_id in [m for m in self._held if m not in buffered]:
+                del self._held[msg_id]
 
     def _release(self, d: Delivery) -> None:
         with self._lock:

@@ -52,6 +52,7 @@ class WorkerSettings:
         return cls(**values).validated()
 
     def validated(self) -> WorkerSettings:
+        self.model = self.model or None  # an empty WAVEDIFF_MODEL means the bundled model
         if self.max_batch < 1:
             raise ValueError("max_batch must be at least 1")
         if self.reclaim_idle_ms < 3 * self.heartbeat_ms:

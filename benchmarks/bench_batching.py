@@ -1,0 +1,119 @@
+"""Throughput of dynamic batching: N concurrent generate jobs through the real service (redis-server,
+API subprocess, one worker subprocess), with ``--max-batch 8`` versus ``--max-batch 1``.
+
+    .venv/bin/python benchmarks/bench_batching.py                # bundled model if present, else tiny
+    .venv/bin/python benchmarks/bench_batching.py --jobs 8 --steps 20 --threads 2
+
+Prints one line per configuration and the throughput ratio. Each configuration first runs one warm-up
+job (model load and first-call costs are not counted), then times N jobs submitted at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from client import AsyncClient  # noqa: E402
+from server.embedded import RedisServer, free_port, ready_workers, worker_command  # noqa: E402
+
+
+def pick_model(requested: str | None, tmp: Path) -> tuple[str | None, str]:
+    """``(path or None, label)``: the requested checkpoint, the bundled one, or a tiny random one."""
+    if requested:
+        return requested, requested
+    from models.pipeline import BUNDLED
+
+    if (BUNDLED / "config.json").is_file():
+        return None, f"bundled ({BUNDLED.name})"
+    from models.pipeline import Pipeline
+
+    path = tmp / "tiny"
+    Pipeline.random("tiny", seed=0).save(path)
+    return str(path), "tiny random (no bundled model)"
+
+
+async def run_jobs(url: str, n: int, steps: int, seed0: int) -> float:
+    async with AsyncClient(url, timeout=60) as c:
+        t0 = time.perf_counter()
+        jobs = await asyncio.gather(*(c.generate(seed=seed0 + i, steps=steps) for i in range(n)))
+        infos = await asyncio.gather(*(j.wait(timeout=3600, poll_interval=0.1) for j in jobs))
+        elapsed = time.perf_counter() - t0
+    sizes = sorted({i.batch_size or 0 for i in infos})
+    print(f"    batch sizes seen: {sizes}", flush=True)
+    return elapsed
+
+
+def measure(redis_url: str, api_url: str, model: str | None, max_batch: int, args: argparse.Namespace,
+            log: Path) -> float:
+    extra = ["--max-batch", str(max_batch), "--max-wait-ms", str(args.max_wait_ms), "--formats", "glb",
+             "--log-level", "warning"]
+    if args.threads:
+        extra += ["--threads", str(args.threads)]
+    with log.open("ab") as out:
+        worker = subprocess.Popen(worker_command(redis_url, model, args.device, extra), cwd=REPO, stdout=out,
+                                  stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 600
+        while ready_workers(redis_url) < 1:
+            if worker.poll() is not None or time.monotonic() > deadline:
+                raise SystemExit(f"worker did not start; see {log}")
+            time.sleep(0.2)
+        asyncio.run(run_jobs(api_url, 1, args.steps, 10_000))  # warm-up
+        elapsed = asyncio.run(run_jobs(api_url, args.jobs, args.steps, 1))
+    finally:
+        worker.terminate()
+        worker.wait(timeout=60)
+    print(f"  --max-batch {max_batch}: {args.jobs} jobs in {elapsed:.2f} s = {args.jobs / elapsed:.3f} jobs/s",
+          flush=True)
+    return elapsed
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--jobs", type=int, default=8, help="concurrent generate jobs (one shape each)")
+    ap.add_argument("--steps", type=int, default=8, help="denoising steps per job (sets the run time)")
+    ap.add_argument("--max-batch", type=int, default=8)
+    ap.add_argument("--max-wait-ms", type=int, default=100)
+    ap.add_argument("--model", default=None, help="checkpoint folder (default: bundled, else tiny random)")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads in the worker (0: torch default)")
+    args = ap.parse_args()
+
+    with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp:
+        model, label = pick_model(args.model, Path(tmp))
+        redis = RedisServer().start()
+        port = free_port()
+        log = Path(tmp) / "bench.log"
+        api = subprocess.Popen([sys.executable, "-m", "server", "--redis-url", redis.url, "--port", str(port),
+                                "--log-level", "warning"], cwd=REPO, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+        api_url = f"http://127.0.0.1:{port}"
+        try:
+            for _ in range(100):
+                try:
+                    httpx.get(f"{api_url}/healthz", timeout=1)
+                    break
+                except httpx.TransportError:
+                    time.sleep(0.1)
+            print(f"model: {label}; {args.jobs} concurrent jobs x {args.steps} steps, device {args.device}")
+            batched = measure(redis.url, api_url, model, args.max_batch, args, log)
+            single = measure(redis.url, api_url, model, 1, args, log)
+        finally:
+            api.terminate()
+            api.wait(timeout=30)
+            redis.stop()
+    print(f"throughput ratio (max-batch {args.max_batch} vs 1): {single / batched:.2f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,163 @@
+"""Inversion and region-aware manipulation, measured (issue 5's three points) on the bundled model.
+
+    .venv/bin/python benchmarks/bench_manipulation.py [--model PATH] [--pairs 4] [--steps 100] \
+        [--refine 400] [--real 4] [--json OUT] [--strips docs/]
+
+1. Inversion CD/EMD (×10³ / ×10², bbox-normalised, 2048 points) between input and output, encoder only vs
+   with shape-guided refinement, on held-out procedural chairs and on real furniture from ../shared.
+2. Part replacement of the legs region (everything below A's seat) from B into A, for the three modes
+   (direct coefficient swap, no harmonisation, full): CD of the untouched region to A, of the replaced
+   region to B, and two boundary-artifact measures: extra connected components, and CD to A∪B's ground
+   truth inside a slab around the seam.
+3. Seconds per job on this CPU for each job type at the given settings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from models import manipulation as M  # noqa: E402
+from models.evaluation import chamfer_distance, emd, sample_surface  # noqa: E402
+from models.meshing import volume_to_mesh  # noqa: E402
+from models.pipeline import Pipeline  # noqa: E402
+from models.regions import parse_region  # noqa: E402
+from models.shapes import make_shape  # noqa: E402
+
+HOLDOUT = 100_000
+
+
+def gt_mesh(seed: int, res: int):
+    return volume_to_mesh(make_shape("chair", seed).tsdf(res))
+
+
+def cd_emd(a, b) -> tuple[float, float]:
+    pa, pb = sample_surface(a, 2048, seed=0), sample_surface(b, 2048, seed=1)
+    return chamfer_distance(pa, pb), emd(pa, pb)
+
+
+def region_cd(mesh, ref, lo: np.ndarray, hi: np.ndarray, n: int = 4096) -> float:
+    """Chamfer distance between the parts of two surfaces inside the box [lo, hi]."""
+    pa, pb = sample_surface(mesh, n, seed=0), sample_surface(ref, n, seed=1)
+    ia = ((pa >= lo) & (pa <= hi)).all(1)
+    ib = ((pb >= lo) & (pb <= hi)).all(1)
+    if ia.sum() < 10 or ib.sum() < 10:
+        return float("nan")
+    return chamfer_distance(pa[ia], pb[ib])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--pairs", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--refine", type=int, default=400)
+    ap.add_argument("--real", type=int, default=4)
+    ap.add_argument("--delta-t", type=int, default=10)
+    ap.add_argument("--harmonize", type=int, default=10)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--strips", default=None, help="Folder for PNG strips (interpolation, replacement).")
+    args = ap.parse_args()
+    pipe = Pipeline.load(args.model)
+    res = pipe.preset.resolution
+    report: dict = {"settings": vars(args), "inversion": [], "replacement": {}, "seconds": {}}
+
+    # 1. inversion, with and without refinement
+    def invert_row(name: str, mesh) -> dict:
+        row = {"shape": name}
+        for refine in (0, args.refine):
+            t0 = time.perf_counter()
+            out = pipe.invert(mesh, seed=0, sampler="ddpm", steps=args.steps, refine_steps=refine)
+            cd, e = cd_emd(mesh, out.mesh)
+            key = "encoder" if refine == 0 else f"refined{refine}"
+            row[key] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e, "seconds": time.perf_counter() - t0}
+        print(json.dumps(row), flush=True)
+        return row
+
+    for k in range(args.pairs):
+        report["inversion"].append(invert_row(f"chair_{HOLDOUT + k}", gt_mesh(HOLDOUT + k, res)))
+    furniture = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "furniture"
+    if furniture.is_dir():
+        import trimesh
+
+        for f in sorted(furniture.glob("kenney_chair*.glb"))[: args.real]:
+            report["inversion"].append(invert_row(f.name, trimesh.load(f, force="mesh")))
+
+    # 2. part replacement: legs (below A's seat) from B into A
+    rows = {mode: [] for mode in M.MODES}
+    for k in range(args.pairs):
+        sa, sb = HOLDOUT + 2 * k, HOLDOUT + 2 * k + 1
+        a_gt, b_gt = gt_mesh(sa, res), gt_mesh(sb, res)
+        seat_lo = make_shape("chair", sa).part_boxes()["seat"][0][1]
+        z_a = pipe.invert(a_gt, steps=4, refine_steps=args.refine, sampler="ddim").latent
+        z_b = pipe.invert(b_gt, steps=4, refine_steps=args.refine, sampler="ddim").latent
+        boxes = parse_region([{"min": [-1, -1, -1], "max": [1, seat_lo, 1]}])
+        below = (np.array([-1, -1, -1.0]), np.array([1, seat_lo, 1.0]))
+        above = (np.array([-1, seat_lo + 0.05, -1.0]), np.array([1, 1, 1.0]))
+        seam = (np.array([-1, seat_lo - 0.1, -1.0]), np.array([1, seat_lo + 0.1, 1.0]))
+        import trimesh
+
+        both = trimesh.util.concatenate([
+            a_gt.slice_plane([0, seat_lo, 0], [0, 1, 0]), b_gt.slice_plane([0, seat_lo, 0], [0, -1, 0])])
+        for mode in M.MODES:
+            t0 = time.perf_counter()
+            out = M.part_replace(pipe, z_a, z_b, boxes, seed=0, mode=mode, steps=args.steps,
+                                 delta_t=args.delta_t, harmonize=args.harmonize)
+            dt = time.perf_counter() - t0
+            comps = len(out.mesh.split(only_watertight=False))
+            rows[mode].append({"untouched_to_A_x1e3": 1e3 * region_cd(out.mesh, a_gt, *above),
+                               "replaced_to_B_x1e3": 1e3 * region_cd(out.mesh, b_gt, *below),
+                               "seam_to_AB_x1e3": 1e3 * region_cd(out.mesh, both, *seam),
+                               "extra_components": comps - 1, "seconds": dt})
+            print(mode, json.dumps(rows[mode][-1]), flush=True)
+            if args.strips and k == 0 and mode == "full":
+                from models.render import render_grid, save_png
+
+                save_png(render_grid([a_gt, b_gt, out.mesh], cols=3, size=200,
+                                     labels=["A", "B (donor)", "A with B's legs"]),
+                         Path(args.strips) / "part_replace.png")
+    report["replacement"] = {m: {k: float(np.nanmean([r[k] for r in v])) for k in v[0]} for m, v in rows.items()}
+
+    # 3. seconds per job type (defaults given on the command line)
+    z_a = pipe.invert(gt_mesh(HOLDOUT, res), steps=4, sampler="ddim").latent
+    z_b = pipe.invert(gt_mesh(HOLDOUT + 1, res), steps=4, sampler="ddim").latent
+    boxes = parse_region([{"min": [-1, -1, -1], "max": [1, -0.3, 1]}])
+    jobs = {
+        "generate": lambda: pipe.generate([0], "ddpm", args.steps),
+        "interpolate(5 alphas)": lambda: M.interpolate(pipe, z_a, z_b, [0, .25, .5, .75, 1], steps=args.steps),
+        "part-replace": lambda: M.part_replace(pipe, z_a, z_b, boxes, steps=args.steps, delta_t=args.delta_t,
+                                               harmonize=args.harmonize),
+        "part-interpolate(3 alphas)": lambda: M.part_interpolate(pipe, z_a, z_b, boxes, [.25, .5, .75],
+                                                                 steps=args.steps, delta_t=args.delta_t,
+                                                                 harmonize=args.harmonize),
+        "part-regenerate(n=2)": lambda: M.part_regenerate(pipe, z_a, boxes, 2, steps=args.steps,
+                                                          delta_t=args.delta_t, harmonize=args.harmonize),
+    }
+    for name, fn in jobs.items():
+        t0 = time.perf_counter()
+        out = fn()
+        report["seconds"][name] = time.perf_counter() - t0
+        if args.strips and name.startswith("interpolate"):
+            from models.render import render_grid, save_png
+
+            save_png(render_grid([s.mesh for s in out], cols=5, size=180,
+                                 labels=[f"alpha={a}" for a in (0, .25, .5, .75, 1)]),
+                     Path(args.strips) / "interpolation.png")
+    print(json.dumps({"replacement": report["replacement"], "seconds": report["seconds"]}, indent=1))
+    inv = report["inversion"]
+    for key in ("encoder", f"refined{args.refine}"):
+        print(key, "mean CD x1e3", np.mean([r[key]["CD_x1e3"] for r in inv]),
+              "mean EMD x1e2", np.mean([r[key]["EMD_x1e2"] for r in inv]))
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()

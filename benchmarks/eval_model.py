@@ -1,0 +1,106 @@
+"""Model-card numbers: generation quality (MMD/COV/1-NNA with CD) vs held-out procedural shapes.
+
+    .venv/bin/python benchmarks/eval_model.py [--model PATH] [--n 200] [--sweep-n 40] \
+        [--sweep ddpm:100,ddim:50,dpmsolver:20,dpmsolver:10] [--json OUT] [--gallery docs/gallery.png]
+
+Rows: the default sampler on ``--n`` shapes; the same samples decoded without the detail predictor (the
+paper's Table 2 ablation); the training set against the held-out set (the ceiling); and a sampler sweep on
+``--sweep-n`` shapes with seconds per shape. Held-out shapes are procedural seeds 100000+ (never trained
+on), training shapes seeds 0+, both meshed from their exact TSDF at the model's grid. CD only: exact EMD
+costs ~1 s per pair on this CPU (see docs/evaluation.md), i.e. hours for these set sizes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from models.evaluation import generation_metrics, sample_surface  # noqa: E402
+from models.meshing import volume_to_mesh  # noqa: E402
+from models.pipeline import Pipeline  # noqa: E402
+from models.shapes import make_shape  # noqa: E402
+
+HOLDOUT_SEED = 100_000
+
+
+def family_points(family: str, seeds: range, resolution: int, n_points: int) -> np.ndarray:
+    return np.stack([sample_surface(volume_to_mesh(make_shape(family, s).tsdf(resolution)), n_points, seed=s)
+                     for s in seeds])
+
+
+def generate_points(pipe: Pipeline, seeds: list[int], sampler: str, steps: int, n_points: int, batch: int,
+                    keep_no_detail: bool = False) -> tuple[np.ndarray, np.ndarray | None, float, list]:
+    pts, pts_nd, meshes = [], [], []
+    t0 = time.perf_counter()
+    for i in range(0, len(seeds), batch):
+        for shape in pipe.generate(seeds[i:i + batch], sampler, steps):
+            pts.append(sample_surface(shape.mesh, n_points, seed=shape.seed))
+            meshes.append(shape.mesh)
+            if keep_no_detail:
+                import torch
+
+                vol = pipe.decode(torch.from_numpy(shape.coarse)[None, None], use_detail=False)[0]
+                pts_nd.append(sample_surface(volume_to_mesh(vol), n_points, seed=shape.seed))
+    seconds = (time.perf_counter() - t0) / len(seeds)
+    return np.stack(pts), (np.stack(pts_nd) if keep_no_detail else None), seconds, meshes
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--n", type=int, default=200)
+    ap.add_argument("--sweep-n", type=int, default=40)
+    ap.add_argument("--sweep", default="ddpm:100,ddim:50,dpmsolver:20,dpmsolver:10")
+    ap.add_argument("--points", type=int, default=2048)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--gallery", default=None)
+    args = ap.parse_args()
+    pipe = Pipeline.load(args.model)
+    p = pipe.preset
+    fam, res = p.category, p.resolution
+    rows: list[dict] = []
+
+    def row(name: str, gen: np.ndarray, ref: np.ndarray, **extra: object) -> None:
+        m = generation_metrics(gen, ref, metrics=("cd",), normalize="bbox")
+        rows.append({"row": name, "n_gen": len(gen), "n_ref": len(ref), **extra,
+                     **{k: v for k, v in m.items() if k.endswith("-CD")}})
+        print(json.dumps(rows[-1]), flush=True)
+
+    ref = family_points(fam, range(HOLDOUT_SEED, HOLDOUT_SEED + args.n), res, args.points)
+    train = family_points(fam, range(args.n), res, args.points)
+    row("train set vs held-out (ceiling)", train, ref)
+    gen, gen_nd, sec, meshes = generate_points(pipe, list(range(args.n)), p.default_sampler, p.default_steps,
+                                               args.points, args.batch, keep_no_detail=True)
+    row(f"generated, {p.default_sampler} {p.default_steps} steps", gen, ref, seconds_per_shape=round(sec, 3))
+    row("generated without detail predictor", gen_nd, ref)
+    ref_small = ref[: args.sweep_n]
+    for spec in filter(None, args.sweep.split(",")):
+        sampler, steps = spec.split(":")
+        g, _, s, _ = generate_points(pipe, list(range(args.sweep_n)), sampler, int(steps), args.points, args.batch)
+        row(f"sweep {sampler} {steps} steps", g, ref_small, seconds_per_shape=round(s, 3))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"model": pipe.name, "preset": p.name, "normalize": "bbox",
+                                               "points": args.points, "rows": rows}, indent=1))
+    if args.gallery:
+        from models.render import render_grid, save_png
+
+        shown = meshes[:8] + [volume_to_mesh(make_shape(fam, s).tsdf(res)) for s in range(8)]
+        labels = [f"generated {k}" for k in range(8)] + [f"training {k}" for k in range(8)]
+        save_png(render_grid(shown, cols=8, size=160, labels=labels), args.gallery)
+    print("| row | n | MMD-CD (x10^3) | COV-CD | 1-NNA-CD | s/shape |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['row']} | {r['n_gen']} | {1e3 * r['MMD-CD']:.3f} | {r['COV-CD']:.3f} | {r['1-NNA-CD']:.3f} | "
+              f"{r.get('seconds_per_shape', '')} |")
+
+
+if __name__ == "__main__":
+    main()
