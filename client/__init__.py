@@ -10,16 +10,20 @@
 from client.contract import (
     JOB_TYPES,
     GenerateRequest,
+    InterpolateRequest,
     InvertRequest,
     JobCreated,
     JobInfo,
     JobStatus,
     ModelInfo,
+    PartInterpolateRequest,
+    PartRegenerateRequest,
+    PartReplaceRequest,
     Progress,
     ResultInfo,
 )
 from client.errors import ERROR_CLASSES, WavediffAPIError
-from client.sdk import AsyncClient, AsyncJob, Client, Job
+from client.sdk import AsyncClient, AsyncJob, Client, Job, mesh_source
 
 __all__ = [
     "ERROR_CLASSES",
@@ -28,13 +32,18 @@ __all__ = [
     "AsyncJob",
     "Client",
     "GenerateRequest",
+    "InterpolateRequest",
     "InvertRequest",
     "Job",
     "JobCreated",
     "JobInfo",
     "JobStatus",
     "ModelInfo",
+    "PartInterpolateRequest",
+    "PartRegenerateRequest",
+    "PartReplaceRequest",
     "Progress",
     "ResultInfo",
     "WavediffAPIError",
+    "mesh_source",
 ]

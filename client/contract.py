@@ -6,17 +6,23 @@ and the SDK can validate the same request before sending it.
 
 from __future__ import annotations
 
+import math
+import re
 import secrets
 from enum import Enum
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic_core import PydanticCustomError
 
 API_VERSION = "v1"
 SAMPLERS = ("ddpm", "ddim", "dpmsolver")
 MAX_SHAPES = 16  # shapes per generate job; bigger requests are split by the worker into batches
 MAX_STEPS = 1000
 SEED_MAX = 2**31 - 1  # seeds are non-negative int32, valid for every backend's generator
+MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
+MAX_VARIANTS = 8  # part-regenerate outputs
+MAX_BOXES = 8  # boxes per region
 
 Sampler = Literal["ddpm", "ddim", "dpmsolver"]
 OutputFormat = Literal["glb", "obj", "ply", "stl", "off"]
@@ -53,6 +59,10 @@ class JobRequest(_Strict):
         """How many shapes the job yields: its size when packed into a batch."""
         return 1
 
+    def handles(self) -> list[str]:
+        """Shape handles the job reads: the worker fetches their latents before it runs the job."""
+        return []
+
 
 class GenerateRequest(JobRequest):
     """Unconditional generation of ``n`` shapes; shape ``k`` uses seed ``seed + k``."""
@@ -86,11 +96,219 @@ class InvertRequest(JobRequest):
     refine_steps: int = Field(0, ge=0, le=MAX_STEPS, description="Diffusion refinement steps after encoding.")
 
 
+# --- manipulation: sources, regions, and the four job types -------------------------------------------
+
+# A shape handle is "{job_id}.{k}": result k of a succeeded job, reusable while that result lives.
+HANDLE_PATTERN = r"^[A-Za-z0-9_-]{8,64}\.(0|[1-9][0-9]{0,2})$"
+_HANDLE = re.compile(HANDLE_PATTERN)
+
+
+def parse_handle(handle: str) -> tuple[str, int]:
+    """``"{job_id}.{k}"`` -> ``(job_id, k)``; ValueError when it is not a handle."""
+    if not _HANDLE.fullmatch(handle):
+        raise ValueError(f"not a shape handle ('<job_id>.<k>'): {handle!r}")
+    job_id, _, k = handle.rpartition(".")
+    return job_id, int(k)
+
+
+class HandleSource(_Strict):
+    """A stored result's latent code: generate, invert and manipulation results are handles."""
+
+    handle: str = Field(pattern=HANDLE_PATTERN, description="'<job_id>.<k>' (ResultInfo.handle)")
+
+
+class SeedSource(_Strict):
+    """A generated sample: seed ``seed`` sampled unconditionally (the job's sampler and steps), then encoded."""
+
+    seed: int = Field(ge=0, le=SEED_MAX)
+
+
+class MeshSource(_Strict):
+    """A mesh file sent inline, encoded by the worker as an invert job would (then optionally refined)."""
+
+    mesh: str = Field(min_length=1, description="Base64 of an OBJ, OFF, PLY, STL, GLB or glTF file, at most the "
+                                                "server's upload limit once decoded.")
+    refine_steps: int = Field(0, ge=0, le=MAX_STEPS, description="Shape-guided latent refinement steps.")
+
+
+class UploadRef(_Strict):
+    """Where a mesh source's bytes lie in the job's input blob."""
+
+    offset: int = Field(ge=0)
+    size: int = Field(ge=1)
+    file_type: str
+
+
+class StoredMeshSource(_Strict):
+    """A mesh source as it is stored: the API moved its bytes into the job's input blob, so that job hashes
+    (and every status poll) stay small. Set by the API only; a client sending it gets a 422."""
+
+    upload: UploadRef
+    refine_steps: int = Field(0, ge=0, le=MAX_STEPS)
+
+
+_SOURCE_KINDS = {HandleSource: "handle", SeedSource: "seed", MeshSource: "mesh", StoredMeshSource: "upload"}
+
+
+def _source_kind(value: Any) -> str | None:
+    if isinstance(value, BaseModel):
+        return _SOURCE_KINDS.get(type(value))
+    if isinstance(value, dict):
+        return next((kind for kind in _SOURCE_KINDS.values() if kind in value), None)
+    return None
+
+
+Source = Annotated[
+    Annotated[HandleSource, Tag("handle")] | Annotated[SeedSource, Tag("seed")]
+    | Annotated[MeshSource, Tag("mesh")] | Annotated[StoredMeshSource, Tag("upload")],
+    Discriminator(_source_kind, custom_error_type="invalid_source",
+                  custom_error_message='a source is {"handle": "<job_id>.<k>"}, {"seed": <int>} or '
+                                       '{"mesh": "<base64>", "refine_steps": <int>}'),
+]
+
+
+class RegionBox(_Strict):
+    """An axis-aligned box in the normalised frame [-1, 1]³, ``min < max`` on every axis."""
+
+    min: tuple[float, float, float]
+    max: tuple[float, float, float]
+
+
+def _region_error(message: str, **ctx: Any) -> PydanticCustomError:
+    return PydanticCustomError("invalid_region", message, ctx or None)
+
+
+def _corner(value: Any, where: str) -> tuple[float, float, float]:
+    ok = isinstance(value, list | tuple) and len(value) == 3 and all(
+        isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in value)
+    if not ok:
+        raise _region_error("{where} must be 3 finite numbers [x, y, z], got {value}", where=where,
+                            value=repr(value)[:80])
+    return float(value[0]), float(value[1]), float(value[2])
+
+
+def check_region(value: Any) -> list[dict[str, tuple[float, float, float]]]:
+    """The API's twin of ``models.regions.parse_region`` (pure Python: the API never imports ``models``).
+    Every problem is an ``invalid_region`` error, so the API answers 422 ``invalid_region``."""
+    if not isinstance(value, list | tuple) or not value or len(value) > MAX_BOXES:
+        raise _region_error("a region is a list of 1 to {most} boxes {'min': [x, y, z], 'max': [x, y, z]}",
+                            most=MAX_BOXES)
+    boxes = []
+    for i, box in enumerate(value):
+        raw = box.model_dump() if isinstance(box, RegionBox) else box
+        if not isinstance(raw, dict) or set(raw) != {"min", "max"}:
+            raise _region_error("box {i} must be an object with exactly 'min' and 'max'", i=i)
+        lo, hi = _corner(raw["min"], f"box {i} min"), _corner(raw["max"], f"box {i} max")
+        if any(a >= b for a, b in zip(lo, hi, strict=True)):
+            raise _region_error("box {i} is empty: min must be < max on every axis", i=i)
+        if min(lo) < -1 - 1e-9 or max(hi) > 1 + 1e-9:
+            raise _region_error("box {i} lies outside the normalised frame [-1, 1]^3", i=i)
+        boxes.append({"min": lo, "max": hi})
+    return boxes
+
+
+Region = Annotated[list[RegionBox], BeforeValidator(check_region),
+                   Field(min_length=1, max_length=MAX_BOXES, description="Union of boxes in [-1, 1]³.")]
+Alphas = Annotated[list[Annotated[float, Field(ge=0.0, le=1.0)]],
+                   Field(min_length=1, max_length=MAX_ALPHAS, description="One output shape per weight in [0, 1].")]
+MixSampler = Literal["ddpm", "ddim"]  # the harmonisation re-noises: ancestral samplers only
+Method = Literal["linear", "slerp"]
+
+
+class ManipulationRequest(JobRequest):
+    """Options every manipulation job has. Sources are the fields ``a`` and ``b``."""
+
+    seed: int | None = Field(None, ge=0, le=SEED_MAX, description="Noise seed; random (and recorded) if unset.")
+    sampler: MixSampler = Field("ddpm", description="Ancestral samplers only (the mixing re-noises).")
+    steps: int | None = Field(None, ge=1, le=MAX_STEPS, description="Denoising steps (model default).")
+
+    def finalize(self) -> ManipulationRequest:
+        if self.seed is not None:
+            return self
+        return self.model_copy(update={"seed": secrets.randbelow(SEED_MAX - MAX_SHAPES)})
+
+    def sources(self) -> dict[str, Any]:
+        """``{"a": source, "b": source}`` (those the type has)."""
+        return {name: getattr(self, name) for name in ("a", "b") if name in type(self).model_fields}
+
+    def handles(self) -> list[str]:
+        return [s.handle for s in self.sources().values() if isinstance(s, HandleSource)]
+
+
+class RegionRequest(ManipulationRequest):
+    """Region-aware options: the coarse coefficients inside ``region`` come from a second process."""
+
+    region: Region
+    margin: float = Field(0.0, ge=0.0, le=0.5, description="Soft mask ramp outside the boxes (frame units).")
+    mode: Literal["full", "no_harmonize", "direct"] = Field(
+        "full", description="full: combine every delta_t steps and harmonise; no_harmonize: combine only; "
+                            "direct: sample apart, swap once at the end.")
+    delta_t: int = Field(10, ge=1, le=100, description="Sampler steps between two combinations.")
+    harmonize: int = Field(10, ge=0, le=50, description="RePaint re-noise/denoise rounds per combination.")
+
+    @model_validator(mode="after")
+    def _combines(self) -> RegionRequest:
+        if self.mode != "direct" and self.steps is not None and self.delta_t >= self.steps:
+            raise ValueError(f"delta_t ({self.delta_t}) must be smaller than steps ({self.steps}), "
+                             "or the region is never combined")
+        return self
+
+
+class InterpolateRequest(ManipulationRequest):
+    """Shapes along the latent path from ``a`` to ``b``, one per α, all with the same noise seed."""
+
+    a: Source
+    b: Source
+    alphas: Alphas
+    method: Method = "linear"
+
+    def shapes(self) -> int:
+        return len(self.alphas)
+
+
+class PartReplaceRequest(RegionRequest):
+    """``a`` with the region taken from the donor ``b``."""
+
+    a: Source
+    b: Source = Field(description="The donor.")
+    donor_seed: int | None = Field(None, ge=0, le=SEED_MAX, description="Donor process seed (default: seed).")
+
+
+class PartInterpolateRequest(RegionRequest):
+    """Only the region of ``a`` moves toward ``b``: one shape per α."""
+
+    a: Source
+    b: Source
+    alphas: Alphas
+    method: Method = "linear"
+
+    def shapes(self) -> int:
+        return len(self.alphas)
+
+
+class PartRegenerateRequest(RegionRequest):
+    """``n`` variants of ``a`` whose region is re-generated unconditionally with seeds ``seed .. seed+n-1``."""
+
+    a: Source
+    n: int = Field(1, ge=1, le=MAX_VARIANTS)
+    source_seed: int = Field(0, ge=0, le=SEED_MAX, description="Seed of the process that keeps a.")
+
+    def shapes(self) -> int:
+        return self.n
+
+
 # Job types: name -> options model. A new job type is one entry here plus one runner in
 # worker/runner.py; the API routes every type not in UPLOAD_JOB_TYPES as JSON `POST /v1/{name}`.
-JOB_TYPES: dict[str, type[JobRequest]] = {"generate": GenerateRequest, "invert": InvertRequest}
+JOB_TYPES: dict[str, type[JobRequest]] = {
+    "generate": GenerateRequest,
+    "invert": InvertRequest,
+    "interpolate": InterpolateRequest,
+    "part-replace": PartReplaceRequest,
+    "part-interpolate": PartInterpolateRequest,
+    "part-regenerate": PartRegenerateRequest,
+}
 UPLOAD_JOB_TYPES = frozenset({"invert"})
-
+MANIPULATION_JOB_TYPES = frozenset(k for k, v in JOB_TYPES.items() if issubclass(v, ManipulationRequest))
 
 class ErrorBody(BaseModel):
     """Every error, on the wire and on a failed job."""
@@ -118,7 +336,10 @@ class ResultInfo(BaseModel):
     url: str
     formats: dict[str, str] = Field(default_factory=dict, description="format -> download URL")
     latent_url: str | None = None
+    handle: str | None = Field(None, description="Shape handle '{job_id}.{k}': reuse this shape as a "
+                                                 "manipulation source (while the result lives).")
     seed: int | None = None
+    alpha: float | None = Field(None, description="Interpolation weight (interpolate, part-interpolate).")
     vertices: int | None = None
     faces: int | None = None
     chamfer: float | None = None

@@ -86,6 +86,14 @@ class ResultNotFound(NotFound):
 
 
 @_register
+class HandleNotFound(NotFound):
+    """No such shape handle: unknown job, a job that ended without results, or an index it lacks."""
+
+    error_type = "handle_not_found"
+    status = 404
+
+
+@_register
 class MethodNotAllowed(WavediffAPIError):
     """The route exists but not with this method."""
 
@@ -139,6 +147,30 @@ class ResultExpired(WavediffAPIError):
 
     error_type = "result_expired"
     status = 410
+
+
+@_register
+class HandleNotReady(Conflict):
+    """The handle's job has not succeeded yet: wait for it, then submit."""
+
+    error_type = "handle_not_ready"
+    status = 409
+
+
+@_register
+class HandleExpired(ResultExpired):
+    """The handle's result (its latent) outlived the result TTL, at submission or before the job ran."""
+
+    error_type = "handle_expired"
+    status = 410
+
+
+@_register
+class HandleWithoutLatent(WavediffAPIError):
+    """The handle's result has no latent code (its model has no encoder), so it cannot be a source."""
+
+    error_type = "handle_without_latent"
+    status = 422
 
 
 @_register
@@ -267,7 +299,7 @@ class InvalidRequest(WavediffAPIError):
 
 @_register
 class InvalidRegion(WavediffAPIError):
-    """A manipulation region is empty or outside the frame."""
+    """A manipulation region is malformed, empty, outside the frame [-1, 1]³ or covers no coarse voxel."""
 
     error_type = "invalid_region"
     status = 422

@@ -3,15 +3,21 @@
 Submitting returns a :class:`Job` at once (the API answers 202); ``job.wait()`` polls until it
 finishes (with a tqdm bar of steps), ``job.result(k)`` downloads shape ``k``. Every API error is
 raised as the :mod:`client.errors` class of its ``error_type``.
+
+Manipulation methods take *sources*: a shape handle (``"job_id.k"``, a :class:`Job` — its shape 0 —,
+``job.handle(k)``, a ``ResultInfo``), a seed (``7`` or ``{"seed": 7}``), or a mesh (a path, bytes, or
+:func:`mesh_source` for refinement steps), sent base64-encoded.
 """
 
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
+import re
 import time
 import uuid
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,6 +25,8 @@ import httpx
 from pydantic import ValidationError
 
 from client.contract import (
+    HANDLE_PATTERN,
+    JOB_TYPES,
     GenerateRequest,
     InvertRequest,
     JobCreated,
@@ -27,8 +35,16 @@ from client.contract import (
     JobStatus,
     ModelInfo,
     ModelList,
+    ResultInfo,
 )
-from client.errors import ConnectionFailed, ValidationFailed, WaitTimeout, WavediffAPIError, error_from_body
+from client.errors import (
+    ConnectionFailed,
+    InvalidRegion,
+    ValidationFailed,
+    WaitTimeout,
+    WavediffAPIError,
+    error_from_body,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
@@ -40,14 +56,70 @@ DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)  # per request; long jobs are
 RETRYABLE = (httpx.ConnectError, httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError)
 RETRIES = 2
 MeshSource = str | Path | bytes
+# What a manipulation source argument may be (see the module docstring); a region is boxes {min, max}.
+SourceLike = Any
+RegionLike = Sequence[Mapping[str, Sequence[float]]] | Mapping[str, Sequence[float]]
+_HANDLE = re.compile(HANDLE_PATTERN)
 
 
 def _options(model: type[JobRequest], **values: Any) -> Any:
-    """Validate options before sending, raising the class of the API's own 422 (``validation_error``)."""
+    """Validate options before sending, raising the class of the API's own 422 (``validation_error``, or
+    ``invalid_region`` when the region is what is wrong)."""
     try:
         return model(**values)
     except ValidationError as exc:
-        raise ValidationFailed(str(exc)) from exc
+        region = any(e.get("type") == "invalid_region" for e in exc.errors())
+        raise (InvalidRegion if region else ValidationFailed)(str(exc)) from exc
+
+
+def mesh_source(mesh: MeshSource, refine_steps: int = 0) -> dict[str, Any]:
+    """An inline mesh source (path or bytes of OBJ, OFF, PLY, STL, GLB, glTF), inverted by the worker."""
+    data = bytes(mesh) if isinstance(mesh, bytes | bytearray) else Path(mesh).read_bytes()
+    return {"mesh": base64.b64encode(data).decode("ascii"), "refine_steps": refine_steps}
+
+
+def _result_handle(result: ResultInfo) -> str:
+    if result.handle is None:
+        raise ValidationFailed(f"result {result.index} has no latent code, so it is no shape handle")
+    return result.handle
+
+
+def source(value: SourceLike) -> dict[str, Any]:
+    """The wire form of a source argument: ``{"handle"}``, ``{"seed"}`` or ``{"mesh", "refine_steps"}``."""
+    if isinstance(value, Job | AsyncJob):
+        return {"handle": value.handle(0)}
+    if isinstance(value, ResultInfo):
+        return {"handle": _result_handle(value)}
+    if isinstance(value, JobInfo):
+        if not value.results:
+            raise ValidationFailed(f"job {value.id} has no results (it is {value.status.value})")
+        return {"handle": _result_handle(value.results[0])}
+    if isinstance(value, Mapping):
+        return dict(value)
+    if isinstance(value, int) and not isinstance(value, bool):
+        return {"seed": value}
+    if isinstance(value, str) and _HANDLE.fullmatch(value):
+        return {"handle": value}  # pass a Path for a file whose name looks like a handle
+    if isinstance(value, str | Path | bytes | bytearray):
+        return mesh_source(value)
+    raise ValidationFailed(f"cannot use {type(value).__name__} as a source: give a handle, a Job, a seed, "
+                           "a mesh path or mesh bytes")
+
+
+def _region(value: RegionLike) -> Any:
+    return [dict(value)] if isinstance(value, Mapping) else [dict(b) if isinstance(b, Mapping) else b for b in value]
+
+
+def _manipulation(job_type: str, **values: Any) -> Any:
+    """Options of a manipulation job type from SDK arguments (sources and region normalised)."""
+    for name in ("a", "b"):
+        if name in values:
+            values[name] = source(values[name])
+    if "region" in values:
+        values["region"] = _region(values["region"])
+    if "alphas" in values:
+        values["alphas"] = [float(a) for a in values["alphas"]]
+    return _options(JOB_TYPES[job_type], **values)
 
 
 def _raise_for(resp: httpx.Response) -> None:
@@ -230,6 +302,10 @@ class Job:
         """The latent code of shape ``k`` as .npy bytes (``numpy.load(io.BytesIO(b))``)."""
         return self.client._request("GET", f"{self.path}/results/{k}/latent").content
 
+    def handle(self, k: int = 0) -> str:
+        """Shape handle of result ``k`` (``"{job_id}.{k}"``), a source for the manipulation methods."""
+        return f"{self.id}.{k}"
+
     def save(self, path: str | Path, k: int = 0, format: str | None = None) -> Path:
         """Write shape ``k``; the format defaults to the file's suffix."""
         path = Path(path)
@@ -289,6 +365,45 @@ class Client:
         headers = _idempotency(idempotency_key)
         resp = self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
         return Job(self, JobCreated.model_validate(resp.json()).job_id, format)
+
+    # -- manipulation: sources are handles, Jobs, seeds or meshes (see the module docstring) -------------
+    def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",
+                    seed: int | None = None, sampler: str = "ddpm", steps: int | None = None, format: str = "glb",
+                    idempotency_key: str | None = None) -> Job:
+        """One shape per α in [0, 1] along the latent path from ``a`` to ``b`` (same noise seed for all)."""
+        options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
+                                sampler=sampler, steps=steps, format=format)
+        return self.submit("interpolate", options, idempotency_key)
+
+    def part_replace(self, a: SourceLike, b: SourceLike, region: RegionLike, *, margin: float = 0.0,
+                     mode: str = "full", delta_t: int = 10, harmonize: int = 10, seed: int | None = None,
+                     donor_seed: int | None = None, sampler: str = "ddpm", steps: int | None = None,
+                     format: str = "glb", idempotency_key: str | None = None) -> Job:
+        """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
+        options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
+                                harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler,
+                                steps=steps, format=format)
+        return self.submit("part-replace", options, idempotency_key)
+
+    def part_interpolate(self, a: SourceLike, b: SourceLike, region: RegionLike, alphas: Sequence[float], *,
+                         method: str = "linear", margin: float = 0.0, mode: str = "full", delta_t: int = 10,
+                         harmonize: int = 10, seed: int | None = None, sampler: str = "ddpm",
+                         steps: int | None = None, format: str = "glb", idempotency_key: str | None = None) -> Job:
+        """One shape per α: only the region of ``a`` moves toward ``b``."""
+        options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
+                                margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
+                                sampler=sampler, steps=steps, format=format)
+        return self.submit("part-interpolate", options, idempotency_key)
+
+    def part_regenerate(self, a: SourceLike, region: RegionLike, n: int = 1, *, seed: int | None = None,
+                        source_seed: int = 0, margin: float = 0.0, mode: str = "full", delta_t: int = 10,
+                        harmonize: int = 10, sampler: str = "ddpm", steps: int | None = None, format: str = "glb",
+                        idempotency_key: str | None = None) -> Job:
+        """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
+        options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
+                                margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
+                                steps=steps, format=format)
+        return self.submit("part-regenerate", options, idempotency_key)
 
     def job(self, job_id: str) -> Job:
         return Job(self, job_id)
@@ -375,6 +490,9 @@ class AsyncJob:
     async def latent(self, k: int = 0) -> bytes:
         return (await self.client._request("GET", f"{self.path}/results/{k}/latent")).content
 
+    def handle(self, k: int = 0) -> str:
+        return f"{self.id}.{k}"
+
     async def save(self, path: str | Path, k: int = 0, format: str | None = None) -> Path:
         path = Path(path)
         path.write_bytes(await self.result(k, _format_of(path, format)))
@@ -431,6 +549,46 @@ class AsyncClient:
         headers = _idempotency(idempotency_key)
         resp = await self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
         return AsyncJob(self, JobCreated.model_validate(resp.json()).job_id, format)
+
+    # -- manipulation: sources are handles, Jobs, seeds or meshes (see the module docstring) -------------
+    async def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",
+                          seed: int | None = None, sampler: str = "ddpm", steps: int | None = None, format: str = "glb",
+                          idempotency_key: str | None = None) -> AsyncJob:
+        """One shape per α in [0, 1] along the latent path from ``a`` to ``b`` (same noise seed for all)."""
+        options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
+                                sampler=sampler, steps=steps, format=format)
+        return await self.submit("interpolate", options, idempotency_key)
+
+    async def part_replace(self, a: SourceLike, b: SourceLike, region: RegionLike, *, margin: float = 0.0,
+                           mode: str = "full", delta_t: int = 10, harmonize: int = 10, seed: int | None = None,
+                           donor_seed: int | None = None, sampler: str = "ddpm", steps: int | None = None,
+                           format: str = "glb", idempotency_key: str | None = None) -> AsyncJob:
+        """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
+        options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
+                                harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler,
+                                steps=steps, format=format)
+        return await self.submit("part-replace", options, idempotency_key)
+
+    async def part_interpolate(self, a: SourceLike, b: SourceLike, region: RegionLike, alphas: Sequence[float], *,
+                               method: str = "linear", margin: float = 0.0, mode: str = "full", delta_t: int = 10,
+                               harmonize: int = 10, seed: int | None = None, sampler: str = "ddpm",
+                               steps: int | None = None, format: str = "glb",
+                               idempotency_key: str | None = None) -> AsyncJob:
+        """One shape per α: only the region of ``a`` moves toward ``b``."""
+        options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
+                                margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
+                                sampler=sampler, steps=steps, format=format)
+        return await self.submit("part-interpolate", options, idempotency_key)
+
+    async def part_regenerate(self, a: SourceLike, region: RegionLike, n: int = 1, *, seed: int | None = None,
+                              source_seed: int = 0, margin: float = 0.0, mode: str = "full", delta_t: int = 10,
+                              harmonize: int = 10, sampler: str = "ddpm", steps: int | None = None, format: str = "glb",
+                              idempotency_key: str | None = None) -> AsyncJob:
+        """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
+        options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
+                                margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
+                                steps=steps, format=format)
+        return await self.submit("part-regenerate", options, idempotency_key)
 
     def job(self, job_id: str) -> AsyncJob:
         return AsyncJob(self, job_id)

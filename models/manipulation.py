@@ -70,7 +70,7 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
     if sampler not in MIX_SAMPLERS:
         raise InvalidRequest(f"region-aware manipulation needs an ancestral sampler {MIX_SAMPLERS}, not {sampler}")
     n = len(main_seeds)
-    s = make_sampler(sampler, pipe.schedule, steps, eta=1.0)
+    s = make_sampler(sampler, pipe.schedule, steps, eta=1.0, clip=pipe.coarse_range)
     gens = make_generators([*main_seeds, *donor_seeds], pipe.device)
     c = pipe.preset.coarse_size
     x = per_sample_noise(gens, (1, c, c, c), pipe.device)

@@ -69,6 +69,12 @@ class Pipeline:
         elif detail_backend != "torch":
             raise ValueError("detail_backend must be 'torch' or 'onnx'")
 
+    @property
+    def coarse_range(self) -> tuple[float, float] | None:
+        """Range of the scaled training coarse volumes (recorded at export); x̂₀ is clamped to it."""
+        r = self.preset.extra.get("coarse_range")
+        return (float(r[0]), float(r[1])) if r else None
+
     # -- construction -------------------------------------------------------------------------
     @classmethod
     def load(cls, path: str | Path | None = None, device: str = "cpu", detail_backend: str = "torch") -> Pipeline:
@@ -115,7 +121,7 @@ class Pipeline:
     def sample_coarse(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
                       latent: torch.Tensor | None = None, progress: ProgressFn | None = None) -> torch.Tensor:
         """Scaled coarse volumes (B,1,C,C,C) in the networks' units."""
-        s = make_sampler(sampler, self.schedule, steps, eta)
+        s = make_sampler(sampler, self.schedule, steps, eta, clip=self.coarse_range)
         c = self.preset.coarse_size
         return sample(self.eps_fn(latent), (1, c, c, c), seeds, s, device=self.device, progress=progress)
 

@@ -35,10 +35,22 @@ def space_timesteps(T: int, steps: int) -> list[int]:
 class Sampler:
     name = "base"
     stochastic = False
+    # Optional (lo, hi) range of the data: x̂₀ is clamped to it and ε re-derived from the clamped x̂₀
+    # (improved-diffusion's clip_denoised). It keeps an imperfect ε-model from leaving the data range.
+    clip: tuple[float, float] | None = None
 
     def __init__(self, schedule: Schedule, steps: int):
         self.schedule = schedule
         self.timesteps = list(reversed(space_timesteps(schedule.T, steps)))
+
+    def x0_eps(self, x: torch.Tensor, t: int, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x̂₀ and the ε consistent with it, after the optional clamp."""
+        x0 = self.schedule.predict_x0(x, t, eps)
+        if self.clip is None:
+            return x0, eps
+        x0 = x0.clamp(*self.clip)
+        a = self.schedule.abar(t, x)
+        return x0, (x - a.sqrt() * x0) / (1 - a).sqrt()
 
     def prev_t(self, i: int) -> int:
         return self.timesteps[i + 1] if i + 1 < len(self.timesteps) else -1
@@ -58,7 +70,7 @@ class DDPMSampler(Sampler):
         t, tp = self.timesteps[i], self.prev_t(i)
         a_t, a_p = s.abar(t, x), s.abar(tp, x)
         beta = 1 - a_t / a_p
-        x0 = s.predict_x0(x, t, eps)
+        x0, _ = self.x0_eps(x, t, eps)
         mean = (a_p.sqrt() * beta / (1 - a_t)) * x0 + ((1 - beta).sqrt() * (1 - a_p) / (1 - a_t)) * x
         if tp < 0:
             return mean
@@ -78,7 +90,7 @@ class DDIMSampler(Sampler):
         s = self.schedule
         t, tp = self.timesteps[i], self.prev_t(i)
         a_t, a_p = s.abar(t, x), s.abar(tp, x)
-        x0 = s.predict_x0(x, t, eps)
+        x0, eps = self.x0_eps(x, t, eps)
         sigma = self.eta * ((1 - a_p) / (1 - a_t) * (1 - a_t / a_p)).sqrt()
         out = a_p.sqrt() * x0 + (1 - a_p - sigma**2).clamp(min=0).sqrt() * eps
         if self.eta > 0 and tp >= 0:
@@ -109,7 +121,7 @@ class DPMSolverPP2M(Sampler):
     def step(self, i, x, eps, gens):
         s = self.schedule
         t, tp = self.timesteps[i], self.prev_t(i)
-        x0 = s.predict_x0(x, t, eps)
+        x0, _ = self.x0_eps(x, t, eps)
         if i == 0:
             self._prev_x0, self._prev_h = None, None
         if tp < 0:  # final step lands on the data: x = x0 (first order)
@@ -126,14 +138,18 @@ class DPMSolverPP2M(Sampler):
         return sig_ratio * x - np.sqrt(a_p) * np.expm1(-h) * d
 
 
-def make_sampler(name: str, schedule: Schedule, steps: int, eta: float = 0.0) -> Sampler:
+def make_sampler(name: str, schedule: Schedule, steps: int, eta: float = 0.0,
+                 clip: tuple[float, float] | None = None) -> Sampler:
     if name == "ddpm":
-        return DDPMSampler(schedule, steps)
-    if name == "ddim":
-        return DDIMSampler(schedule, steps, eta)
-    if name in ("dpmsolver", "dpm++2m", "dpmsolver++"):
-        return DPMSolverPP2M(schedule, steps)
-    raise ValueError(f"unknown sampler {name!r}; choose one of {SAMPLERS}")
+        sampler: Sampler = DDPMSampler(schedule, steps)
+    elif name == "ddim":
+        sampler = DDIMSampler(schedule, steps, eta)
+    elif name in ("dpmsolver", "dpm++2m", "dpmsolver++"):
+        sampler = DPMSolverPP2M(schedule, steps)
+    else:
+        raise ValueError(f"unknown sampler {name!r}; choose one of {SAMPLERS}")
+    sampler.clip = clip
+    return sampler
 
 
 def sample(eps_fn: EpsFn, shape: Sequence[int], seeds: Sequence[int], sampler: Sampler,

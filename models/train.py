@@ -255,6 +255,14 @@ class Trainer:
         return {"step": self.step, **last, "out": str(self.out)}
 
 
+def coarse_range(ds: CoefficientDataset, scale: float) -> tuple[float, float]:
+    """Min and max of the scaled coarse volumes over a dataset (chunk by chunk, memory-mapped)."""
+    lo, hi = np.inf, -np.inf
+    for coarse, _ in ds.chunks:
+        lo, hi = min(lo, float(coarse.min())), max(hi, float(coarse.max()))
+    return lo * scale, hi * scale
+
+
 def export_model(generator_run: Path | str, detail_run: Path | str, out: Path | str, weights: str = "auto",
                  half: bool = True) -> dict:
     """Assemble a servable checkpoint folder from a generator run and a detail run.
@@ -266,6 +274,9 @@ def export_model(generator_run: Path | str, detail_run: Path | str, out: Path | 
     choice: dict[str, str] = {}
     nets: dict[str, nn.Module] = {}
     preset = Preset.load(Path(generator_run) / "config.json")
+    data = json.loads((Path(generator_run) / "train.json").read_text())["data"]
+    lo, hi = coarse_range(CoefficientDataset(data), preset.coarse_scale)
+    preset = preset.with_(extra={**preset.extra, "coarse_range": [lo, hi]})
     built = build_networks(preset)
     for run in (Path(generator_run), Path(detail_run)):
         with open(run / "log.csv") as f:

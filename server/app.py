@@ -12,10 +12,12 @@ import redis.asyncio as aioredis
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
+from client.contract import MANIPULATION_JOB_TYPES
 from server import ops, routes
 from server.errors import install_error_handlers
 from server.limits import BodySizeLimit
 from server.settings import ServerSettings
+from server.sources import json_body_limit
 from worker.queue import AsyncJobStore, Keys
 
 _MULTIPART_SLACK = 64 * 1024  # form fields and boundaries around the file itself
@@ -42,6 +44,8 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes + _MULTIPART_SLACK,
                        path_prefixes=("/v1/invert",))
+    app.add_middleware(BodySizeLimit, max_bytes=json_body_limit(settings.max_upload_bytes) + _MULTIPART_SLACK,
+                       path_prefixes=tuple(f"/v1/{name}" for name in sorted(MANIPULATION_JOB_TYPES)))
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["GET", "POST", "DELETE"],

@@ -57,9 +57,20 @@ async def _http_error(_: Request, exc: Exception) -> JSONResponse:
     return error_response(exc.status_code, error_type, message, dict(exc.headers or {}) or None)
 
 
+# Validation errors with a domain name of their own (raised as PydanticCustomError in the contract).
+DOMAIN_VALIDATION_TYPES = ("invalid_region",)
+
+
+def validation_error_type(errors: list[dict[str, Any]]) -> str:
+    """``invalid_region`` when the region is what is wrong, else ``validation_error``."""
+    kinds = {e.get("type") for e in errors}
+    return next((t for t in DOMAIN_VALIDATION_TYPES if t in kinds), "validation_error")
+
+
 async def _validation_error(_: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
-    return error_response(422, "validation_error", validation_message(list(exc.errors())))
+    errors = list(exc.errors())
+    return error_response(422, validation_error_type(errors), validation_message(errors))
 
 
 async def _redis_error(_: Request, exc: Exception) -> JSONResponse:

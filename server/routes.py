@@ -12,7 +12,7 @@ from collections.abc import AsyncIterator
 from typing import Any, Literal
 
 import redis
-from fastapi import APIRouter, Depends, Header, Query, Request, Response
+from fastapi import APIRouter, Body, Depends, Header, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import ValidationError
@@ -26,6 +26,7 @@ from client.contract import (
     JobInfo,
     JobRequest,
     JobStatus,
+    ManipulationRequest,
     ModelInfo,
     ModelList,
 )
@@ -45,6 +46,7 @@ from client.formats import MIME_TYPES, UPLOAD_FORMATS, sniff_format
 from server.errors import error_response
 from server.limits import BodyTooLarge
 from server.settings import ServerSettings
+from server.sources import prepare_sources
 from server.views import job_info, job_path
 from worker.queue import AsyncJobStore, JobRecord, request_fingerprint
 
@@ -122,14 +124,34 @@ async def enqueue(request: Request, job_type: str, options: JobRequest, idempote
     return JSONResponse(body.model_dump(mode="json"), status_code=202, headers=headers)
 
 
+_MANIPULATION_RESPONSES: dict[int | str, dict[str, Any]] = {
+    404: {"description": "A handle names no shape (`handle_not_found`)"},
+    409: {"description": "A handle's job has not succeeded yet (`handle_not_ready`)"},
+    410: {"description": "A handle's result expired (`handle_expired`)"},
+    413: {"description": "An inline mesh is over the upload limit"},
+    415: {"description": "An inline mesh is not a mesh file"},
+    422: {"description": "Invalid request (`validation_error`, `invalid_region`, `handle_without_latent`)"},
+}
+
+
 def _json_submit_route(job_type: str, model: type[JobRequest]) -> None:
-    async def submit(request: Request, body: model | None = None,  # type: ignore[valid-type]
+    required = any(f.is_required() for f in model.model_fields.values())
+    manipulation = issubclass(model, ManipulationRequest)
+
+    async def submit(request: Request, body: model | None = Body(... if required else None),  # type: ignore[valid-type]
                      idempotency_key: str | None = Header(None)) -> JSONResponse:
-        return await enqueue(request, job_type, body or model(), idempotency_key)
+        if body is None and required:  # a JSON null
+            raise RequestValidationError([{"loc": ("body",), "msg": "Field required", "type": "missing"}])
+        options, payload = body or model(), None
+        if manipulation:
+            options, payload = await prepare_sources(store_of(request), options,
+                                                     settings_of(request).max_upload_bytes)
+        return await enqueue(request, job_type, options, idempotency_key, payload=payload)
 
     submit.__doc__ = f"Queue a {job_type} job: {model.__doc__ or ''}"
     router.add_api_route(f"/{job_type}", submit, methods=["POST"], status_code=202, response_model=JobCreated,
-                         summary=f"Submit a {job_type} job", name=f"submit_{job_type}")
+                         summary=f"Submit a {job_type} job", name=f"submit_{job_type}",
+                         responses=_MANIPULATION_RESPONSES if manipulation else None)
 
 
 for _name, _model in JOB_TYPES.items():

@@ -5,23 +5,11 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 from worker.queue import DEFAULT_REDIS_URL
-
-
-def env_value(name: str, default: Any) -> Any:
-    """``WAVEDIFF_<NAME>`` parsed to the type of ``default``."""
-    raw = os.environ.get(f"WAVEDIFF_{name.upper()}")
-    if raw is None:
-        return default
-    if isinstance(default, bool):
-        return raw.strip().lower() in ("1", "true", "yes", "on")
-    if isinstance(default, int | float):
-        return type(default)(raw)
-    return raw or None
+from worker.settings import env_value
 
 
 @dataclass

@@ -21,7 +21,9 @@ def job_info(record: JobRecord, queue_position: int | None = None) -> JobInfo:
             url=url,
             formats={fmt: f"{url}?format={fmt}" for fmt in meta.get("formats", [])},
             latent_url=f"{url}/latent" if meta.get("latent") else None,
+            handle=f"{record.id}.{k}" if meta.get("latent") else None,  # a stored latent is a reusable shape
             seed=meta.get("seed"),
+            alpha=meta.get("alpha"),
             vertices=meta.get("vertices"),
             faces=meta.get("faces"),
             chamfer=meta.get("chamfer"),

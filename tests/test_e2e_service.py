@@ -67,8 +67,8 @@ def test_generate_poll_download(client: Client, stack: Any) -> None:
     obj_job = client.generate(seed=11, steps=2, format="obj")  # the job's own format is always stored
     obj_job.wait(timeout=120, progress=False)
     assert sniff_format(obj_job.result()) == "obj"
-    with pytest.raises(ResultNotFound):
-        job.latent(0)  # unconditional generation has no latent code
+    # generated shapes carry z = Enc(C) (the tiny model has an encoder): every result is a shape handle
+    assert info.results[1].handle == f"{job.id}.1" and np.load(io.BytesIO(job.latent(1))).shape == (16,)
     metrics = httpx.get(f"{stack.url}/metrics").text
     assert 'wavediff_jobs_total{status="succeeded",type="generate"}' in metrics
     assert 'wavediff_workers{state="ready"} 1.0' in metrics and "wavediff_batch_size_bucket" in metrics

@@ -68,3 +68,13 @@ def test_progress_and_cancel() -> None:
     with pytest.raises(Canceled):
         sample(exact_eps(schedule), (4, 4, 4), [0], make_sampler("ddim", schedule, 5),
                progress=lambda s, i, n: i < 2)
+
+
+def test_clip_keeps_samples_in_range() -> None:
+    """x̂₀ clamping (clip_denoised) bounds what a wrong model can produce."""
+    schedule = Schedule()
+    wild = lambda x, t: -3 * x  # noqa: E731 - a badly wrong ε-model
+    for name in ("ddpm", "ddim", "dpmsolver"):
+        s = make_sampler(name, schedule, 10, clip=(-1.0, 2.0))
+        x = sample(wild, (4, 4, 4), [0, 1], s)
+        assert x.min() >= -1.0 - 1e-4 and x.max() <= 2.0 + 1e-4

@@ -36,7 +36,7 @@ from typing import Any
 import redis
 import redis.asyncio as aioredis
 
-from client.contract import JobStatus
+from client.contract import JobStatus, parse_handle
 from client.errors import IdempotencyConflict, QueueFull, ResultTooLarge
 
 GROUP = "workers"
@@ -318,6 +318,10 @@ class AsyncJobStore:
             exists, data = await pipe.execute()
         return bool(exists), data
 
+    async def has_latent(self, job_id: str, k: int) -> bool:
+        """Whether result ``k`` still holds its latent (a shape handle is usable)."""
+        return bool(await self.r.hexists(self.keys.result(job_id, k), "latent"))
+
     async def live_workers(self) -> list[dict[str, Any]]:
         """Workers whose heartbeat key has not expired (dead ones are pruned from the set)."""
         ids = [_s(i) or "" for i in await self.r.smembers(self.keys.workers)]
@@ -448,6 +452,11 @@ class JobQueue:
 
     def payload(self, job_id: str) -> bytes | None:
         return self.r.get(self.keys.input(job_id))
+
+    def handle_latent(self, handle: str) -> bytes | None:
+        """The ``.npy`` latent behind a shape handle ``"{job_id}.{k}"``; None once its result expired."""
+        job_id, k = parse_handle(handle)
+        return self.r.hget(self.keys.result(job_id, k), "latent")
 
     def ack(self, msg_id: str) -> None:
         pipe = self.r.pipeline()

@@ -2,7 +2,8 @@
 numerical core (``models`` is imported inside the functions, so the worker loop stays light to test).
 
 Adding a job type = its options model in ``client.contract.JOB_TYPES`` + one :class:`JobRunner` in
-:data:`RUNNERS` (a ``run`` function, and a ``batch_key`` if jobs of that type can share a batch).
+:data:`RUNNERS` (a ``run`` function, and a ``batch_key`` if jobs of that type can share a batch). The
+manipulation types' numerical glue lives in :mod:`worker.manipulate`.
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from client.contract import GenerateRequest, InvertRequest, JobRequest
+from client.contract import MANIPULATION_JOB_TYPES, GenerateRequest, InvertRequest, JobRequest, ManipulationRequest
 from client.formats import EXPORT_FORMATS
+from worker.manipulate import manipulate
 from worker.queue import StoredShape
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -33,6 +35,7 @@ class JobInput:
     request: JobRequest
     params: dict[str, Any]
     payload: bytes | None = None
+    latents: dict[str, bytes | None] = field(default_factory=dict)  # handle -> .npy bytes (None: expired)
 
 
 @dataclass
@@ -168,7 +171,24 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     return [JobOutput([shape], timings)]
 
 
+# --- manipulation (interpolate, part-replace, part-interpolate, part-regenerate) ---------------------
+
+
+def run_manipulation(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
+                     options: RunOptions) -> list[JobOutput]:
+    """One job alone (its outputs are already sampled as one batch): sources -> latents -> shapes."""
+    (job,) = jobs
+    request = job.request
+    assert isinstance(request, ManipulationRequest)
+    made, timings = manipulate(pipe, request, job.latents, job.payload, progress, options.max_batch)
+    t0 = time.perf_counter()
+    shapes = [export_shape(m.mesh, request.format, m.latent, m.meta, options.formats) for m in made]
+    return [JobOutput(shapes, {**timings, "export": time.perf_counter() - t0})]
+
+
 RUNNERS: dict[str, JobRunner] = {
     "generate": JobRunner(run_generate, batch_key=_generate_key),
     "invert": JobRunner(run_invert, uses_upload=True),
+    # uses_upload: inline mesh sources live in the job's input blob
+    **{name: JobRunner(run_manipulation, uses_upload=True) for name in sorted(MANIPULATION_JOB_TYPES)},
 }

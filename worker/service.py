@@ -258,7 +258,9 @@ class Worker:
         runner = jobs[0].runner
         assert runner is not None and self.pipe is not None
         inputs = [JobInput(p.job_id, p.request, p.record.params,  # type: ignore[arg-type]
-                           self.q.payload(p.job_id) if runner.uses_upload else None) for p in jobs]
+                           self.q.payload(p.job_id) if runner.uses_upload else None,
+                           {h: self.q.handle_latent(h) for h in p.request.handles()})  # type: ignore[union-attr]
+                  for p in jobs]
         size = sum(p.size for p in jobs)
         t0 = time.perf_counter()
         try:

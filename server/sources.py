@@ -1,0 +1,110 @@
+"""Manipulation sources at submission time, so that a bad source is a 4xx now rather than a failed job later.
+
+Handles are checked against the stored results (404 / 409 / 410 / 422). Inline meshes are decoded,
+bounded by the upload limit (413) and sniffed (415), then moved out of the job's params into its input
+blob (the one an invert upload uses): job hashes, status polls and SSE events stay small, and the blob
+is deleted when the job ends.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import hashlib
+import time
+
+from client.contract import (
+    HandleSource,
+    JobStatus,
+    ManipulationRequest,
+    MeshSource,
+    StoredMeshSource,
+    UploadRef,
+    parse_handle,
+)
+from client.errors import (
+    BadRequest,
+    HandleExpired,
+    HandleNotFound,
+    HandleNotReady,
+    HandleWithoutLatent,
+    UnsupportedMediaType,
+    ValidationFailed,
+)
+from client.formats import UPLOAD_FORMATS, sniff_format
+from server.limits import BodyTooLarge
+from worker.queue import AsyncJobStore
+
+MAX_MESH_SOURCES = 2  # sources per job (a, b)
+
+
+def base64_size(n_bytes: int) -> int:
+    """Characters of the base64 text of ``n_bytes`` bytes (4 per 3, padded)."""
+    return 4 * -(-n_bytes // 3)
+
+
+def json_body_limit(max_upload_bytes: int) -> int:
+    """Largest manipulation body worth reading: two inline meshes at the upload limit, base64-encoded."""
+    return MAX_MESH_SOURCES * base64_size(max_upload_bytes)
+
+
+async def check_handle(store: AsyncJobStore, handle: str) -> None:
+    """Raise the error a client can act on unless ``handle`` names a stored latent right now."""
+    job_id, k = parse_handle(handle)
+    record = await store.get(job_id)
+    if record is None:
+        raise HandleNotFound(f"no shape {handle!r}: unknown job, or the job expired")
+    if not record.status.finished:
+        raise HandleNotReady(f"job {job_id} is {record.status.value}; use its handles once it has succeeded")
+    if record.status is not JobStatus.succeeded:
+        raise HandleNotFound(f"job {job_id} {record.status.value}, so it has no shape {k}")
+    if not 0 <= k < len(record.results):
+        raise HandleNotFound(f"job {job_id} has shapes 0..{len(record.results) - 1}, not {k}")
+    if not record.results[k].get("latent"):
+        raise HandleWithoutLatent(f"shape {handle} has no latent code (its model has no encoder)")
+    if not await store.has_latent(job_id, k):
+        when = record.results_expire_at
+        at = f" at {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime(when))}" if when else ""
+        raise HandleExpired(f"shape {handle} expired{at} with its job's results; submit that job again")
+
+
+def decode_mesh(text: str, name: str, max_bytes: int) -> tuple[bytes, str]:
+    """Base64 text -> ``(bytes, sniffed file type)``; whitespace (line-wrapped base64) is ignored."""
+    compact = "".join(text.split())
+    if len(compact) > base64_size(max_bytes):
+        raise BodyTooLarge(max_bytes)
+    try:
+        data = base64.b64decode(compact, validate=True)
+    except (binascii.Error, ValueError) as exc:
+        raise ValidationFailed(f"body.{name}.mesh: not valid base64 ({exc})") from exc
+    if len(data) > max_bytes:
+        raise BodyTooLarge(max_bytes)
+    if not data:
+        raise BadRequest(f"source {name!r}: the mesh is empty")
+    file_type = sniff_format(data)
+    if file_type is None:
+        raise UnsupportedMediaType(f"source {name!r}: unrecognised mesh content; send one of "
+                                   f"{', '.join(UPLOAD_FORMATS)}")
+    return data, file_type
+
+
+async def prepare_sources(store: AsyncJobStore, options: ManipulationRequest, max_upload_bytes: int
+                          ) -> tuple[ManipulationRequest, bytes | None]:
+    """Validate every source; returns the options to store (meshes as blob references) and the blob."""
+    blob = bytearray()
+    refs: dict[str, UploadRef] = {}  # sha256 -> where those bytes already are (a == b stores them once)
+    updates: dict[str, StoredMeshSource] = {}
+    for name, source in options.sources().items():
+        if isinstance(source, HandleSource):
+            await check_handle(store, source.handle)
+        elif isinstance(source, MeshSource):
+            data, file_type = decode_mesh(source.mesh, name, max_upload_bytes)
+            digest = hashlib.sha256(data).hexdigest()
+            if digest not in refs:
+                refs[digest] = UploadRef(offset=len(blob), size=len(data), file_type=file_type)
+                blob += data
+            updates[name] = StoredMeshSource(upload=refs[digest], refine_steps=source.refine_steps)
+        elif isinstance(source, StoredMeshSource):
+            raise ValidationFailed(f"body.{name}: 'upload' sources are written by the API; send "
+                                   '{"mesh": "<base64>"} instead')
+    return options.model_copy(update=updates), bytes(blob) or None

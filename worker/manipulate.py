@@ -1,0 +1,228 @@
+"""Manipulation jobs on the worker: resolve each source to a latent code, then run ``models.manipulation``.
+
+Knows nothing of Redis: the service hands in the handles' latents (read just before the job runs) and
+the job's input blob (inline meshes). The numerical core is imported inside the functions, as in
+:mod:`worker.runner`, so that the worker loop stays light to import and test.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from client.contract import (
+    HandleSource,
+    InterpolateRequest,
+    ManipulationRequest,
+    MeshSource,
+    PartInterpolateRequest,
+    PartRegenerateRequest,
+    PartReplaceRequest,
+    RegionRequest,
+    SeedSource,
+    StoredMeshSource,
+)
+from client.errors import HandleExpired
+from client.formats import sniff_format
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
+
+    from models.pipeline import GeneratedShape, Pipeline
+
+ProgressFn = Callable[[str, int, int], "bool | None"]
+T = TypeVar("T")
+
+
+@dataclass
+class Made:
+    """One output shape: its mesh, the latent stored as its handle, and the result's metadata."""
+
+    mesh: Any
+    latent: Any
+    meta: dict[str, Any]
+
+
+class StageClock:
+    """A progress callback that also times the stages it sees: the manipulation functions report their
+    stages (sampling, detail, meshing) but return no timings."""
+
+    def __init__(self, progress: ProgressFn) -> None:
+        self.progress = progress
+        self.timings: dict[str, float] = {}
+        self._stage: str | None = None
+        self._since = time.perf_counter()
+
+    def __call__(self, stage: str, step: int, total: int) -> bool | None:
+        self._enter(stage)
+        return self.progress(stage, step, total)
+
+    def as_stage(self, stage: str) -> ProgressFn:
+        """Report another computation's steps under ``stage`` (a seed source's sampling is ``resolve``)."""
+        return lambda _inner, step, total: self(stage, step, total)
+
+    def stop(self) -> dict[str, float]:
+        self._enter(None)
+        return self.timings
+
+    def _enter(self, stage: str | None) -> None:
+        if stage == self._stage:
+            return
+        now = time.perf_counter()
+        if self._stage is not None:
+            self.timings[self._stage] = self.timings.get(self._stage, 0.0) + now - self._since
+        self._stage, self._since = stage, now
+
+
+def _check(progress: ProgressFn, stage: str, step: int, total: int) -> None:
+    from models.errors import Canceled
+
+    if progress(stage, step, total) is False:
+        raise Canceled(f"canceled during {stage}")
+
+
+def _chunks(items: Sequence[T], size: int) -> list[Sequence[T]]:
+    return [items[i:i + size] for i in range(0, len(items), max(1, size))]
+
+
+# --- sources -----------------------------------------------------------------------------------------
+
+
+def _mesh_bytes(name: str, source: StoredMeshSource | MeshSource, payload: bytes | None) -> tuple[bytes, str | None]:
+    from models.errors import InvalidMesh
+
+    if isinstance(source, MeshSource):  # not through the API (a job written by hand, a test): decode here
+        data = base64.b64decode(source.mesh)
+        return data, sniff_format(data)
+    ref = source.upload
+    if payload is None or len(payload) < ref.offset + ref.size:
+        raise InvalidMesh(f"the mesh of source {name!r} is missing (it expired before the job ran)")
+    return payload[ref.offset:ref.offset + ref.size], ref.file_type
+
+
+def _handle_latent(pipe: Pipeline, name: str, handle: str, latents: dict[str, bytes | None]) -> np.ndarray:
+    import numpy as np
+
+    from models.errors import InvalidRequest
+
+    data = latents.get(handle)
+    if data is None:
+        raise HandleExpired(f"shape {handle} (source {name!r}) expired before this job ran; submit its job again")
+    z = np.load(io.BytesIO(data), allow_pickle=False)
+    dim = pipe.preset.generator.latent_dim
+    if z.shape != (dim,):
+        raise InvalidRequest(f"source {name!r}: shape {handle} has a latent of shape {z.shape}, this model's "
+                             f"is ({dim},): it comes from another model")
+    return z.astype(np.float32)
+
+
+def source_latent(pipe: Pipeline, name: str, source: Any, request: ManipulationRequest, steps: int,
+                  latents: dict[str, bytes | None], payload: bytes | None, progress: ProgressFn) -> np.ndarray:
+    """The latent code of one source: a stored handle, a generated sample, or an inline mesh encoded as
+    ``Pipeline.invert`` encodes it (z = Enc(C), then ``refine_steps`` of shape-guided refinement)."""
+    from models import manipulation as M
+    from models.mesh_io import load_normalized
+
+    if isinstance(source, HandleSource):
+        return _handle_latent(pipe, name, source.handle, latents)
+    if isinstance(source, SeedSource):
+        return M.latent_of_seed(pipe, source.seed, request.sampler, steps, progress=progress)
+    data, file_type = _mesh_bytes(name, source, payload)
+    coarse = pipe.coarse_of_mesh(load_normalized(data, file_type=file_type))
+    z = pipe.encode(coarse)
+    if source.refine_steps > 0:
+        z, _ = pipe.refine_latent(coarse, z, source.refine_steps, seed=request.seed or 0, progress=progress)
+    return z[0].cpu().numpy()
+
+
+def resolve_sources(pipe: Pipeline, request: ManipulationRequest, steps: int, latents: dict[str, bytes | None],
+                    payload: bytes | None, clock: StageClock) -> dict[str, np.ndarray]:
+    """``{"a": z_a, "b": z_b}``; the ``resolve`` stage (a repeated source is resolved once)."""
+    sources = request.sources()
+    out: dict[str, np.ndarray] = {}
+    seen: dict[str, np.ndarray] = {}
+    for i, (name, source) in enumerate(sources.items()):
+        _check(clock, "resolve", i, len(sources))
+        key = source.model_dump_json()
+        if key not in seen:
+            seen[key] = source_latent(pipe, name, source, request, steps, latents, payload, clock.as_stage("resolve"))
+        out[name] = seen[key]
+    _check(clock, "resolve", len(sources), len(sources))
+    return out
+
+
+# --- the four job types ------------------------------------------------------------------------------
+
+
+def _region(pipe: Pipeline, request: RegionRequest, steps: int) -> list[Any]:
+    from models.errors import InvalidRequest
+    from models.regions import parse_region
+
+    if request.mode != "direct" and request.delta_t >= steps:
+        raise InvalidRequest(f"delta_t ({request.delta_t}) must be smaller than steps ({steps}), or the region "
+                             "is never combined")
+    return parse_region([box.model_dump() for box in request.region])
+
+
+def _generated(pipe: Pipeline, request: ManipulationRequest, z: dict[str, np.ndarray], steps: int,
+               progress: ProgressFn, max_batch: int) -> list[tuple[GeneratedShape, dict[str, Any]]]:
+    """Shapes with their result metadata, in chunks of at most ``max_batch`` processes (region-aware jobs
+    run two per output); per-sample noise makes a chunked job the same as an unchunked one."""
+    from models import manipulation as M
+
+    seed, common = request.seed or 0, {"sampler": request.sampler, "steps": steps, "progress": progress}
+    out: list[tuple[GeneratedShape, dict[str, Any]]] = []
+    if isinstance(request, InterpolateRequest):
+        for chunk in _chunks(request.alphas, max_batch):
+            shapes = M.interpolate(pipe, z["a"], z["b"], chunk, seed=seed, method=request.method, **common)
+            out += [(s, {"seed": s.seed, "alpha": a}) for s, a in zip(shapes, chunk, strict=True)]
+        return out
+    assert isinstance(request, RegionRequest)
+    boxes = _region(pipe, request, steps)
+    mix = {"margin": request.margin, "mode": request.mode, "delta_t": request.delta_t,
+           "harmonize": request.harmonize, **common}
+    per_call = max(1, max_batch // 2)
+    if isinstance(request, PartReplaceRequest):
+        s = M.part_replace(pipe, z["a"], z["b"], boxes, seed=seed, donor_seed=request.donor_seed, **mix)
+        return [(s, {"seed": s.seed})]
+    if isinstance(request, PartInterpolateRequest):
+        for chunk in _chunks(request.alphas, per_call):
+            shapes = M.part_interpolate(pipe, z["a"], z["b"], boxes, chunk, seed=seed, method=request.method, **mix)
+            out += [(s, {"seed": s.seed, "alpha": a}) for s, a in zip(shapes, chunk, strict=True)]
+        return out
+    assert isinstance(request, PartRegenerateRequest)
+    for chunk in _chunks(range(request.n), per_call):
+        shapes = M.part_regenerate(pipe, z["a"], boxes, n=len(chunk), seed=seed + chunk[0],
+                                   source_seed=request.source_seed, **mix)
+        out += [(s, {"seed": s.seed}) for s in shapes]
+    return out
+
+
+def _own_latents(pipe: Pipeline, shapes: list[GeneratedShape]) -> list[Any]:
+    """z = Enc(C) of each output's own coarse volume, as generate stores: a result's handle then stands
+    for the edited shape, not for the source it was conditioned on."""
+    import numpy as np
+    import torch
+
+    if "encoder" not in pipe.nets:
+        return [None] * len(shapes)
+    coarse = torch.as_tensor(np.stack([s.coarse for s in shapes]))[:, None] / pipe.preset.coarse_scale
+    return list(pipe.encode(coarse).cpu().numpy())
+
+
+def manipulate(pipe: Pipeline, request: ManipulationRequest, latents: dict[str, bytes | None],
+               payload: bytes | None, progress: ProgressFn, max_batch: int = 8) -> tuple[list[Made], dict[str, float]]:
+    """Run one manipulation job: its output shapes and the seconds per stage."""
+    steps = int(request.steps if request.steps is not None else pipe.preset.default_steps)
+    clock = StageClock(progress)
+    z = resolve_sources(pipe, request, steps, latents, payload, clock)
+    generated = _generated(pipe, request, z, steps, clock, max_batch)
+    timings = clock.stop()
+    t0 = time.perf_counter()
+    own = _own_latents(pipe, [g for g, _ in generated])
+    timings["encoding"] = time.perf_counter() - t0
+    return [Made(g.mesh, zk, meta) for (g, meta), zk in zip(generated, own, strict=True)], timings
