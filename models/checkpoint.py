@@ -15,13 +15,17 @@ from models.config import Preset
 from models.errors import ModelNotFound
 from models.networks import Encoder, UNet3D
 
-NETWORKS = ("generator", "encoder", "detail")
+NETWORKS = ("generator", "encoder", "detail", "prior")
 
 
 def build_networks(preset: Preset) -> dict[str, nn.Module]:
     nets: dict[str, nn.Module] = {"generator": UNet3D(preset.generator), "detail": UNet3D(preset.detail)}
     if preset.encoder is not None:
         nets["encoder"] = Encoder(preset.encoder, preset.coarse_size)
+    if preset.gaussian_prior:
+        from models.prior import GaussianPrior
+
+        nets["prior"] = GaussianPrior(preset.coarse_size)
     return nets
 
 
@@ -48,6 +52,7 @@ def save_checkpoint(path: Path | str, preset: Preset, nets: dict[str, nn.Module]
 
 def load_checkpoint(path: Path | str, device: str | torch.device = "cpu",
                     require: tuple[str, ...] = ("generator", "detail")) -> tuple[Preset, dict[str, nn.Module]]:
+    """Load the networks a folder holds; a preset with ``gaussian_prior`` also requires ``prior``."""
     path = Path(path)
     if not (path / "config.json").is_file():
         raise ModelNotFound(f"{path} is not a wavediff checkpoint (no config.json)")
@@ -59,6 +64,6 @@ def load_checkpoint(path: Path | str, device: str | torch.device = "cpu",
         if f.is_file():
             load_state(module, f)
             loaded[name] = module.to(device).eval()
-        elif name in require:
+        elif name in require or (name == "prior" and preset.gaussian_prior):
             raise ModelNotFound(f"{path} has no {name}.safetensors")
     return preset, loaded

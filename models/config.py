@@ -46,6 +46,7 @@ class Preset:
     beta_start: float = 1e-4
     beta_end: float = 0.02
     latent_drop: float = 0.2  # fraction of training samples with z dropped → unconditional sampling
+    gaussian_prior: bool = False  # ε = Gaussian-posterior ε + U-Net residual (see models.prior)
     default_sampler: str = "ddpm"
     default_steps: int = 100
     category: str = "chair"
@@ -98,7 +99,7 @@ PRESETS: dict[str, Preset] = {
         generator=UNetConfig(16, (1, 2, 4), 1, groups=8, latent_dim=64),
         detail=UNetConfig(8, (1, 2, 4), 1, groups=4, time_embed=False),
         encoder=EncoderConfig((8, 16, 32, 64, 64), 64),
-        coarse_scale=2.8, detail_scale=10.0,
+        coarse_scale=2.8, detail_scale=10.0, gaussian_prior=True,
     ),
     # Tests: seconds to build, train a step and sample.
     "tiny": Preset(

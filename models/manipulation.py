@@ -76,12 +76,10 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
     x = per_sample_noise(gens, (1, c, c, c), pipe.device)
     z, z_mask = _latents(pipe, [*main_latents, *donor_latents])
     m = torch.as_tensor(mask, device=pipe.device)[None, None]
-    gen = pipe.nets["generator"]
-
     def denoise(i: int, x: torch.Tensor) -> torch.Tensor:
         t = torch.full((x.shape[0],), s.timesteps[i], device=pipe.device, dtype=torch.long)
         with torch.no_grad():
-            return s.step(i, x, gen(x, t, z, z_mask), gens)
+            return s.step(i, x, pipe.eps(x, t, z, z_mask), gens)
 
     def combine(x: torch.Tensor) -> torch.Tensor:
         main, donor = x[:n], x[n:]

@@ -110,13 +110,16 @@ class Pipeline:
                 "default_steps": p.default_steps, "detail_backend": self.detail_backend}
 
     # -- building blocks ------------------------------------------------------------------------
+    def eps(self, x: torch.Tensor, t: torch.Tensor, z: torch.Tensor | None = None,
+            z_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """The ε-model: the generator, plus the Gaussian-prior term when the model has one."""
+        out = self.nets["generator"](x, t, z, z_mask)
+        if "prior" in self.nets:
+            out = out + self.nets["prior"].eps(x, t, self.schedule)
+        return out
+
     def eps_fn(self, latent: torch.Tensor | None = None) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-        g = self.nets["generator"]
-
-        def eps(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return g(x, t, latent)
-
-        return eps
+        return lambda x, t: self.eps(x, t, latent)
 
     def sample_coarse(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
                       latent: torch.Tensor | None = None, progress: ProgressFn | None = None) -> torch.Tensor:
@@ -211,11 +214,11 @@ class Pipeline:
         try:
             for i in range(steps):
                 _check(progress, "refine", i, steps)
-                loss = training_loss(lambda x, t: gen(x, t, z), x0, self.schedule, generator=g)
+                loss = training_loss(lambda x, t: self.eps(x, t, z), x0, self.schedule, generator=g)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-                losses.append(float(loss))
+                losses.append(float(loss.detach()))
         finally:
             gen.requires_grad_(True)
         return z.detach(), losses

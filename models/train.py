@@ -93,6 +93,11 @@ class Trainer:
         self.schedule = Schedule(self.preset.timesteps, self.preset.beta_start, self.preset.beta_end)
         self.data = CoefficientDataset(cfg.data)
         self._check_data(self.data)
+        self.prior = None
+        if cfg.role == "generator" and self.preset.gaussian_prior:
+            from models.prior import GaussianPrior
+
+            self.prior = GaussianPrior.from_dataset(self.data, self.preset.coarse_scale).to(self.device)
         self.step = 0
         if resume and (self.out / "latest" / "train_state.pt").exists():
             self._load_state()
@@ -125,7 +130,10 @@ class Trainer:
         if "encoder" in nets:
             z = nets["encoder"](x0)
             z_mask = (torch.rand(b, generator=g, device=x0.device) >= p.latent_drop).float()
-        return torch.mean((nets["generator"](x_t, t, z, z_mask) - noise) ** 2)
+        eps = nets["generator"](x_t, t, z, z_mask)
+        if self.prior is not None:
+            eps = eps + self.prior.eps(x_t, t, self.schedule)
+        return torch.mean((eps - noise) ** 2)
 
     def _val_batch(self) -> tuple[torch.Tensor, torch.Tensor]:
         ds = CoefficientDataset(self.cfg.val_data) if self.cfg.val_data else self.data
@@ -155,6 +163,8 @@ class Trainer:
         for n in self.nets:
             save_state(self.nets[n], tmp / f"{n}.safetensors")
             save_state(self.ema[n], tmp / f"{n}_ema.safetensors")
+        if self.prior is not None:  # fixed statistics: the same file serves raw and EMA weights
+            save_state(self.prior, tmp / "prior.safetensors")
         torch.save({"step": self.step, "opt": self.opt.state_dict(), "scaler": self.scaler.state_dict()},
                    tmp / "train_state.pt")
         if ck.exists():
@@ -191,7 +201,8 @@ class Trainer:
 
         if self.cfg.role != "generator":
             return
-        pipe = Pipeline(self.preset, {"generator": self.ema["generator"]}, device=self.device)
+        nets = {"generator": self.ema["generator"], **({"prior": self.prior} if self.prior is not None else {})}
+        pipe = Pipeline(self.preset, nets, device=self.device)
         try:
             shape = pipe.generate([0], sampler="ddim", steps=20)[0]
         except Exception as exc:  # an untrained model may have no surface yet
@@ -285,11 +296,11 @@ def export_model(generator_run: Path | str, detail_run: Path | str, out: Path | 
                                        float(rows[-1]["val_loss_ema"]) <= float(rows[-1]["val_loss"]))
         for f in sorted((run / "latest").glob("*.safetensors")):
             name = f.stem.removesuffix("_ema")
-            if f.stem.endswith("_ema") != use_ema:
+            if f.stem.endswith("_ema") != use_ema and name != "prior":
                 continue
             load_state(built[name], f)
             nets[name] = built[name]
-            choice[name] = "ema" if use_ema else "raw"
+            choice[name] = "fixed" if name == "prior" else ("ema" if use_ema else "raw")
     save_checkpoint(out, preset, nets, half=half)
     (Path(out) / "weights.json").write_text(json.dumps(choice, indent=1))
     return choice
