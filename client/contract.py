@@ -69,7 +69,7 @@ class GenerateRequest(JobRequest):
 
     n: int = Field(1, ge=1, le=MAX_SHAPES, description="Number of shapes.")
     seed: int | None = Field(None, ge=0, le=SEED_MAX, description="Seed of the first shape; random if unset.")
-    sampler: Sampler = "ddpm"
+    sampler: Sampler | None = Field(None, description="ddpm, ddim or dpmsolver; unset: the model's default.")
     steps: int | None = Field(None, ge=1, le=MAX_STEPS, description="Denoising steps (model default).")
     eta: float = Field(0.0, ge=0.0, le=1.0, description="DDIM stochasticity.")
 

@@ -348,7 +348,7 @@ class Client:
         resp = self._request("POST", f"/v1/{job_type}", json=body, headers=headers)
         return Job(self, JobCreated.model_validate(resp.json()).job_id, options.format)
 
-    def generate(self, n: int = 1, seed: int | None = None, sampler: str = "ddpm", steps: int | None = None,
+    def generate(self, n: int = 1, seed: int | None = None, sampler: str | None = None, steps: int | None = None,
                  eta: float = 0.0, format: str = "glb", idempotency_key: str | None = None) -> Job:
         """Queue ``n`` unconditional shapes (seeds ``seed .. seed+n-1``; random if ``seed`` is None)."""
         options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,
@@ -533,7 +533,7 @@ class AsyncClient:
                                    json=options.model_dump(mode="json", exclude_none=True), headers=headers)
         return AsyncJob(self, JobCreated.model_validate(resp.json()).job_id, options.format)
 
-    async def generate(self, n: int = 1, seed: int | None = None, sampler: str = "ddpm",
+    async def generate(self, n: int = 1, seed: int | None = None, sampler: str | None = None,
                        steps: int | None = None, eta: float = 0.0, format: str = "glb",
                        idempotency_key: str | None = None) -> AsyncJob:
         options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,

@@ -12,8 +12,8 @@ import typer
 def generate_cmd(
     n: int = typer.Option(4, "-n", min=1, max=1000, help="Number of shapes: seeds S..S+N-1."),
     seed: int = typer.Option(0, "--seed", min=0),
-    sampler: str = typer.Option("ddpm", "--sampler", help="ddpm (respaced), ddim or dpmsolver."),
-    steps: int = typer.Option(100, "--steps", min=1, max=1000),
+    sampler: str | None = typer.Option(None, "--sampler", help="ddpm, ddim or dpmsolver (default: the model's)."),
+    steps: int | None = typer.Option(None, "--steps", min=1, max=1000, help="Default: the sampler's."),
     eta: float = typer.Option(0.0, "--eta", help="DDIM η."),
     model: Path | None = typer.Option(None, "--model", help="Checkpoint folder (default: bundled model)."),
     category: str | None = typer.Option(None, "--category", help="Model category (bundled: chair)."),
@@ -33,6 +33,8 @@ def generate_cmd(
         if not model.is_dir():
             raise typer.BadParameter(f"no bundled model for category {category!r}", param_hint="--category")
     pipe = Pipeline.load(model, device=device, detail_backend=detail_backend)
+    sampler = sampler or pipe.preset.default_sampler
+    steps = steps or pipe.sampler_steps[sampler]
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(seed, seed + n))
     t_all = time.perf_counter()

@@ -100,6 +100,7 @@ PRESETS: dict[str, Preset] = {
         detail=UNetConfig(8, (1, 2, 4), 1, groups=4, time_embed=False),
         encoder=EncoderConfig((8, 16, 32, 64, 64), 64),
         coarse_scale=2.8, detail_scale=10.0, gaussian_prior=True,
+        default_sampler="dpmsolver", default_steps=20,  # CPU-first; --sampler ddpm --steps 100 = the paper
     ),
     # Tests: seconds to build, train a step and sample.
     "tiny": Preset(

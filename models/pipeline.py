@@ -22,7 +22,7 @@ from models.config import Preset, get_preset
 from models.diffusion import Schedule
 from models.errors import Canceled, InvalidMesh
 from models.meshing import volume_to_mesh
-from models.samplers import SAMPLERS, make_sampler, sample
+from models.samplers import DEFAULT_STEPS, SAMPLERS, make_sampler, sample
 
 ProgressFn = Callable[[str, int, int], "bool | None"]
 BUNDLED = Path(__file__).resolve().parent / "weights" / "chair"
@@ -107,7 +107,13 @@ class Pipeline:
                 "levels": p.levels, "coarse_size": p.coarse_size, "detail_size": p.detail_size,
                 "has_encoder": "encoder" in self.nets, "has_detail": "detail" in self.nets,
                 "samplers": list(SAMPLERS), "default_sampler": p.default_sampler,
-                "default_steps": p.default_steps, "detail_backend": self.detail_backend}
+                "default_steps": p.default_steps, "sampler_steps": self.sampler_steps,
+                "detail_backend": self.detail_backend}
+
+    @property
+    def sampler_steps(self) -> dict[str, int]:
+        """Default step count per sampler; the model's default sampler uses the model's own."""
+        return {**DEFAULT_STEPS, self.preset.default_sampler: self.preset.default_steps}
 
     # -- building blocks ------------------------------------------------------------------------
     def eps(self, x: torch.Tensor, t: torch.Tensor, z: torch.Tensor | None = None,

@@ -22,6 +22,8 @@ from models.errors import Canceled
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 ProgressFn = Callable[[str, int, int], "bool | None"]
 SAMPLERS = ("ddpm", "ddim", "dpmsolver")
+# Steps used when a request names a sampler but no step count (ddpm: the paper's 100 of 1000).
+DEFAULT_STEPS = {"ddpm": 100, "ddim": 50, "dpmsolver": 20}
 
 
 def space_timesteps(T: int, steps: int) -> list[int]:

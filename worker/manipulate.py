@@ -217,7 +217,7 @@ def _own_latents(pipe: Pipeline, shapes: list[GeneratedShape]) -> list[Any]:
 def manipulate(pipe: Pipeline, request: ManipulationRequest, latents: dict[str, bytes | None],
                payload: bytes | None, progress: ProgressFn, max_batch: int = 8) -> tuple[list[Made], dict[str, float]]:
     """Run one manipulation job: its output shapes and the seconds per stage."""
-    steps = int(request.steps if request.steps is not None else pipe.preset.default_steps)
+    steps = int(request.steps if request.steps is not None else pipe.sampler_steps[request.sampler])
     clock = StageClock(progress)
     z = resolve_sources(pipe, request, steps, latents, payload, clock)
     generated = _generated(pipe, request, z, steps, clock, max_batch)

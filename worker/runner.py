@@ -91,9 +91,17 @@ def describe_error(exc: BaseException) -> tuple[str, str]:
     return "internal_error", f"{type(exc).__name__}: {exc}"
 
 
+def sampler_of(request: JobRequest, info: dict[str, Any]) -> str:
+    """The request's sampler, or the model's default when the request leaves it open."""
+    return getattr(request, "sampler", None) or info.get("default_sampler", "ddpm")
+
+
 def steps_of(request: JobRequest, info: dict[str, Any]) -> int:
+    """The request's steps, or the default of its sampler (the model's own for its default sampler)."""
     steps = getattr(request, "steps", None)
-    return int(steps if steps is not None else info.get("default_steps", 100))
+    if steps is not None:
+        return int(steps)
+    return int(info.get("sampler_steps", {}).get(sampler_of(request, info), info.get("default_steps", 100)))
 
 
 def export_shape(mesh: trimesh.Trimesh, primary: str, latent: Any, meta: dict[str, Any],
@@ -119,7 +127,7 @@ def export_shape(mesh: trimesh.Trimesh, primary: str, latent: Any, meta: dict[st
 
 def _generate_key(request: JobRequest, info: dict[str, Any]) -> Hashable:
     assert isinstance(request, GenerateRequest)
-    return ("generate", info.get("name"), request.sampler, steps_of(request, info), request.eta)
+    return ("generate", info.get("name"), sampler_of(request, info), steps_of(request, info), request.eta)
 
 
 def run_generate(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
@@ -134,7 +142,7 @@ def run_generate(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     generated = []
     per_call = max(1, options.max_batch)
     for start in range(0, len(seeds), per_call):
-        generated += pipe.generate(seeds[start:start + per_call], sampler=first.sampler, steps=steps,
+        generated += pipe.generate(seeds[start:start + per_call], sampler=sampler_of(first, pipe.info), steps=steps,
                                    eta=first.eta, progress=progress)
     outputs, pos = [], 0
     for request in requests:
