@@ -254,8 +254,8 @@ class RegionRequest(ManipulationRequest):
         return self
 
 
-class InterpolateRequest(ManipulationRequest):
-    """Shapes along the latent path from ``a`` to ``b``, one per α, all with the same noise seed."""
+class _LatentPath(_Strict):
+    """Fields of the α-sweeps from ``a`` toward ``b`` (whole-shape and part-wise interpolation)."""
 
     a: Source
     b: Source
@@ -264,6 +264,10 @@ class InterpolateRequest(ManipulationRequest):
 
     def shapes(self) -> int:
         return len(self.alphas)
+
+
+class InterpolateRequest(_LatentPath, ManipulationRequest):
+    """Shapes along the latent path from ``a`` to ``b``, one per α, all with the same noise seed."""
 
 
 class PartReplaceRequest(RegionRequest):
@@ -274,16 +278,8 @@ class PartReplaceRequest(RegionRequest):
     donor_seed: int | None = Field(None, ge=0, le=SEED_MAX, description="Donor process seed (default: seed).")
 
 
-class PartInterpolateRequest(RegionRequest):
+class PartInterpolateRequest(_LatentPath, RegionRequest):
     """Only the region of ``a`` moves toward ``b``: one shape per α."""
-
-    a: Source
-    b: Source
-    alphas: Alphas
-    method: Method = "linear"
-
-    def shapes(self) -> int:
-        return len(self.alphas)
 
 
 class PartRegenerateRequest(RegionRequest):
