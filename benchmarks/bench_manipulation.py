@@ -44,8 +44,9 @@ def cd_emd(a, b) -> tuple[float, float]:
 
 
 def region_cd(mesh, ref, lo: np.ndarray, hi: np.ndarray, n: int = 4096) -> float:
-    """Chamfer distance between the parts of two surfaces inside the box [lo, hi]."""
-    pa, pb = sample_surface(mesh, n, seed=0), sample_surface(ref, n, seed=1)
+    """Chamfer distance between the parts of two surfaces (or a surface and points) inside [lo, hi]."""
+    pa = sample_surface(mesh, n, seed=0)
+    pb = ref if isinstance(ref, np.ndarray) else sample_surface(ref, n, seed=1)
     ia = ((pa >= lo) & (pa <= hi)).all(1)
     ib = ((pb >= lo) & (pb <= hi)).all(1)
     if ia.sum() < 10 or ib.sum() < 10:
@@ -102,10 +103,8 @@ def main() -> None:
         below = (np.array([-1, -1, -1.0]), np.array([1, seat_lo, 1.0]))
         above = (np.array([-1, seat_lo + 0.05, -1.0]), np.array([1, 1, 1.0]))
         seam = (np.array([-1, seat_lo - 0.1, -1.0]), np.array([1, seat_lo + 0.1, 1.0]))
-        import trimesh
-
-        both = trimesh.util.concatenate([
-            a_gt.slice_plane([0, seat_lo, 0], [0, 1, 0]), b_gt.slice_plane([0, seat_lo, 0], [0, -1, 0])])
+        pa, pb = sample_surface(a_gt, 4096, seed=1), sample_surface(b_gt, 4096, seed=1)
+        both = np.concatenate([pa[pa[:, 1] >= seat_lo], pb[pb[:, 1] < seat_lo]])  # A above the seam, B below
         for mode in M.MODES:
             t0 = time.perf_counter()
             out = M.part_replace(pipe, z_a, z_b, boxes, seed=0, mode=mode, steps=args.steps,
