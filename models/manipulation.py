@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 from models.diffusion import make_generators, per_sample_noise
-from models.errors import Canceled, InvalidRequest
-from models.pipeline import GeneratedShape, Pipeline, ProgressFn
+from models.errors import InvalidRequest
+from models.pipeline import GeneratedShape, Pipeline, ProgressFn, check_progress
 from models.regions import Box, region_mask
 from models.samplers import make_sampler
 
@@ -55,11 +55,6 @@ def _latents(pipe: Pipeline, zs: Sequence[np.ndarray | None]) -> tuple[torch.Ten
     return z, mask
 
 
-def _check(progress: ProgressFn | None, stage: str, i: int, n: int) -> None:
-    if progress is not None and progress(stage, i, n) is False:
-        raise Canceled(f"canceled during {stage}")
-
-
 def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequence[int],
                  main_latents: Sequence[np.ndarray | None], donor_latents: Sequence[np.ndarray | None],
                  mask: np.ndarray, sampler: str = "ddpm", steps: int = 100, delta_t: int = 10,
@@ -87,7 +82,7 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
 
     total = len(s.timesteps)
     for i, t in enumerate(s.timesteps):
-        _check(progress, "sampling", i, total)
+        check_progress(progress, "sampling", i, total)
         x = denoise(i, x)
         tp = s.prev_t(i)
         if mode != "direct" and tp >= 0 and (i + 1) % delta_t == 0:
@@ -95,7 +90,7 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
             for _ in range(harmonize if mode == "full" else 0):
                 x = pipe.schedule.q_step(x, tp, t, per_sample_noise(gens, x.shape[1:], pipe.device))
                 x = combine(denoise(i, x))
-    _check(progress, "sampling", total, total)
+    check_progress(progress, "sampling", total, total)
     if mode == "direct":
         x = combine(x)
     return x[:n]
@@ -105,11 +100,11 @@ def _shapes(pipe: Pipeline, coarse: torch.Tensor, seeds: Sequence[int], latents:
             progress: ProgressFn | None) -> list[GeneratedShape]:
     from models.meshing import volume_to_mesh
 
-    _check(progress, "detail", 0, 1)
+    check_progress(progress, "detail", 0, 1)
     volumes = pipe.decode(coarse)
     out = []
     for k, seed in enumerate(seeds):
-        _check(progress, "meshing", k, len(seeds))
+        check_progress(progress, "meshing", k, len(seeds))
         out.append(GeneratedShape(volume_to_mesh(volumes[k]), int(seed), latents[k], coarse[k, 0].cpu().numpy()))
     return out
 

@@ -46,7 +46,8 @@ class InversionResult:
     refine_losses: list[float] = field(default_factory=list)
 
 
-def _check(progress: ProgressFn | None, stage: str, step: int, total: int) -> None:
+def check_progress(progress: ProgressFn | None, stage: str, step: int, total: int) -> None:
+    """Report progress; a callback returning ``False`` cancels (raises :class:`Canceled`)."""
     if progress is not None and progress(stage, step, total) is False:
         raise Canceled(f"canceled during {stage}")
 
@@ -187,21 +188,21 @@ class Pipeline:
         t0 = time.perf_counter()
         coarse = self.sample_coarse(seeds, sampler, steps, eta, latent=latent, progress=progress)
         t1 = time.perf_counter()
-        _check(progress, "detail", 0, 1)
+        check_progress(progress, "detail", 0, 1)
         volumes = self.decode(coarse, use_detail=use_detail)
         if latent is None and "encoder" in self.nets:
             latent = self.encode(coarse / self.preset.coarse_scale)  # every shape gets a reusable latent
         t2 = time.perf_counter()
         out = []
         for k, s in enumerate(seeds):
-            _check(progress, "meshing", k, len(seeds))
+            check_progress(progress, "meshing", k, len(seeds))
             tm = time.perf_counter()
             mesh = volume_to_mesh(volumes[k])
             timings = {"sampling": (t1 - t0) / len(seeds), "detail": (t2 - t1) / len(seeds),
                        "meshing": time.perf_counter() - tm}
             z = latent[k].cpu().numpy() if latent is not None else None
             out.append(GeneratedShape(mesh, s, z, coarse[k, 0].cpu().numpy(), timings))
-        _check(progress, "meshing", len(seeds), len(seeds))
+        check_progress(progress, "meshing", len(seeds), len(seeds))
         return out
 
     def refine_latent(self, coarse: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 5e-2, seed: int = 0,
@@ -219,7 +220,7 @@ class Pipeline:
         losses = []
         try:
             for i in range(steps):
-                _check(progress, "refine", i, steps)
+                check_progress(progress, "refine", i, steps)
                 loss = training_loss(lambda x, t: self.eps(x, t, z), x0, self.schedule, generator=g)
                 opt.zero_grad()
                 loss.backward()
@@ -238,7 +239,7 @@ class Pipeline:
 
         t: dict[str, float] = {}
         t0 = time.perf_counter()
-        _check(progress, "encoding", 0, 1)
+        check_progress(progress, "encoding", 0, 1)
         mesh_in = (normalize_mesh(mesh_bytes) if isinstance(mesh_bytes, trimesh.Trimesh)
                    else load_normalized(mesh_bytes, file_type=file_type))
         coarse = self.coarse_of_mesh(mesh_in)

@@ -79,10 +79,9 @@ class StageClock:
 
 
 def _check(progress: ProgressFn, stage: str, step: int, total: int) -> None:
-    from models.errors import Canceled
+    from models.pipeline import check_progress  # models stays a lazy import of the worker
 
-    if progress(stage, step, total) is False:
-        raise Canceled(f"canceled during {stage}")
+    check_progress(progress, stage, step, total)
 
 
 def _chunks(items: Sequence[T], size: int) -> list[Sequence[T]]:
