@@ -12,14 +12,15 @@ app = typer.Typer(help="Train the generator (+ encoder) and the detail predictor
 
 def _run(role: str, data: Path, preset: str, out: Path, encoder: bool, steps: int, batch_size: int, lr: float,
          grad_clip: float, ema_decay: float, ckpt_every: int, sample_every: int, val_data: Path | None,
-         seed: int, device: str, threads: int, resume: bool, amp: bool = True) -> None:
+         seed: int, device: str, threads: int, resume: bool, amp: bool = True,
+         init_from: Path | None = None) -> None:
     from models.train import TrainConfig, Trainer
 
     cfg = TrainConfig(role=role, data=str(data), out=str(out), preset=preset, encoder=encoder, steps=steps,
                       batch_size=batch_size, lr=lr, grad_clip=grad_clip, ema_decay=ema_decay,
                       ckpt_every=ckpt_every, sample_every=sample_every,
                       val_data=str(val_data) if val_data else None, seed=seed, device=device, threads=threads,
-                      amp=amp)
+                      amp=amp, init_from=str(init_from) if init_from else None)
     typer.echo(json.dumps(Trainer(cfg, resume=resume).train()))
 
 
@@ -34,6 +35,8 @@ _VAL = typer.Option(None, "--val-data", help="Held-out prepared set for the raw-
 _DEVICE = typer.Option("cpu", "--device")
 _THREADS = typer.Option(0, "--threads", help="torch CPU threads (0 = torch default).")
 _RESUME = typer.Option(False, "--resume", help="Continue from OUT/latest.")
+_INIT = typer.Option(None, "--init-from", exists=True, file_okay=False,
+                     help="Start a new run from the weights of a checkpoint folder (e.g. the bundled model).")
 _AMP = typer.Option(True, "--amp/--no-amp", help="float16 mixed precision on CUDA (ignored on CPU).")
 
 
@@ -45,10 +48,10 @@ def generator_cmd(data: Path = _DATA, preset: str = _PRESET,
                   grad_clip: float = _CLIP, ema_decay: float = _EMA, ckpt_every: int = _CKPT,
                   sample_every: int = typer.Option(0, "--sample-every", help="Dump a sample GLB every K steps."),
                   val_data: Path | None = _VAL, seed: int = 0, device: str = _DEVICE, threads: int = _THREADS,
-                  resume: bool = _RESUME, amp: bool = _AMP) -> None:
+                  resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT) -> None:
     """Train the coarse-volume diffusion generator (ε-prediction MSE)."""
     _run("generator", data, preset, out, encoder, steps, batch_size, lr, grad_clip, ema_decay, ckpt_every,
-         sample_every, val_data, seed, device, threads, resume, amp)
+         sample_every, val_data, seed, device, threads, resume, amp, init_from)
 
 
 @app.command("detail")
@@ -56,10 +59,10 @@ def detail_cmd(data: Path = _DATA, preset: str = _PRESET, out: Path = typer.Opti
                steps: int = _STEPS, batch_size: int = _BATCH, lr: float = typer.Option(5e-5, "--lr"),
                grad_clip: float = _CLIP, ema_decay: float = _EMA, ckpt_every: int = _CKPT,
                val_data: Path | None = _VAL, seed: int = 0, device: str = _DEVICE, threads: int = _THREADS,
-               resume: bool = _RESUME, amp: bool = _AMP) -> None:
+               resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT) -> None:
     """Train the detail predictor (MSE regression coarse → detail)."""
     _run("detail", data, preset, out, False, steps, batch_size, lr, grad_clip, ema_decay, ckpt_every, 0,
-         val_data, seed, device, threads, resume, amp)
+         val_data, seed, device, threads, resume, amp, init_from)
 
 
 @app.command("export")

@@ -51,6 +51,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     threads: int = 0
+    # Warm start: a checkpoint folder (e.g. an exported model) whose weights initialise the networks of a
+    # new run; the optimiser starts fresh. Ignored when resuming (the run's own state wins).
+    init_from: str | None = None
     # float16 autocast + GradScaler on CUDA. Not used on CPU: bfloat16 autocast was measured slower there
     # (GroupNorm's bf16 backward dominates the step).
     amp: bool = True
@@ -85,6 +88,9 @@ class Trainer:
         # channels-last 3-D layout: oneDNN's conv3d is ~1.5x faster with it on CPU.
         self.nets: dict[str, nn.Module] = {n: nets[n].to(self.device, memory_format=torch.channels_last_3d)
                                            for n in names}
+        resuming = resume and (self.out / "latest" / "train_state.pt").exists()
+        if cfg.init_from and not resuming:
+            self._init_from(Path(cfg.init_from))
         self.ema = {n: copy.deepcopy(m).eval().requires_grad_(False) for n, m in self.nets.items()}
         params = [p for m in self.nets.values() for p in m.parameters()]
         self.opt = torch.optim.Adam(params, lr=cfg.lr)
@@ -99,7 +105,7 @@ class Trainer:
 
             self.prior = GaussianPrior.from_dataset(self.data, self.preset.coarse_scale).to(self.device)
         self.step = 0
-        if resume and (self.out / "latest" / "train_state.pt").exists():
+        if resuming:
             self._load_state()
         elif self.out.exists() and (self.out / "log.csv").exists() and not resume:
             raise FileExistsError(f"{self.out} already holds a run; pass --resume or another --out")
@@ -177,6 +183,17 @@ class Trainer:
         else:
             tmp.rename(ck)
         return ck
+
+    def _init_from(self, folder: Path) -> None:
+        other = Preset.load(folder / "config.json")
+        for n in self.nets:
+            spec = getattr(other, n)
+            if spec != getattr(self.preset, n):
+                raise ValueError(f"{folder}: {n} architecture differs from preset {self.preset.name}")
+            f = folder / f"{n}.safetensors"
+            if not f.is_file():
+                raise FileNotFoundError(f"{folder} has no {n}.safetensors to start from")
+            load_state(self.nets[n], f)
 
     def _load_state(self) -> None:
         ck = self.out / "latest"

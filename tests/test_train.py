@@ -68,3 +68,24 @@ def test_export_round_trip(tiny_data: Path, tmp_path: Path) -> None:
     ref = src["generator"].state_dict()
     for k, v in nets["generator"].state_dict().items():
         torch.testing.assert_close(v, ref[k].float(), rtol=1e-2, atol=1e-3)  # float16 storage
+
+
+def test_init_from_starts_a_new_run_from_exported_weights(tiny_data: Path, tmp_path: Path) -> None:
+    g = Trainer(_cfg("generator", tiny_data, tmp_path / "g", steps=5))
+    g.train()
+    d = Trainer(_cfg("detail", tiny_data, tmp_path / "d", steps=5))
+    d.train()
+    export_model(tmp_path / "g", tmp_path / "d", tmp_path / "model", half=False)
+    _, exported = load_checkpoint(tmp_path / "model")
+    warm = Trainer(_cfg("generator", tiny_data, tmp_path / "warm", steps=5, init_from=str(tmp_path / "model")))
+    assert warm.step == 0
+    for name in ("generator", "encoder"):
+        ref = exported[name].state_dict()
+        for k, v in warm.nets[name].state_dict().items():
+            torch.testing.assert_close(v, ref[k])
+        for k, v in warm.ema[name].state_dict().items():
+            torch.testing.assert_close(v, ref[k])
+    cold = Trainer(_cfg("generator", tiny_data, tmp_path / "cold", steps=5))
+    assert warm.validate(warm.nets) < cold.validate(cold.nets)
+    with pytest.raises(ValueError, match="architecture"):
+        Trainer(_cfg("generator", tiny_data, tmp_path / "x", preset="cpu", init_from=str(tmp_path / "model")))
