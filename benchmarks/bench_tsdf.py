@@ -3,10 +3,12 @@
     .venv/bin/python benchmarks/bench_tsdf.py [--resolution 256] [--meshes kenney_chair.glb,...] [--limit 3]
 
 For each real furniture mesh in ../shared/meshes/furniture it times both at the same resolution on the
-same normalised mesh, then checks accuracy on a random subsample of voxels against an exact brute-force
-point-triangle distance (max error in voxels) and the sign agreement between the two methods. mesh2sdf
-is a dev dependency (``pip install mesh2sdf``); its grid is cell-centred, so only the timing is
-compared with it, not its values.
+same normalised mesh, then checks accuracy on a random subsample of band voxels against an exact
+brute-force point-triangle distance (max error in voxels), and the sign on a random subsample of all
+voxels against a per-voxel generalized winding number (libigl, > 0.5 = inside). mesh2sdf is a dev
+dependency (``pip install mesh2sdf``); its grid is cell-centred, so only the timing is compared with
+it, not its values. The numba kernels are compiled (or loaded from numba's cache) once before timing;
+that one-off cost is printed.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from test_tsdf import brute_force_distance  # noqa: E402
 
 from models.mesh_io import load_normalized  # noqa: E402
-from models.tsdf import compute_tsdf, grid_points  # noqa: E402
+from models.tsdf import compute_tsdf, grid_points, winding_number  # noqa: E402
 
 DEFAULT = "kenney_chair.glb,kaykit_armchair.glb,kenney_table.glb"
 
@@ -40,7 +42,11 @@ def main() -> None:
     folder = ROOT.parent / "shared" / "meshes" / "furniture"
     n = args.resolution
     h = 2.0 / (n - 1)
-    print(f"{'mesh':32s} {'faces':>6s} {'ours s':>8s} {'mesh2sdf s':>10s} {'ratio':>7s} {'max err vox':>11s}")
+    t0 = time.perf_counter()
+    compute_tsdf(load_normalized(folder / "kenney_chair.glb"), 16)
+    print(f"numba compile / cache load (once per process): {time.perf_counter() - t0:.1f} s")
+    print(f"{'mesh':32s} {'faces':>6s} {'ours s':>8s} {'mesh2sdf s':>10s} {'ratio':>7s} {'max err vox':>11s} "
+          f"{'sign agree':>10s}")
     ratios = []
     for name in args.meshes.split(","):
         path = folder / name
@@ -64,7 +70,10 @@ def main() -> None:
         pick = np.random.default_rng(0).choice(band, min(args.samples, len(band)), replace=False)
         ref = brute_force_distance(pts[pick], mesh)
         err = np.abs(np.abs(sdf.ravel()[pick]) - ref).max() / h
-        print(f"{name:32s} {len(mesh.faces):6d} {ours:8.2f} {theirs:10.2f} {theirs / ours:7.1f} {err:11.2e}")
+        anywhere = np.random.default_rng(1).choice(n**3, args.samples, replace=False)
+        agree = ((sdf.ravel()[anywhere] < 0) == (winding_number(pts[anywhere], mesh) > 0.5)).mean()
+        print(f"{name:32s} {len(mesh.faces):6d} {ours:8.2f} {theirs:10.2f} {theirs / ours:7.1f} {err:11.2e} "
+              f"{agree:10.4f}")
     if ratios:
         print(f"geometric-mean speed ratio (mesh2sdf / ours) at {n}^3: {float(np.exp(np.mean(np.log(ratios)))):.1f}x")
 

@@ -19,6 +19,8 @@ API_VERSION = "v1"
 SAMPLERS = ("ddpm", "ddim", "dpmsolver")
 MAX_SHAPES = 16  # shapes per generate job; bigger requests are split by the worker into batches
 MAX_STEPS = 1000
+# Shape-guided refinement of an inverted latent, the paper's default (Adam, lr 5e-2, 400 iterations).
+REFINE_STEPS = 400
 SEED_MAX = 2**31 - 1  # seeds are non-negative int32, valid for every backend's generator
 MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
 MAX_VARIANTS = 8  # part-regenerate outputs
@@ -93,7 +95,8 @@ class InvertRequest(JobRequest):
     seed: int = Field(0, ge=0, le=SEED_MAX)
     sampler: Sampler = "ddpm"
     steps: int | None = Field(None, ge=1, le=MAX_STEPS)
-    refine_steps: int = Field(0, ge=0, le=MAX_STEPS, description="Diffusion refinement steps after encoding.")
+    refine_steps: int = Field(REFINE_STEPS, ge=0, le=MAX_STEPS,
+                              description="Shape-guided latent refinement steps after encoding (0: encoder only).")
 
 
 # --- manipulation: sources, regions, and the four job types -------------------------------------------
@@ -128,7 +131,8 @@ class MeshSource(_Strict):
 
     mesh: str = Field(min_length=1, description="Base64 of an OBJ, OFF, PLY, STL, GLB or glTF file, at most the "
                                                 "server's upload limit once decoded.")
-    refine_steps: int = Field(0, ge=0, le=MAX_STEPS, description="Shape-guided latent refinement steps.")
+    refine_steps: int = Field(REFINE_STEPS, ge=0, le=MAX_STEPS,
+                              description="Shape-guided latent refinement steps (0: encoder only).")
 
 
 class UploadRef(_Strict):
@@ -144,7 +148,7 @@ class StoredMeshSource(_Strict):
     (and every status poll) stay small. Set by the API only; a client sending it gets a 422."""
 
     upload: UploadRef
-    refine_steps: int = Field(0, ge=0, le=MAX_STEPS)
+    refine_steps: int = Field(REFINE_STEPS, ge=0, le=MAX_STEPS)
 
 
 _SOURCE_KINDS = {HandleSource: "handle", SeedSource: "seed", MeshSource: "mesh", StoredMeshSource: "upload"}

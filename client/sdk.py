@@ -27,6 +27,7 @@ from pydantic import ValidationError
 from client.contract import (
     HANDLE_PATTERN,
     JOB_TYPES,
+    REFINE_STEPS,
     GenerateRequest,
     InvertRequest,
     JobCreated,
@@ -72,7 +73,7 @@ def _options(model: type[JobRequest], **values: Any) -> Any:
         raise (InvalidRegion if region else ValidationFailed)(str(exc)) from exc
 
 
-def mesh_source(mesh: MeshSource, refine_steps: int = 0) -> dict[str, Any]:
+def mesh_source(mesh: MeshSource, refine_steps: int = REFINE_STEPS) -> dict[str, Any]:
     """An inline mesh source (path or bytes of OBJ, OFF, PLY, STL, GLB, glTF), inverted by the worker."""
     data = bytes(mesh) if isinstance(mesh, bytes | bytearray) else Path(mesh).read_bytes()
     return {"mesh": base64.b64encode(data).decode("ascii"), "refine_steps": refine_steps}
@@ -356,7 +357,7 @@ class Client:
         return self.submit("generate", options, idempotency_key)
 
     def invert(self, mesh: MeshSource, seed: int = 0, sampler: str = "ddpm", steps: int | None = None,
-               refine_steps: int = 0, format: str = "glb", filename: str | None = None,
+               refine_steps: int = REFINE_STEPS, format: str = "glb", filename: str | None = None,
                idempotency_key: str | None = None) -> Job:
         """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
         options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
@@ -541,7 +542,7 @@ class AsyncClient:
         return await self.submit("generate", options, idempotency_key)
 
     async def invert(self, mesh: MeshSource, seed: int = 0, sampler: str = "ddpm", steps: int | None = None,
-                     refine_steps: int = 0, format: str = "glb", filename: str | None = None,
+                     refine_steps: int = REFINE_STEPS, format: str = "glb", filename: str | None = None,
                      idempotency_key: str | None = None) -> AsyncJob:
         options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
                            format=format)

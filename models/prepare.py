@@ -89,6 +89,13 @@ class DatasetConfig:
     detail_size: int
 
 
+def _one_thread_each() -> None:
+    """Parallel across shapes, not inside one: N workers × N numba threads would oversubscribe."""
+    import numba
+
+    numba.set_num_threads(1)
+
+
 def prepare(src: str, out: Path | str, resolution: int = 256, levels: int = 3, workers: int = 1,
             chunk_size: int = 64) -> dict:
     """Build (or resume) the dataset; returns counts. Bad inputs are skipped and listed, never fatal."""
@@ -108,7 +115,7 @@ def prepare(src: str, out: Path | str, resolution: int = 256, levels: int = 3, w
     chunks = [sources[i:i + chunk_size] for i in range(0, len(sources), chunk_size)]
     done = kept = skipped = 0
     bar = tqdm(total=len(sources), desc="prepare", unit="shape")
-    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+    pool = ProcessPoolExecutor(workers, initializer=_one_thread_each) if workers > 1 else None
     try:
         for ci, chunk in enumerate(chunks):
             meta_path = out / f"chunk_{ci:05d}.json"

@@ -56,7 +56,7 @@ def chair(furniture_dir: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def inverted(client: Client, chair: Path) -> tuple[Job, JobInfo]:
-    job = client.invert(chair, seed=1, steps=4)
+    job = client.invert(chair, seed=1, steps=4, refine_steps=3)
     return job, job.wait(**WAIT)
 
 

@@ -75,7 +75,7 @@ def test_generate_poll_download(client: Client, stack: Any) -> None:
 
 
 def test_invert_an_uploaded_chair(client: Client, furniture_dir: Path, tmp_path: Path) -> None:
-    job = client.invert(furniture_dir / "kenney_chair.glb", seed=1, steps=2)
+    job = client.invert(furniture_dir / "kenney_chair.glb", seed=1, steps=2, refine_steps=2)
     info = job.wait(timeout=120, progress=False)
     assert info.params["file_type"] == "glb" and info.results[0].chamfer is not None
     assert len(job.mesh().faces) > 0
@@ -83,7 +83,7 @@ def test_invert_an_uploaded_chair(client: Client, furniture_dir: Path, tmp_path:
     assert latent.ndim >= 1 and np.isfinite(latent).all()
     saved = job.save(tmp_path / "chair.stl")
     assert sniff_format(saved.read_bytes()) == "stl"
-    flat = client.invert(b"v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", steps=1)  # all vertices coincide
+    flat = client.invert(b"v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", steps=1, refine_steps=0)  # all vertices coincide
     with pytest.raises(InvalidMesh, match="zero extent"):
         flat.wait(timeout=60, progress=False)
     assert flat.status().error.error_type == "invalid_mesh"  # type: ignore[union-attr]

@@ -150,7 +150,7 @@ def test_sdk_source_arguments(tmp_path: Any) -> None:
     path = tmp_path / "tri.obj"
     path.write_bytes(obj)
     assert source(obj) == source(path) == source(str(path)) == {"mesh": base64.b64encode(obj).decode(),
-                                                                 "refine_steps": 0}
+                                                                 "refine_steps": 400}
     assert mesh_source(obj, refine_steps=3)["refine_steps"] == 3
     with pytest.raises(errors.ValidationFailed):
         source(1.5)

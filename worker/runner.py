@@ -77,9 +77,15 @@ def load_pipeline(model: str | None, device: str = "cpu", detail_backend: str = 
         import torch
 
         torch.set_num_threads(threads)
-    from models.pipeline import Pipeline
+        import numba
 
-    return Pipeline.load(model, device=device, detail_backend=detail_backend)
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    from models.pipeline import Pipeline
+    from models.tsdf import warm_up
+
+    pipe = Pipeline.load(model, device=device, detail_backend=detail_backend)
+    warm_up()  # compile (or load from numba's cache) the TSDF kernels now, not in the first invert job
+    return pipe
 
 
 def describe_error(exc: BaseException) -> tuple[str, str]:
