@@ -1,15 +1,20 @@
 """Inversion and region-aware manipulation, measured (issue 5's three points) on the bundled model.
 
-    .venv/bin/python benchmarks/bench_manipulation.py [--model PATH] [--pairs 4] [--steps 100] \
-        [--refine 400] [--real 4] [--json OUT] [--strips docs/]
+    .venv/bin/python benchmarks/bench_manipulation.py [--model PATH] [--pairs 4] [--inversions 4] [--steps 100] \
+        [--refine 400] [--real 4] [--pair-refine 0] [--sections ...] [--json OUT] [--strips docs/]
 
 1. Inversion CD/EMD (×10³ / ×10², bbox-normalised, 2048 points) between input and output, encoder only vs
-   with shape-guided refinement, on held-out procedural chairs and on real furniture from ../shared.
+   with shape-guided refinement of z vs refinement of the per-block projections of z (the authors' later
+   variant), on held-out procedural chairs and on real furniture from ../shared.
 2. Part replacement of the legs region (everything below A's seat) from B into A, for the three modes
    (direct coefficient swap, no harmonisation, full): CD of the untouched region to A, of the replaced
    region to B, and two boundary-artifact measures: extra connected components, and CD to A∪B's ground
    truth inside a slab around the seam.
-3. Seconds per job on this CPU for each job type at the given settings.
+3. Seconds per job on this CPU for each job type at the API's defaults (read from ``client.contract``
+   and the model: invert = ddpm 100 steps + 400 refinement steps; manipulation = ddpm 100 steps,
+   ΔT 10, 10 harmonisation rounds; generate = the model's default sampler).
+
+``--sections inversion,replacement,seconds`` picks what to run (all by default).
 """
 
 from __future__ import annotations
@@ -57,7 +62,8 @@ def region_cd(mesh, ref, lo: np.ndarray, hi: np.ndarray, n: int = 4096) -> float
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=None)
-    ap.add_argument("--pairs", type=int, default=4)
+    ap.add_argument("--pairs", type=int, default=4, help="Replacement pairs (held-out chairs 2k, 2k+1).")
+    ap.add_argument("--inversions", type=int, default=4, help="Held-out procedural chairs to invert.")
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--refine", type=int, default=400)
     ap.add_argument("--real", type=int, default=4)
@@ -65,7 +71,14 @@ def main() -> None:
     ap.add_argument("--harmonize", type=int, default=10)
     ap.add_argument("--json", default=None)
     ap.add_argument("--strips", default=None, help="Folder for PNG strips (interpolation, replacement).")
+    ap.add_argument("--sections", default="inversion,replacement,seconds")
+    ap.add_argument("--pair-refine", type=int, default=0,
+                    help="Refinement steps for the latents of the replacement pairs (0: encoder only, as the "
+                         "handles of generated shapes are).")
+    ap.add_argument("--real-glob", default="kenney_chair*.glb,kaykit_chair_*.glb",
+                    help="Comma-separated globs of real furniture meshes for the inversion rows.")
     args = ap.parse_args()
+    sections = set(args.sections.split(","))
     pipe = Pipeline.load(args.model)
     res = pipe.preset.resolution
     report: dict = {"settings": vars(args), "inversion": [], "replacement": {}, "seconds": {}}
@@ -79,26 +92,32 @@ def main() -> None:
             cd, e = cd_emd(mesh, out.mesh)
             key = "encoder" if refine == 0 else f"refined{refine}"
             row[key] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e, "seconds": time.perf_counter() - t0}
+        t0 = time.perf_counter()
+        cd, e = cd_emd(mesh, invert_by_projections(pipe, mesh, args.refine, args.steps))
+        row[f"projections{args.refine}"] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e,
+                                            "seconds": time.perf_counter() - t0}
         print(json.dumps(row), flush=True)
         return row
 
-    for k in range(args.pairs):
-        report["inversion"].append(invert_row(f"chair_{HOLDOUT + k}", gt_mesh(HOLDOUT + k, res)))
-    furniture = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "furniture"
-    if furniture.is_dir():
-        import trimesh
+    if "inversion" in sections:
+        for k in range(args.inversions):
+            report["inversion"].append(invert_row(f"chair_{HOLDOUT + k}", gt_mesh(HOLDOUT + k, res)))
+        furniture = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "furniture"
+        if furniture.is_dir():
+            from models.mesh_io import load_normalized
 
-        for f in sorted(furniture.glob("kenney_chair*.glb"))[: args.real]:
-            report["inversion"].append(invert_row(f.name, trimesh.load(f, force="mesh")))
+            real = sorted({f for g in args.real_glob.split(",") for f in furniture.glob(g)})[: args.real]
+            for f in real:
+                report["inversion"].append(invert_row(f.name, load_normalized(f)))
 
     # 2. part replacement: legs (below A's seat) from B into A
     rows = {mode: [] for mode in M.MODES}
-    for k in range(args.pairs):
+    for k in range(args.pairs if "replacement" in sections else 0):
         sa, sb = HOLDOUT + 2 * k, HOLDOUT + 2 * k + 1
         a_gt, b_gt = gt_mesh(sa, res), gt_mesh(sb, res)
         seat_lo = make_shape("chair", sa).part_boxes()["seat"][0][1]
-        z_a = pipe.invert(a_gt, steps=4, refine_steps=args.refine, sampler="ddim").latent
-        z_b = pipe.invert(b_gt, steps=4, refine_steps=args.refine, sampler="ddim").latent
+        z_a = pipe.invert(a_gt, steps=4, refine_steps=args.pair_refine, sampler="ddim").latent
+        z_b = pipe.invert(b_gt, steps=4, refine_steps=args.pair_refine, sampler="ddim").latent
         boxes = parse_region([{"min": [-1, -1, -1], "max": [1, seat_lo, 1]}])
         below = (np.array([-1, -1, -1.0]), np.array([1, seat_lo, 1.0]))
         above = (np.array([-1, seat_lo + 0.05, -1.0]), np.array([1, 1, 1.0]))
@@ -122,40 +141,74 @@ def main() -> None:
                 save_png(render_grid([a_gt, b_gt, out.mesh], cols=3, size=200,
                                      labels=["A", "B (donor)", "A with B's legs"]),
                          Path(args.strips) / "part_replace.png")
-    report["replacement"] = {m: {k: float(np.nanmean([r[k] for r in v])) for k in v[0]} for m, v in rows.items()}
-
-    # 3. seconds per job type (defaults given on the command line)
-    z_a = pipe.invert(gt_mesh(HOLDOUT, res), steps=4, sampler="ddim").latent
-    z_b = pipe.invert(gt_mesh(HOLDOUT + 1, res), steps=4, sampler="ddim").latent
-    boxes = parse_region([{"min": [-1, -1, -1], "max": [1, -0.3, 1]}])
-    jobs = {
-        "generate": lambda: pipe.generate([0], "ddpm", args.steps),
-        "interpolate(5 alphas)": lambda: M.interpolate(pipe, z_a, z_b, [0, .25, .5, .75, 1], steps=args.steps),
-        "part-replace": lambda: M.part_replace(pipe, z_a, z_b, boxes, steps=args.steps, delta_t=args.delta_t,
-                                               harmonize=args.harmonize),
-        "part-interpolate(3 alphas)": lambda: M.part_interpolate(pipe, z_a, z_b, boxes, [.25, .5, .75],
-                                                                 steps=args.steps, delta_t=args.delta_t,
-                                                                 harmonize=args.harmonize),
-        "part-regenerate(n=2)": lambda: M.part_regenerate(pipe, z_a, boxes, 2, steps=args.steps,
-                                                          delta_t=args.delta_t, harmonize=args.harmonize),
-    }
-    for name, fn in jobs.items():
-        t0 = time.perf_counter()
-        out = fn()
-        report["seconds"][name] = time.perf_counter() - t0
-        if args.strips and name.startswith("interpolate"):
-            from models.render import render_grid, save_png
-
-            save_png(render_grid([s.mesh for s in out], cols=5, size=180,
-                                 labels=[f"alpha={a}" for a in (0, .25, .5, .75, 1)]),
-                     Path(args.strips) / "interpolation.png")
+    report["replacement"] = {m: {k: float(np.nanmean([r[k] for r in v])) for k in v[0]}
+                             for m, v in rows.items() if v}
+    if "seconds" in sections:
+        report["seconds"] = job_seconds(pipe, res, args.strips)
     print(json.dumps({"replacement": report["replacement"], "seconds": report["seconds"]}, indent=1))
     inv = report["inversion"]
-    for key in ("encoder", f"refined{args.refine}"):
+    for key in ("encoder", f"refined{args.refine}", f"projections{args.refine}") if inv else ():
         print(key, "mean CD x1e3", np.mean([r[key]["CD_x1e3"] for r in inv]),
               "mean EMD x1e2", np.mean([r[key]["EMD_x1e2"] for r in inv]))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
+
+
+def invert_by_projections(pipe: Pipeline, mesh, refine: int, steps: int):
+    """Inversion with the per-block projections of z refined instead of z; same sampler and seed."""
+    import torch
+
+    from models.samplers import make_sampler, sample
+
+    coarse = pipe.coarse_of_mesh(mesh)
+    proj, _ = pipe.refine_projections(coarse, pipe.encode(coarse), refine)
+    c = pipe.preset.coarse_size
+    with torch.no_grad():
+        s = make_sampler("ddpm", pipe.schedule, steps, clip=pipe.coarse_range)
+        x = sample(lambda x, t: pipe.eps(x, t, z_proj=proj), (1, c, c, c), [0], s, device=pipe.device)
+        return volume_to_mesh(pipe.decode(x)[0])
+
+
+def job_seconds(pipe: Pipeline, res: int, strips: str | None) -> dict[str, float]:
+    """Seconds per job type at the API's defaults (one job each, on this machine as it is)."""
+    from client.contract import REFINE_STEPS, InvertRequest, ManipulationRequest, RegionRequest
+
+    info = pipe.info
+    gen_sampler = info["default_sampler"]
+    gen_steps = pipe.sampler_steps[gen_sampler]
+    mix = ManipulationRequest.model_fields["sampler"].default
+    mix_steps = pipe.sampler_steps[mix]
+    inv_sampler = InvertRequest.model_fields["sampler"].default
+    region = RegionRequest.model_fields
+    dt, rounds = region["delta_t"].default, region["harmonize"].default
+    a_mesh, b_mesh = gt_mesh(HOLDOUT, res), gt_mesh(HOLDOUT + 1, res)
+    z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=0).latent
+    z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=0).latent
+    boxes = parse_region([{"min": [-1, -1, -1], "max": [1, -0.3, 1]}])
+    mixing = dict(steps=mix_steps, delta_t=dt, harmonize=rounds)
+    jobs = {
+        f"generate ({gen_sampler} {gen_steps})": lambda: pipe.generate([0], gen_sampler, gen_steps),
+        f"invert ({inv_sampler} {pipe.sampler_steps[inv_sampler]} + refine {REFINE_STEPS})":
+            lambda: pipe.invert(a_mesh, sampler=inv_sampler, steps=pipe.sampler_steps[inv_sampler],
+                                refine_steps=REFINE_STEPS),
+        "interpolate (5 alphas)": lambda: M.interpolate(pipe, z_a, z_b, [0, .25, .5, .75, 1], steps=mix_steps),
+        "part-replace": lambda: M.part_replace(pipe, z_a, z_b, boxes, **mixing),
+        "part-interpolate (3 alphas)": lambda: M.part_interpolate(pipe, z_a, z_b, boxes, [.25, .5, .75], **mixing),
+        "part-regenerate (n=2)": lambda: M.part_regenerate(pipe, z_a, boxes, 2, **mixing),
+    }
+    seconds = {}
+    for name, fn in jobs.items():
+        t0 = time.perf_counter()
+        out = fn()
+        seconds[name] = time.perf_counter() - t0
+        print(f"{name}: {seconds[name]:.1f} s", flush=True)
+        if strips and name.startswith("interpolate"):
+            from models.render import render_grid, save_png
+
+            save_png(render_grid([s.mesh for s in out], cols=5, size=180,
+                                 labels=[f"alpha={a}" for a in (0, .25, .5, .75, 1)]),
+                     Path(strips) / "interpolation.png")
+    return seconds
 
 
 if __name__ == "__main__":

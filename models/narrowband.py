@@ -31,9 +31,20 @@ _OUTER = 16
 _INNER = 4
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
+def _seg_dist2(px, py, pz, ax, ay, az, bx, by, bz) -> float:
+    """Squared distance from p to segment ab (a point when a = b)."""
+    ux, uy, uz = bx - ax, by - ay, bz - az
+    uu = ux * ux + uy * uy + uz * uz
+    t = 0.0 if uu <= 0.0 else min(1.0, max(0.0, ((px - ax) * ux + (py - ay) * uy + (pz - az) * uz) / uu))
+    qx, qy, qz = px - ax - t * ux, py - ay - t * uy, pz - az - t * uz
+    return qx * qx + qy * qy + qz * qz
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _tri_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz) -> float:
-    """Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection §5.1.5)."""
+    """Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection §5.1.5); a
+    zero-area triangle (common in real files) is measured as its three edges."""
     abx, aby, abz = bx - ax, by - ay, bz - az
     acx, acy, acz = cx - ax, cy - ay, cz - az
     apx, apy, apz = px - ax, py - ay, pz - az
@@ -48,7 +59,7 @@ def _tri_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz) -> float:
         return bpx * bpx + bpy * bpy + bpz * bpz
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        v = d1 / (d1 - d3)
+        v = d1 / (d1 - d3) if d1 > d3 else 0.0
         qx, qy, qz = apx - v * abx, apy - v * aby, apz - v * abz
         return qx * qx + qy * qy + qz * qz
     cpx, cpy, cpz = px - cx, py - cy, pz - cz
@@ -58,14 +69,17 @@ def _tri_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz) -> float:
         return cpx * cpx + cpy * cpy + cpz * cpz
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        w = d2 / (d2 - d6)
+        w = d2 / (d2 - d6) if d2 > d6 else 0.0
         qx, qy, qz = apx - w * acx, apy - w * acy, apz - w * acz
         return qx * qx + qy * qy + qz * qz
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6)) if (d4 - d3) + (d5 - d6) > 0.0 else 0.0
         qx, qy, qz = bpx - w * (cx - bx), bpy - w * (cy - by), bpz - w * (cz - bz)
         return qx * qx + qy * qy + qz * qz
+    if va + vb + vc <= 0.0:  # degenerate: no interior, only edges
+        return min(_seg_dist2(px, py, pz, ax, ay, az, bx, by, bz), _seg_dist2(px, py, pz, bx, by, bz, cx, cy, cz),
+                   _seg_dist2(px, py, pz, cx, cy, cz, ax, ay, az))
     denom = 1.0 / (va + vb + vc)
     v = vb * denom
     w = vc * denom
@@ -73,13 +87,13 @@ def _tri_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz) -> float:
     return qx * qx + qy * qy + qz * qz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _dist2(p0, p1, p2, tri, t) -> float:
     return _tri_dist2(p0, p1, p2, tri[t, 0], tri[t, 1], tri[t, 2], tri[t, 3], tri[t, 4], tri[t, 5],
                       tri[t, 6], tri[t, 7], tri[t, 8])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _crosses(p0, p1, p2, q0, q1, q2, tri, t) -> bool:
     """Whether segment pq meets triangle t (Möller–Trumbore, inflated by a tolerance: in doubt, yes)."""
     eps = 1e-9
@@ -92,6 +106,8 @@ def _crosses(p0, p1, p2, q0, q1, q2, tri, t) -> bool:
     sx, sy, sz = p0 - ax, p1 - ay, p2 - az
     nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
     nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn <= 0.0:  # a zero-area triangle separates nothing
+        return False
     dd = np.sqrt(dx * dx + dy * dy + dz * dz)
     if abs(det) <= eps * nn * dd:  # parallel to the plane: it meets the triangle only if it lies in it
         return abs(sx * nx + sy * ny + sz * nz) <= eps * nn
@@ -107,7 +123,7 @@ def _crosses(p0, p1, p2, q0, q1, q2, tri, t) -> bool:
     return -eps <= s <= 1.0 + eps
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cull(c0, c1, c2, r, clip, reach, tri, cand, n_cand, out) -> int:
     """Write into ``out`` the candidates that can be the closest triangle of a band voxel of the block,
     and every triangle within ``reach`` of one of its voxels (for the edge-crossing tests)."""
@@ -129,7 +145,7 @@ def _cull(c0, c1, c2, r, clip, reach, tri, cand, n_cand, out) -> int:
     return k
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def _band(tri, g, clip):
     n = g.shape[0]
     h = g[1] - g[0]
@@ -173,7 +189,7 @@ def _band(tri, g, clip):
     return out, cross
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _edge_mask(g, i, j, k, tri, cand, q) -> np.uint8:
     """6-bit mask of the edges from voxel (i,j,k) to its neighbours that meet a candidate triangle.
 
@@ -211,13 +227,13 @@ def band_unsigned(vertices: np.ndarray, faces: np.ndarray, n: int, clip: float) 
         return _band(_triangles(vertices, faces), np.linspace(-1.0, 1.0, n), float(clip))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _open(cross, a, b, e) -> bool:
     """No crossing on the edge a→b: neither a's bit e nor b's opposite bit (0 unless b is in the shell)."""
     return not ((cross[a] >> e) & 1) and not ((cross[b] >> (e ^ 1)) & 1)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def propagate_sign(state, cross) -> int:
     """Give each unresolved shell voxel the sign of a neighbour it reaches without crossing the surface.
 
@@ -268,7 +284,7 @@ def propagate_sign(state, cross) -> int:
     return left
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def component_samples(labels, counts, k):
     """Up to k voxels per component (labels 1..), at evenly spaced ranks in flat order: deterministic
     and spread through the component. Returns (flat indices, owning labels)."""

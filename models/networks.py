@@ -48,14 +48,16 @@ class ResBlock(nn.Module):
         self.skip = nn.Conv3d(cin, cout, 1) if cin != cout else nn.Identity()
 
     def forward(self, x: torch.Tensor, emb: torch.Tensor | None, z: torch.Tensor | None,
-                z_mask: torch.Tensor | None = None) -> torch.Tensor:
+                z_mask: torch.Tensor | None = None, s_z: torch.Tensor | None = None) -> torch.Tensor:
+        """``s_z`` (B, cout) replaces this block's projection of z (refinement of the projections)."""
         h = self.conv1(F.silu(self.norm1(x)))
         h = self.norm2(h)
         if self.emb is not None and emb is not None:
             scale, shift = self.emb(F.silu(emb))[:, :, None, None, None].chunk(2, dim=1)
             h = h * (1 + scale) + shift
-        if self.latent is not None and z is not None:
-            s_z = self.latent(z)
+        if self.latent is not None and (z is not None or s_z is not None):
+            if s_z is None:
+                s_z = self.latent(z)
             if z_mask is not None:  # per-sample latent dropout (0 = unconditional)
                 s_z = s_z * z_mask[:, None]
             h = h * (1 + s_z[:, :, None, None, None])
@@ -122,8 +124,23 @@ class UNet3D(nn.Module):
         self.out = nn.Sequential(nn.GroupNorm(min(cfg.groups, cur), cur), nn.SiLU(),
                                  _zero(nn.Conv3d(cur, out_channels, 3, padding=1)))
 
+    def res_blocks(self) -> list[ResBlock]:
+        """The residual blocks in the order ``forward`` calls them."""
+        return ([b for blocks in self.down for b in blocks] + [self.mid1, self.mid2]
+                + [b for blocks in self.up for b in blocks])
+
+    def latent_projections(self, z: torch.Tensor) -> list[torch.Tensor]:
+        """Each block's AdaGN scale from z: the alternative variables of shape-guided refinement."""
+        return [b.latent(z) for b in self.res_blocks()]
+
     def forward(self, x: torch.Tensor, t: torch.Tensor | None = None, z: torch.Tensor | None = None,
-                z_mask: torch.Tensor | None = None) -> torch.Tensor:
+                z_mask: torch.Tensor | None = None, z_proj: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """``z_proj`` (from ``latent_projections``, possibly refined) replaces z in every block."""
+        proj = iter(z_proj) if z_proj is not None else None
+
+        def block(b: ResBlock, h: torch.Tensor) -> torch.Tensor:
+            return b(h, emb, z, z_mask, next(proj) if proj is not None else None)
+
         emb = None
         if self.time_mlp is not None:
             if t is None:
@@ -133,16 +150,16 @@ class UNet3D(nn.Module):
         hs = [h]
         for blocks, down in zip(self.down, self.downsample, strict=True):
             for b in blocks:
-                h = b(h, emb, z, z_mask)
+                h = block(b, h)
                 hs.append(h)
             if not isinstance(down, nn.Identity):
                 h = down(h)
                 hs.append(h)
-        h = self.mid2(self.mid_attn(self.mid1(h, emb, z, z_mask)), emb, z, z_mask)
+        h = block(self.mid2, self.mid_attn(block(self.mid1, h)))
         for blocks, upconv in zip(self.up, self.upconv, strict=True):
             for b in blocks:
                 skip = hs.pop()
-                h = b(torch.cat([h, skip], dim=1), emb, z, z_mask)
+                h = block(b, torch.cat([h, skip], dim=1))
             if not isinstance(upconv, nn.Identity):
                 h = upconv(F.interpolate(h, size=hs[-1].shape[2:], mode="nearest"))
         return self.out(h)

@@ -118,9 +118,9 @@ class Pipeline:
 
     # -- building blocks ------------------------------------------------------------------------
     def eps(self, x: torch.Tensor, t: torch.Tensor, z: torch.Tensor | None = None,
-            z_mask: torch.Tensor | None = None) -> torch.Tensor:
+            z_mask: torch.Tensor | None = None, z_proj: list[torch.Tensor] | None = None) -> torch.Tensor:
         """The ε-model: the generator, plus the Gaussian-prior term when the model has one."""
-        out = self.nets["generator"](x, t, z, z_mask)
+        out = self.nets["generator"](x, t, z, z_mask, z_proj)
         if "prior" in self.nets:
             out = out + self.nets["prior"].eps(x, t, self.schedule)
         return out
@@ -208,12 +208,28 @@ class Pipeline:
     def refine_latent(self, coarse: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 5e-2, seed: int = 0,
                       progress: ProgressFn | None = None) -> tuple[torch.Tensor, list[float]]:
         """Shape-guided refinement: Adam on z of the training loss with x₀ = C, networks frozen."""
+        z = z0.detach().clone().requires_grad_(True)
+        losses = self._refine([z], lambda x, t: self.eps(x, t, z), coarse, steps, lr, seed, progress)
+        return z.detach(), losses
+
+    def refine_projections(self, coarse: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 5e-2,
+                           seed: int = 0, progress: ProgressFn | None = None) -> tuple[list[torch.Tensor], list[float]]:
+        """The authors' later variant: refine each block's projection of z instead of z (more freedom,
+        but the result is no longer a point of the latent space, so it cannot be a shape handle)."""
+        with torch.no_grad():
+            proj = [p.detach().clone() for p in self.nets["generator"].latent_projections(z0.to(self.device))]
+        for p in proj:
+            p.requires_grad_(True)
+        losses = self._refine(proj, lambda x, t: self.eps(x, t, z_proj=proj), coarse, steps, lr, seed, progress)
+        return [p.detach() for p in proj], losses
+
+    def _refine(self, params: list[torch.Tensor], eps: Callable, coarse: torch.Tensor, steps: int, lr: float,
+                seed: int, progress: ProgressFn | None) -> list[float]:
         from models.diffusion import training_loss
 
         g = torch.Generator(device=self.device)
         g.manual_seed(seed)
-        z = z0.detach().clone().requires_grad_(True)
-        opt = torch.optim.Adam([z], lr=lr)
+        opt = torch.optim.Adam(params, lr=lr)
         x0 = coarse.to(self.device) * self.preset.coarse_scale
         gen = self.nets["generator"]
         gen.requires_grad_(False)
@@ -221,17 +237,17 @@ class Pipeline:
         try:
             for i in range(steps):
                 check_progress(progress, "refine", i, steps)
-                loss = training_loss(lambda x, t: self.eps(x, t, z), x0, self.schedule, generator=g)
+                loss = training_loss(eps, x0, self.schedule, generator=g)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
                 losses.append(float(loss.detach()))
         finally:
             gen.requires_grad_(True)
-        return z.detach(), losses
+        return losses
 
     def invert(self, mesh_bytes: bytes | trimesh.Trimesh, file_type: str | None = None, seed: int = 0,
-               sampler: str = "ddpm", steps: int = 100, refine_steps: int = 0,
+               sampler: str = "ddpm", steps: int = 100, refine_steps: int = 400,
                progress: ProgressFn | None = None) -> InversionResult:
         """Uploaded mesh → z = Enc(C) (→ refinement) → conditional sampling → mesh, with Chamfer."""
         from models.evaluation import chamfer_distance, sample_surface

@@ -68,3 +68,12 @@ def test_component_samples_are_spread_and_deterministic() -> None:
     assert len(set(picks.tolist())) == len(picks)
     again, _ = component_samples(labels, counts, 4)
     np.testing.assert_array_equal(picks, again)
+
+
+def test_zero_area_triangles_are_measured_as_edges() -> None:
+    """Real files carry degenerate faces (repeated or collinear vertices): no error, same field."""
+    box = trimesh.creation.box(extents=(1.0, 0.8, 0.6))
+    v = np.vstack([box.vertices, [[0.0, 0.0, 0.7], [0.2, 0.0, 0.7], [0.4, 0.0, 0.7]]])
+    f = np.vstack([box.faces, [[8, 8, 9], [8, 9, 10], [8, 8, 8]]])  # repeated, collinear, a point
+    mesh = trimesh.Trimesh(v, f, process=False)
+    np.testing.assert_allclose(compute_tsdf(mesh, 29), reference_tsdf(mesh, 29), atol=1e-6)

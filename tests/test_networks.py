@@ -43,6 +43,11 @@ def test_latent_changes_output_and_none_is_unconditional() -> None:
     assert not torch.allclose(a, b)
     masked = net(x, t, z, torch.zeros(2))
     torch.testing.assert_close(masked, b)
+    proj = net.latent_projections(z)
+    assert len(proj) == len(net.res_blocks())
+    torch.testing.assert_close(net(x, t, z_proj=proj), a)  # projections of z stand in for z exactly
+    proj[0] = proj[0] + 1.0
+    assert not torch.allclose(net(x, t, z_proj=proj), a)
 
 
 def test_encoder_pads_to_power_of_two() -> None:

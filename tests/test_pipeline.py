@@ -10,7 +10,7 @@ import torch
 import trimesh
 
 from models.errors import Canceled
-from models.mesh_io import export_mesh
+from models.mesh_io import export_mesh, load_normalized
 from models.pipeline import Pipeline
 
 
@@ -53,7 +53,13 @@ def test_onnx_detail_parity(pipe: Pipeline, tmp_path: Path, furniture_dir) -> No
 
 def test_invert_encoder_only_and_refined(pipe: Pipeline) -> None:
     data = export_mesh(trimesh.creation.box(extents=(1.0, 0.6, 0.4)), "glb")
-    res = pipe.invert(data, seed=0, sampler="ddim", steps=3)
+    res = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=0)
     assert res.latent.shape == (pipe.preset.encoder.latent_dim,) and np.isfinite(res.chamfer)
     refined = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=5)
     assert len(refined.refine_losses) == 5 and not np.allclose(refined.latent, res.latent)
+    coarse = pipe.coarse_of_mesh(load_normalized(data, file_type="glb"))
+    z0 = pipe.encode(coarse)
+    proj, losses = pipe.refine_projections(coarse, z0, 5)
+    z_losses = pipe.refine_latent(coarse, z0, 5)[1]
+    assert len(proj) == len(pipe.nets["generator"].res_blocks()) and len(losses) == 5
+    assert losses[0] == z_losses[0]  # same start, same noise and t
