@@ -14,7 +14,9 @@
    and the model: invert = ddpm 100 steps + 400 refinement steps; manipulation = ddpm 100 steps,
    ΔT 10, 10 harmonisation rounds; generate = the model's default sampler).
 
-``--sections inversion,replacement,seconds`` picks what to run (all by default).
+``--sections inversion,replacement,seconds,strips`` picks what to run (the first three by default; with
+``--strips DIR`` each section also renders its PNG strip, and ``strips`` adds part-interpolate and
+part-regenerate strips).
 """
 
 from __future__ import annotations
@@ -84,18 +86,24 @@ def main() -> None:
     report: dict = {"settings": vars(args), "inversion": [], "replacement": {}, "seconds": {}}
 
     # 1. inversion, with and without refinement
+    strip: list = []  # inversion strip: input, encoder only, refined z, refined projections per shape
+
     def invert_row(name: str, mesh) -> dict:
         row = {"shape": name}
+        strip.append(mesh)
         for refine in (0, args.refine):
             t0 = time.perf_counter()
             out = pipe.invert(mesh, seed=0, sampler="ddpm", steps=args.steps, refine_steps=refine)
             cd, e = cd_emd(mesh, out.mesh)
             key = "encoder" if refine == 0 else f"refined{refine}"
             row[key] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e, "seconds": time.perf_counter() - t0}
+            strip.append(out.mesh)
         t0 = time.perf_counter()
-        cd, e = cd_emd(mesh, invert_by_projections(pipe, mesh, args.refine, args.steps))
+        by_proj = invert_by_projections(pipe, mesh, args.refine, args.steps)
+        cd, e = cd_emd(mesh, by_proj)
         row[f"projections{args.refine}"] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e,
                                             "seconds": time.perf_counter() - t0}
+        strip.append(by_proj)
         print(json.dumps(row), flush=True)
         return row
 
@@ -109,6 +117,12 @@ def main() -> None:
             real = sorted({f for g in args.real_glob.split(",") for f in furniture.glob(g)})[: args.real]
             for f in real:
                 report["inversion"].append(invert_row(f.name, load_normalized(f)))
+        if args.strips and strip:
+            from models.render import render_grid, save_png
+
+            labels = ["input", "encoder only", f"refined z ({args.refine})", f"refined proj. ({args.refine})"]
+            save_png(render_grid(strip, cols=4, size=180, labels=labels * (len(strip) // 4)),
+                     Path(args.strips) / "inversion.png")
 
     # 2. part replacement: legs (below A's seat) from B into A
     rows = {mode: [] for mode in M.MODES}
@@ -145,6 +159,8 @@ def main() -> None:
                              for m, v in rows.items() if v}
     if "seconds" in sections:
         report["seconds"] = job_seconds(pipe, res, args.strips)
+    if "strips" in sections and args.strips:
+        part_strips(pipe, res, args)
     print(json.dumps({"replacement": report["replacement"], "seconds": report["seconds"]}, indent=1))
     inv = report["inversion"]
     for key in ("encoder", f"refined{args.refine}", f"projections{args.refine}") if inv else ():
@@ -167,6 +183,27 @@ def invert_by_projections(pipe: Pipeline, mesh, refine: int, steps: int):
         s = make_sampler("ddpm", pipe.schedule, steps, clip=pipe.coarse_range)
         x = sample(lambda x, t: pipe.eps(x, t, z_proj=proj), (1, c, c, c), [0], s, device=pipe.device)
         return volume_to_mesh(pipe.decode(x)[0])
+
+
+def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> None:
+    """PNG strips of part-interpolate (seat region, A → B) and part-regenerate (legs) at the given settings."""
+    from models.render import render_grid, save_png
+
+    a_mesh, b_mesh = gt_mesh(HOLDOUT + 2, res), gt_mesh(HOLDOUT + 3, res)
+    z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).latent
+    z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).latent
+    kw = dict(steps=args.steps, delta_t=args.delta_t, harmonize=args.harmonize)
+    back = parse_region([{"min": [-1, -0.1, -1], "max": [1, 1, 1]}])  # above the seat: the back (and arms)
+    alphas = [0.25, 0.5, 0.75, 1.0]
+    mix = M.part_interpolate(pipe, z_a, z_b, back, alphas, **kw)
+    save_png(render_grid([a_mesh, b_mesh] + [m.mesh for m in mix], cols=6, size=170,
+                         labels=["A", "B"] + [f"back alpha={a}" for a in alphas]),
+             Path(args.strips) / "part_interpolate.png")
+    legs = parse_region([{"min": [-1, -1, -1], "max": [1, -0.3, 1]}])
+    variants = M.part_regenerate(pipe, z_a, legs, 4, seed=1, **kw)
+    save_png(render_grid([a_mesh] + [v.mesh for v in variants], cols=5, size=170,
+                         labels=["A"] + [f"legs re-generated, seed {v.seed}" for v in variants]),
+             Path(args.strips) / "part_regenerate.png")
 
 
 def job_seconds(pipe: Pipeline, res: int, strips: str | None) -> dict[str, float]:
