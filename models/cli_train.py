@@ -67,7 +67,8 @@ def detail_cmd(data: Path = _DATA, preset: str = _PRESET, out: Path = typer.Opti
 
 @app.command("export")
 def export_cmd(generator: Path = typer.Option(..., "--generator", exists=True, file_okay=False),
-               detail: Path = typer.Option(..., "--detail", exists=True, file_okay=False),
+               detail: Path = typer.Option(..., "--detail", exists=True, file_okay=False,
+                                help="A detail training run, or a model folder whose detail predictor is kept."),
                out: Path = typer.Option(..., "--out"),
                weights: str = typer.Option("auto", "--weights", help="auto (lower val loss), ema or raw."),
                half: bool = typer.Option(True, "--half/--full", help="Store float16 weights.")) -> None:

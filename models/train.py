@@ -296,6 +296,8 @@ def export_model(generator_run: Path | str, detail_run: Path | str, out: Path | 
     """Assemble a servable checkpoint folder from a generator run and a detail run.
 
     ``weights='auto'`` takes, per run, EMA or raw weights by the lower final validation loss.
+    ``detail_run`` may also be an exported model folder: its detail predictor is taken as it is
+    (to ship a retrained generator with an unchanged detail predictor).
     """
     from models.checkpoint import save_checkpoint
 
@@ -306,7 +308,15 @@ def export_model(generator_run: Path | str, detail_run: Path | str, out: Path | 
     lo, hi = coarse_range(CoefficientDataset(data), preset.coarse_scale)
     preset = preset.with_(extra={**preset.extra, "coarse_range": [lo, hi]})
     built = build_networks(preset)
-    for run in (Path(generator_run), Path(detail_run)):
+    runs = [Path(generator_run), Path(detail_run)]
+    if not (runs[1] / "log.csv").exists() and (runs[1] / "detail.safetensors").is_file():
+        other = Preset.load(runs[1] / "config.json")
+        if other.detail != preset.detail:
+            raise ValueError(f"{detail_run}: detail predictor architecture differs from {generator_run}'s preset")
+        load_state(built["detail"], runs[1] / "detail.safetensors")
+        nets["detail"], choice["detail"] = built["detail"], f"from {detail_run}"
+        runs = runs[:1]
+    for run in runs:
         with open(run / "log.csv") as f:
             rows = list(csv.DictReader(f))
         use_ema = weights == "ema" or (weights == "auto" and rows and

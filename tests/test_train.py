@@ -89,3 +89,21 @@ def test_init_from_starts_a_new_run_from_exported_weights(tiny_data: Path, tmp_p
     assert warm.validate(warm.nets) < cold.validate(cold.nets)
     with pytest.raises(ValueError, match="architecture"):
         Trainer(_cfg("generator", tiny_data, tmp_path / "x", preset="cpu", init_from=str(tmp_path / "model")))
+
+
+def test_export_keeps_the_detail_predictor_of_a_model_folder(tiny_data: Path, tmp_path: Path) -> None:
+    g = Trainer(_cfg("generator", tiny_data, tmp_path / "g", steps=5))
+    g.train()
+    d = Trainer(_cfg("detail", tiny_data, tmp_path / "d", steps=5))
+    d.train()
+    export_model(tmp_path / "g", tmp_path / "d", tmp_path / "first", half=True)
+    g2 = Trainer(_cfg("generator", tiny_data, tmp_path / "g2", steps=5, seed=1))
+    g2.train()
+    choice = export_model(tmp_path / "g2", tmp_path / "first", tmp_path / "second", half=True)
+    assert choice["detail"].startswith("from ")
+    _, first = load_checkpoint(tmp_path / "first")
+    _, second = load_checkpoint(tmp_path / "second")
+    for k, v in second["detail"].state_dict().items():
+        torch.testing.assert_close(v, first["detail"].state_dict()[k], rtol=0, atol=0)  # fp16 → fp16: lossless
+    w1, w2 = (m["generator"].state_dict()["inp.weight"] for m in (first, second))
+    assert not torch.equal(w1, w2)
