@@ -15,8 +15,8 @@
    ΔT 10, 10 harmonisation rounds; generate = the model's default sampler).
 
 ``--sections inversion,replacement,seconds,strips`` picks what to run (the first three by default; with
-``--strips DIR`` each section also renders its PNG strip, and ``strips`` adds part-interpolate and
-part-regenerate strips).
+``--strips DIR`` inversion and replacement render their PNG strips, and ``strips`` renders the
+interpolate, part-interpolate and part-regenerate strips).
 """
 
 from __future__ import annotations
@@ -158,7 +158,7 @@ def main() -> None:
     report["replacement"] = {m: {k: float(np.nanmean([r[k] for r in v])) for k in v[0]}
                              for m, v in rows.items() if v}
     if "seconds" in sections:
-        report["seconds"] = job_seconds(pipe, res, args.strips)
+        report["seconds"] = job_seconds(pipe, res)
     if "strips" in sections and args.strips:
         part_strips(pipe, res, args)
     print(json.dumps({"replacement": report["replacement"], "seconds": report["seconds"]}, indent=1))
@@ -186,13 +186,18 @@ def invert_by_projections(pipe: Pipeline, mesh, refine: int, steps: int):
 
 
 def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> None:
-    """PNG strips of part-interpolate (seat region, A → B) and part-regenerate (legs) at the given settings."""
+    """PNG strips of interpolate, part-interpolate (the back, A → B) and part-regenerate (the legs)."""
     from models.render import render_grid, save_png
 
     a_mesh, b_mesh = gt_mesh(HOLDOUT + 2, res), gt_mesh(HOLDOUT + 3, res)
     z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).latent
     z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).latent
     kw = dict(steps=args.steps, delta_t=args.delta_t, harmonize=args.harmonize)
+    sweep = [0.0, 0.25, 0.5, 0.75, 1.0]
+    path = M.interpolate(pipe, z_a, z_b, sweep, steps=args.steps)
+    save_png(render_grid([a_mesh] + [m.mesh for m in path] + [b_mesh], cols=7, size=160,
+                         labels=["A (input)"] + [f"alpha={a}" for a in sweep] + ["B (input)"]),
+             Path(args.strips) / "interpolation.png")
     back = parse_region([{"min": [-1, -0.1, -1], "max": [1, 1, 1]}])  # above the seat: the back (and arms)
     alphas = [0.25, 0.5, 0.75, 1.0]
     mix = M.part_interpolate(pipe, z_a, z_b, back, alphas, **kw)
@@ -206,7 +211,7 @@ def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> None:
              Path(args.strips) / "part_regenerate.png")
 
 
-def job_seconds(pipe: Pipeline, res: int, strips: str | None) -> dict[str, float]:
+def job_seconds(pipe: Pipeline, res: int) -> dict[str, float]:
     """Seconds per job type at the API's defaults (one job each, on this machine as it is)."""
     from client.contract import REFINE_STEPS, InvertRequest, ManipulationRequest, RegionRequest
 
@@ -236,15 +241,9 @@ def job_seconds(pipe: Pipeline, res: int, strips: str | None) -> dict[str, float
     seconds = {}
     for name, fn in jobs.items():
         t0 = time.perf_counter()
-        out = fn()
+        fn()
         seconds[name] = time.perf_counter() - t0
         print(f"{name}: {seconds[name]:.1f} s", flush=True)
-        if strips and name.startswith("interpolate"):
-            from models.render import render_grid, save_png
-
-            save_png(render_grid([s.mesh for s in out], cols=5, size=180,
-                                 labels=[f"alpha={a}" for a in (0, .25, .5, .75, 1)]),
-                     Path(strips) / "interpolation.png")
     return seconds
 
 

@@ -70,12 +70,16 @@ def test_export_round_trip(tiny_data: Path, tmp_path: Path) -> None:
         torch.testing.assert_close(v, ref[k].float(), rtol=1e-2, atol=1e-3)  # float16 storage
 
 
+def _trained_model(data: Path, tmp_path: Path, name: str, half: bool) -> Path:
+    """A generator and a detail run of 5 steps each, exported to ``tmp_path / name``."""
+    for role in ("generator", "detail"):
+        Trainer(_cfg(role, data, tmp_path / f"{name}_{role}", steps=5)).train()
+    export_model(tmp_path / f"{name}_generator", tmp_path / f"{name}_detail", tmp_path / name, half=half)
+    return tmp_path / name
+
+
 def test_init_from_starts_a_new_run_from_exported_weights(tiny_data: Path, tmp_path: Path) -> None:
-    g = Trainer(_cfg("generator", tiny_data, tmp_path / "g", steps=5))
-    g.train()
-    d = Trainer(_cfg("detail", tiny_data, tmp_path / "d", steps=5))
-    d.train()
-    export_model(tmp_path / "g", tmp_path / "d", tmp_path / "model", half=False)
+    _trained_model(tiny_data, tmp_path, "model", half=False)
     _, exported = load_checkpoint(tmp_path / "model")
     warm = Trainer(_cfg("generator", tiny_data, tmp_path / "warm", steps=5, init_from=str(tmp_path / "model")))
     assert warm.step == 0
@@ -92,11 +96,7 @@ def test_init_from_starts_a_new_run_from_exported_weights(tiny_data: Path, tmp_p
 
 
 def test_export_keeps_the_detail_predictor_of_a_model_folder(tiny_data: Path, tmp_path: Path) -> None:
-    g = Trainer(_cfg("generator", tiny_data, tmp_path / "g", steps=5))
-    g.train()
-    d = Trainer(_cfg("detail", tiny_data, tmp_path / "d", steps=5))
-    d.train()
-    export_model(tmp_path / "g", tmp_path / "d", tmp_path / "first", half=True)
+    _trained_model(tiny_data, tmp_path, "first", half=True)
     g2 = Trainer(_cfg("generator", tiny_data, tmp_path / "g2", steps=5, seed=1))
     g2.train()
     choice = export_model(tmp_path / "g2", tmp_path / "first", tmp_path / "second", half=True)
