@@ -172,17 +172,10 @@ def main() -> None:
 
 def invert_by_projections(pipe: Pipeline, mesh, refine: int, steps: int):
     """Inversion with the per-block projections of z refined instead of z; same sampler and seed."""
-    import torch
-
-    from models.samplers import make_sampler, sample
-
     coarse = pipe.coarse_of_mesh(mesh)
     proj, _ = pipe.refine_projections(coarse, pipe.encode(coarse), refine)
-    c = pipe.preset.coarse_size
-    with torch.no_grad():
-        s = make_sampler("ddpm", pipe.schedule, steps, clip=pipe.coarse_range)
-        x = sample(lambda x, t: pipe.eps(x, t, z_proj=proj), (1, c, c, c), [0], s, device=pipe.device)
-        return volume_to_mesh(pipe.decode(x)[0])
+    x = pipe.sample_coarse([0], "ddpm", steps, z_proj=proj)
+    return volume_to_mesh(pipe.decode(x)[0])
 
 
 def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> None:

@@ -233,6 +233,16 @@ def _open(cross, a, b, e) -> bool:
     return not ((cross[a] >> e) & 1) and not ((cross[b] >> (e ^ 1)) & 1)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _neighbour(a, e, n) -> int:
+    """Flat index of voxel a's 6-neighbour in direction e (bit layout of ``cross``), or -1 off the grid."""
+    axis, step = e // 2, (1 if e & 1 else -1)
+    c = (a // (n * n), (a // n) % n, a % n)[axis] + step
+    if c < 0 or c >= n:
+        return -1
+    return a + step * (n * n, n, 1)[axis]
+
+
 @njit(cache=True, error_model="numpy")
 def propagate_sign(state, cross) -> int:
     """Give each unresolved shell voxel the sign of a neighbour it reaches without crossing the surface.
@@ -244,20 +254,14 @@ def propagate_sign(state, cross) -> int:
     written back as 0/1. Returns how many shell voxels stayed unresolved (the caller evaluates those).
     """
     n = round(state.shape[0] ** (1.0 / 3.0))
-    steps = np.array([n * n, n * n, n, n, 1, 1])
-    signs = np.array([-1, 1, -1, 1, -1, 1])
     queue = np.empty(np.count_nonzero(state == -1), dtype=np.int64)
     head = tail = 0
     for a in range(state.shape[0]):
         if state[a] != -1:
             continue
-        coords = (a // (n * n), (a // n) % n, a % n)
         for e in range(6):
-            c = coords[e // 2] + signs[e]
-            if c < 0 or c >= n:
-                continue
-            b = a + signs[e] * steps[e]
-            if 0 <= state[b] <= 1 and _open(cross, a, b, e):
+            b = _neighbour(a, e, n)
+            if b >= 0 and 0 <= state[b] <= 1 and _open(cross, a, b, e):
                 state[a] = 2 + state[b]
                 queue[tail] = a
                 tail += 1
@@ -265,13 +269,9 @@ def propagate_sign(state, cross) -> int:
     while head < tail:
         a = queue[head]
         head += 1
-        coords = (a // (n * n), (a // n) % n, a % n)
         for e in range(6):
-            c = coords[e // 2] + signs[e]
-            if c < 0 or c >= n:
-                continue
-            b = a + signs[e] * steps[e]
-            if state[b] == -1 and _open(cross, b, a, e ^ 1):
+            b = _neighbour(a, e, n)
+            if b >= 0 and state[b] == -1 and _open(cross, b, a, e ^ 1):
                 state[b] = state[a]
                 queue[tail] = b
                 tail += 1

@@ -125,15 +125,18 @@ class Pipeline:
             out = out + self.nets["prior"].eps(x, t, self.schedule)
         return out
 
-    def eps_fn(self, latent: torch.Tensor | None = None) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-        return lambda x, t: self.eps(x, t, latent)
+    def eps_fn(self, latent: torch.Tensor | None = None,
+               z_proj: list[torch.Tensor] | None = None) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        return lambda x, t: self.eps(x, t, latent, z_proj=z_proj)
 
     def sample_coarse(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
-                      latent: torch.Tensor | None = None, progress: ProgressFn | None = None) -> torch.Tensor:
-        """Scaled coarse volumes (B,1,C,C,C) in the networks' units."""
+                      latent: torch.Tensor | None = None, progress: ProgressFn | None = None,
+                      z_proj: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """Scaled coarse volumes (B,1,C,C,C) in the networks' units; ``z_proj`` (refined per-block
+        projections, see ``refine_projections``) conditions in place of ``latent``."""
         s = make_sampler(sampler, self.schedule, steps, eta, clip=self.coarse_range)
         c = self.preset.coarse_size
-        return sample(self.eps_fn(latent), (1, c, c, c), seeds, s, device=self.device, progress=progress)
+        return sample(self.eps_fn(latent, z_proj), (1, c, c, c), seeds, s, device=self.device, progress=progress)
 
     @torch.no_grad()
     def predict_detail(self, coarse_scaled: torch.Tensor) -> torch.Tensor | None:

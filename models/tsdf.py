@@ -23,7 +23,6 @@ import trimesh
 from scipy import ndimage
 
 DEFAULT_CLIP = 0.1
-_BLOCK = 8
 _SAMPLES_PER_COMPONENT = 16
 
 
@@ -81,24 +80,21 @@ def _sign_inside(mesh: trimesh.Trimesh, unsigned: np.ndarray, cross: np.ndarray,
         inside[far] = comp_inside[labels[far]]
         state[far] = np.where(leaky[labels[far]], -2, inside[far])
         if leaky.any():
-            _resolve_leaks(mesh, unsigned, shell, leaky[labels], inside, clip)
+            _resolve_leaks(mesh, unsigned, shell, leaky[labels], inside, clip, g)
     # Shell voxels take the sign of a neighbour reached without crossing a triangle; the rest (the
     # shell next to leaking components, voxels boxed in by crossings) get per-voxel winding numbers.
-    flat_state = state.ravel()
-    if propagate_sign(flat_state, cross.ravel()):
+    if propagate_sign(state.ravel(), cross.ravel()):  # ravel of a contiguous array: a view, updated in place
         ui = np.argwhere(state == -1)
-        flat_state.reshape(state.shape)[tuple(ui.T)] = winding_number(g[ui], mesh) > 0.5
+        state[tuple(ui.T)] = winding_number(g[ui], mesh) > 0.5
     inside[shell] = state[shell] == 1
     return inside
 
 
 def _resolve_leaks(mesh: trimesh.Trimesh, unsigned: np.ndarray, shell: np.ndarray, in_leaky: np.ndarray,
-                   inside: np.ndarray, clip: float) -> None:
+                   inside: np.ndarray, clip: float, g: np.ndarray) -> None:
     """Far voxels of a component whose samples disagree (it leaks through a hole): per-voxel winding
-    numbers inside the band, a stride-k subgrid beyond it (where w varies slowly)."""
-    n = unsigned.shape[0]
-    g = np.linspace(-1.0, 1.0, n)
-    h = 2.0 / (n - 1)
+    numbers inside the band, a stride-k subgrid beyond it (where w varies slowly). ``g``: grid axis."""
+    h = g[1] - g[0]
     in_leaky = in_leaky & ~shell
     redo = in_leaky & (unsigned < clip)
     ri = np.argwhere(redo)
