@@ -66,6 +66,7 @@ def main() -> None:
     ap.add_argument("--model", default=None)
     ap.add_argument("--pairs", type=int, default=4, help="Replacement pairs (held-out chairs 2k, 2k+1).")
     ap.add_argument("--inversions", type=int, default=4, help="Held-out procedural chairs to invert.")
+    ap.add_argument("--first", type=int, default=0, help="First held-out chair to invert (seed 100000 + first).")
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--refine", type=int, default=400)
     ap.add_argument("--real", type=int, default=4)
@@ -108,7 +109,7 @@ def main() -> None:
         return row
 
     if "inversion" in sections:
-        for k in range(args.inversions):
+        for k in range(args.first, args.first + args.inversions):
             report["inversion"].append(invert_row(f"chair_{HOLDOUT + k}", gt_mesh(HOLDOUT + k, res)))
         furniture = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "furniture"
         if furniture.is_dir():
