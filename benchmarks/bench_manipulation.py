@@ -92,19 +92,14 @@ def main() -> None:
     def invert_row(name: str, mesh) -> dict:
         row = {"shape": name}
         strip.append(mesh)
-        for refine in (0, args.refine):
+        for key, refine, target in (("encoder", 0, "latent"), (f"refined{args.refine}", args.refine, "latent"),
+                                    (f"projections{args.refine}", args.refine, "projections")):
             t0 = time.perf_counter()
-            out = pipe.invert(mesh, seed=0, sampler="ddpm", steps=args.steps, refine_steps=refine)
+            out = pipe.invert(mesh, seed=0, sampler="ddpm", steps=args.steps, refine_steps=refine,
+                              refine_target=target)
             cd, e = cd_emd(mesh, out.mesh)
-            key = "encoder" if refine == 0 else f"refined{refine}"
             row[key] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e, "seconds": time.perf_counter() - t0}
             strip.append(out.mesh)
-        t0 = time.perf_counter()
-        by_proj = invert_by_projections(pipe, mesh, args.refine, args.steps)
-        cd, e = cd_emd(mesh, by_proj)
-        row[f"projections{args.refine}"] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e,
-                                            "seconds": time.perf_counter() - t0}
-        strip.append(by_proj)
         print(json.dumps(row), flush=True)
         return row
 
@@ -131,8 +126,8 @@ def main() -> None:
         sa, sb = HOLDOUT + 2 * k, HOLDOUT + 2 * k + 1
         a_gt, b_gt = gt_mesh(sa, res), gt_mesh(sb, res)
         seat_lo = make_shape("chair", sa).part_boxes()["seat"][0][1]
-        z_a = pipe.invert(a_gt, steps=4, refine_steps=args.pair_refine, sampler="ddim").latent
-        z_b = pipe.invert(b_gt, steps=4, refine_steps=args.pair_refine, sampler="ddim").latent
+        z_a = pipe.invert(a_gt, steps=4, refine_steps=args.pair_refine, sampler="ddim").code
+        z_b = pipe.invert(b_gt, steps=4, refine_steps=args.pair_refine, sampler="ddim").code
         boxes = parse_region([{"min": [-1, -1, -1], "max": [1, seat_lo, 1]}])
         below = (np.array([-1, -1, -1.0]), np.array([1, seat_lo, 1.0]))
         above = (np.array([-1, seat_lo + 0.05, -1.0]), np.array([1, 1, 1.0]))
@@ -171,21 +166,13 @@ def main() -> None:
         Path(args.json).write_text(json.dumps(report, indent=1))
 
 
-def invert_by_projections(pipe: Pipeline, mesh, refine: int, steps: int):
-    """Inversion with the per-block projections of z refined instead of z; same sampler and seed."""
-    coarse = pipe.coarse_of_mesh(mesh)
-    proj, _ = pipe.refine_projections(coarse, pipe.encode(coarse), refine)
-    x = pipe.sample_coarse([0], "ddpm", steps, z_proj=proj)
-    return volume_to_mesh(pipe.decode(x)[0])
-
-
 def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> None:
     """PNG strips of interpolate, part-interpolate (the back, A → B) and part-regenerate (the legs)."""
     from models.render import render_grid, save_png
 
     a_mesh, b_mesh = gt_mesh(HOLDOUT + 2, res), gt_mesh(HOLDOUT + 3, res)
-    z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).latent
-    z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).latent
+    z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).code
+    z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).code
     kw = dict(steps=args.steps, delta_t=args.delta_t, harmonize=args.harmonize)
     sweep = [0.0, 0.25, 0.5, 0.75, 1.0]
     path = M.interpolate(pipe, z_a, z_b, sweep, steps=args.steps)
@@ -218,8 +205,8 @@ def job_seconds(pipe: Pipeline, res: int) -> dict[str, float]:
     region = RegionRequest.model_fields
     dt, rounds = region["delta_t"].default, region["harmonize"].default
     a_mesh, b_mesh = gt_mesh(HOLDOUT, res), gt_mesh(HOLDOUT + 1, res)
-    z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=0).latent
-    z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=0).latent
+    z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=0).code
+    z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=0).code
     boxes = parse_region([{"min": [-1, -1, -1], "max": [1, -0.3, 1]}])
     mixing = dict(steps=mix_steps, delta_t=dt, harmonize=rounds)
     jobs = {

@@ -21,6 +21,10 @@ MAX_SHAPES = 16  # shapes per generate job; bigger requests are split by the wor
 MAX_STEPS = 1000
 # Shape-guided refinement of an inverted latent, the paper's default (Adam, lr 5e-2, 400 iterations).
 REFINE_STEPS = 400
+# What the refinement moves: offsets to the generator's per-block projections of z (the default: it inverts
+# better, see benchmarks/bench_manipulation.py), or z itself as in the paper.
+REFINE_TARGET = "projections"
+RefineTarget = Literal["projections", "latent"]
 SEED_MAX = 2**31 - 1  # seeds are non-negative int32, valid for every backend's generator
 MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
 MAX_VARIANTS = 8  # part-regenerate outputs
@@ -97,6 +101,9 @@ class InvertRequest(JobRequest):
     steps: int | None = Field(None, ge=1, le=MAX_STEPS)
     refine_steps: int = Field(REFINE_STEPS, ge=0, le=MAX_STEPS,
                               description="Shape-guided latent refinement steps after encoding (0: encoder only).")
+    refine_target: RefineTarget = Field(REFINE_TARGET, description=(
+        "What refinement moves: 'projections' (offsets to the generator's per-block projections of z) or "
+        "'latent' (z itself, as in the paper)."))
 
 
 # --- manipulation: sources, regions, and the four job types -------------------------------------------
@@ -115,7 +122,7 @@ def parse_handle(handle: str) -> tuple[str, int]:
 
 
 class HandleSource(_Strict):
-    """A stored result's latent code: generate, invert and manipulation results are handles."""
+    """A stored result's shape code: generate, invert and manipulation results are handles."""
 
     handle: str = Field(pattern=HANDLE_PATTERN, description="'<job_id>.<k>' (ResultInfo.handle)")
 
@@ -133,6 +140,7 @@ class MeshSource(_Strict):
                                                 "server's upload limit once decoded.")
     refine_steps: int = Field(REFINE_STEPS, ge=0, le=MAX_STEPS,
                               description="Shape-guided latent refinement steps (0: encoder only).")
+    refine_target: RefineTarget = Field(REFINE_TARGET, description="As in InvertRequest.")
 
 
 class UploadRef(_Strict):
@@ -149,6 +157,7 @@ class StoredMeshSource(_Strict):
 
     upload: UploadRef
     refine_steps: int = Field(REFINE_STEPS, ge=0, le=MAX_STEPS)
+    refine_target: RefineTarget = REFINE_TARGET
 
 
 _SOURCE_KINDS = {HandleSource: "handle", SeedSource: "seed", MeshSource: "mesh", StoredMeshSource: "upload"}

@@ -28,6 +28,7 @@ from client.contract import (
     HANDLE_PATTERN,
     JOB_TYPES,
     REFINE_STEPS,
+    REFINE_TARGET,
     GenerateRequest,
     InvertRequest,
     JobCreated,
@@ -73,15 +74,17 @@ def _options(model: type[JobRequest], **values: Any) -> Any:
         raise (InvalidRegion if region else ValidationFailed)(str(exc)) from exc
 
 
-def mesh_source(mesh: MeshSource, refine_steps: int = REFINE_STEPS) -> dict[str, Any]:
+def mesh_source(mesh: MeshSource, refine_steps: int = REFINE_STEPS,
+                refine_target: str = REFINE_TARGET) -> dict[str, Any]:
     """An inline mesh source (path or bytes of OBJ, OFF, PLY, STL, GLB, glTF), inverted by the worker."""
     data = bytes(mesh) if isinstance(mesh, bytes | bytearray) else Path(mesh).read_bytes()
-    return {"mesh": base64.b64encode(data).decode("ascii"), "refine_steps": refine_steps}
+    return {"mesh": base64.b64encode(data).decode("ascii"), "refine_steps": refine_steps,
+            "refine_target": refine_target}
 
 
 def _result_handle(result: ResultInfo) -> str:
     if result.handle is None:
-        raise ValidationFailed(f"result {result.index} has no latent code, so it is no shape handle")
+        raise ValidationFailed(f"result {result.index} has no shape code, so it is no shape handle")
     return result.handle
 
 
@@ -300,7 +303,8 @@ class Job:
         return self.client._request("GET", f"{self.path}/results/{k}", params=params).content
 
     def latent(self, k: int = 0) -> bytes:
-        """The latent code of shape ``k`` as .npy bytes (``numpy.load(io.BytesIO(b))``)."""
+        """The shape code of shape ``k`` as .npz bytes: ``numpy.load(io.BytesIO(b))["z"]`` is the latent,
+        ``["offset"]`` (refined inversions only) the offsets to the generator's per-block projections."""
         return self.client._request("GET", f"{self.path}/results/{k}/latent").content
 
     def handle(self, k: int = 0) -> str:
@@ -357,11 +361,11 @@ class Client:
         return self.submit("generate", options, idempotency_key)
 
     def invert(self, mesh: MeshSource, seed: int = 0, sampler: str = "ddpm", steps: int | None = None,
-               refine_steps: int = REFINE_STEPS, format: str = "glb", filename: str | None = None,
-               idempotency_key: str | None = None) -> Job:
+               refine_steps: int = REFINE_STEPS, refine_target: str = REFINE_TARGET, format: str = "glb",
+               filename: str | None = None, idempotency_key: str | None = None) -> Job:
         """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
         options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
-                           format=format)
+                           refine_target=refine_target, format=format)
         data, files = _invert_form(mesh, options, filename)
         headers = _idempotency(idempotency_key)
         resp = self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
@@ -542,10 +546,11 @@ class AsyncClient:
         return await self.submit("generate", options, idempotency_key)
 
     async def invert(self, mesh: MeshSource, seed: int = 0, sampler: str = "ddpm", steps: int | None = None,
-                     refine_steps: int = REFINE_STEPS, format: str = "glb", filename: str | None = None,
+                     refine_steps: int = REFINE_STEPS, refine_target: str = REFINE_TARGET,
+                     format: str = "glb", filename: str | None = None,
                      idempotency_key: str | None = None) -> AsyncJob:
         options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
-                           format=format)
+                           refine_target=refine_target, format=format)
         data, files = _invert_form(mesh, options, filename)
         headers = _idempotency(idempotency_key)
         resp = await self._request("POST", "/v1/invert", data=data, files=files, headers=headers)

@@ -1,12 +1,19 @@
 """Latent interpolation and region-aware manipulation (paper §3.5), on top of :class:`Pipeline`.
 
 Part replacement, part-wise interpolation and part-wise re-generation all run two reverse processes side
-by side as one batch through the generator: the *main* one (conditioned on A's latent) and a *donor*
-(conditioned on B's latent, on an interpolated latent, or unconditional). Every ``delta_t`` sampler steps
+by side as one batch through the generator: the *main* one (conditioned on A's code) and a *donor*
+(conditioned on B's code, on an interpolated code, or unconditional). Every ``delta_t`` sampler steps
 the donor's coarse coefficients replace the main ones inside the region mask, then the result is
-*harmonised* RePaint-style: re-noise one step with q(x_t | x_{t'}), denoise one step with both
-processes, recombine — ``harmonize`` times. Two ablations: ``mode='direct'`` (sample A and B apart and
-swap coefficients once at the end) and ``mode='no_harmonize'`` (combine every ΔT, never re-noise).
+*harmonised* RePaint-style: re-noise one step with q(x_t | x_{t'}), denoise one step, recombine —
+``harmonize`` times. Two ablations: ``mode='direct'`` (sample A and B apart and swap coefficients once
+at the end) and ``mode='no_harmonize'`` (combine every ΔT, never re-noise).
+
+The donor is RePaint's known region, so harmonisation re-noises and re-denoises only the main
+processes and recombines them with the donor's state as it was; the donor itself runs its plain
+reverse process. Re-sampling the donor too (each of the 10 ΔT intervals then re-samples it 10 times,
+with nothing to hold it) let it drift to the model's mean shape: with the bundled model, the donor's
+legs went from CD 5.1e-3 to 437e-3 against B (``benchmarks/bench_manipulation.py``). Anchored, the
+donor is unchanged and the harmonisation costs half the network passes.
 
 Only the ancestral samplers (ddpm, ddim) support the re-noising; DPM-Solver's multistep history does not.
 """
@@ -18,6 +25,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from models import codes as C
+from models.codes import ShapeCode
 from models.diffusion import make_generators, per_sample_noise
 from models.errors import InvalidRequest
 from models.pipeline import GeneratedShape, Pipeline, ProgressFn, check_progress
@@ -28,38 +37,19 @@ MODES = ("full", "no_harmonize", "direct")
 MIX_SAMPLERS = ("ddpm", "ddim")
 
 
-def lerp(a: np.ndarray, b: np.ndarray, alpha: float) -> np.ndarray:
-    return (1 - alpha) * a + alpha * b
-
-
-def slerp(a: np.ndarray, b: np.ndarray, alpha: float) -> np.ndarray:
-    """Spherical interpolation (norms interpolated linearly), linear when a ∥ b."""
-    na, nb = np.linalg.norm(a), np.linalg.norm(b)
-    cos = float(np.clip(np.dot(a, b) / max(na * nb, 1e-12), -1, 1))
-    omega = np.arccos(cos)
-    if omega < 1e-4:
-        return lerp(a, b, alpha)
-    direction = (np.sin((1 - alpha) * omega) * a / na + np.sin(alpha * omega) * b / nb) / np.sin(omega)
-    return direction * ((1 - alpha) * na + alpha * nb)
-
-
-def _latents(pipe: Pipeline, zs: Sequence[np.ndarray | None]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Stack latents; ``None`` rows become unconditional through a zero latent mask."""
-    dim = pipe.preset.generator.latent_dim
-    z = torch.zeros(len(zs), dim, device=pipe.device)
-    mask = torch.zeros(len(zs), device=pipe.device)
-    for k, v in enumerate(zs):
-        if v is not None:
-            z[k] = torch.as_tensor(np.asarray(v), dtype=torch.float32, device=pipe.device)
-            mask[k] = 1.0
-    return z, mask
+def _path(a: ShapeCode, b: ShapeCode, alphas: Sequence[float], method: str) -> list[ShapeCode]:
+    if method not in C.METHODS:
+        raise InvalidRequest(f"method must be one of {C.METHODS}")
+    return [C.interpolate(a, b, float(alpha), method) for alpha in alphas]
 
 
 def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequence[int],
-                 main_latents: Sequence[np.ndarray | None], donor_latents: Sequence[np.ndarray | None],
+                 main_codes: Sequence[ShapeCode | None], donor_codes: Sequence[ShapeCode | None],
                  mask: np.ndarray, sampler: str = "ddpm", steps: int = 100, delta_t: int = 10,
-                 harmonize: int = 10, mode: str = "full", progress: ProgressFn | None = None) -> torch.Tensor:
-    """Main processes' final coarse volumes (n,1,C,C,C), region taken from the paired donors."""
+                 harmonize: int = 10, mode: str = "full", progress: ProgressFn | None = None,
+                 with_donors: bool = False) -> torch.Tensor:
+    """Main processes' final coarse volumes (n,1,C,C,C), region taken from the paired donors (a ``None``
+    code is an unconditional process); ``with_donors`` appends the donors' own final volumes."""
     if mode not in MODES:
         raise InvalidRequest(f"mode must be one of {MODES}")
     if sampler not in MIX_SAMPLERS:
@@ -69,34 +59,35 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
     gens = make_generators([*main_seeds, *donor_seeds], pipe.device)
     c = pipe.preset.coarse_size
     x = per_sample_noise(gens, (1, c, c, c), pipe.device)
-    z, z_mask = _latents(pipe, [*main_latents, *donor_latents])
+    proj, z_mask = pipe.conditioning([*main_codes, *donor_codes])
     m = torch.as_tensor(mask, device=pipe.device)[None, None]
-    def denoise(i: int, x: torch.Tensor) -> torch.Tensor:
+
+    def denoise(i: int, x: torch.Tensor, rows: slice) -> torch.Tensor:
         t = torch.full((x.shape[0],), s.timesteps[i], device=pipe.device, dtype=torch.long)
         with torch.no_grad():
-            return s.step(i, x, pipe.eps(x, t, z, z_mask), gens)
+            return s.step(i, x, pipe.eps(x, t, z_mask=z_mask[rows], z_proj=[p[rows] for p in proj]), gens[rows])
 
-    def combine(x: torch.Tensor) -> torch.Tensor:
-        main, donor = x[:n], x[n:]
-        return torch.cat([m * donor + (1 - m) * main, donor])
-
+    everyone, mains = slice(None), slice(0, n)
     total = len(s.timesteps)
     for i, t in enumerate(s.timesteps):
         check_progress(progress, "sampling", i, total)
-        x = denoise(i, x)
+        x = denoise(i, x, everyone)
         tp = s.prev_t(i)
         if mode != "direct" and tp >= 0 and (i + 1) % delta_t == 0:
-            x = combine(x)
+            main, donor = x[:n], x[n:]
+            main = m * donor + (1 - m) * main
             for _ in range(harmonize if mode == "full" else 0):
-                x = pipe.schedule.q_step(x, tp, t, per_sample_noise(gens, x.shape[1:], pipe.device))
-                x = combine(denoise(i, x))
+                main = pipe.schedule.q_step(main, tp, t, per_sample_noise(gens[:n], main.shape[1:], pipe.device))
+                main = m * donor + (1 - m) * denoise(i, main, mains)
+            x = torch.cat([main, donor])
     check_progress(progress, "sampling", total, total)
+    main, donor = x[:n], x[n:]
     if mode == "direct":
-        x = combine(x)
-    return x[:n]
+        main = m * donor + (1 - m) * main
+    return torch.cat([main, donor]) if with_donors else main
 
 
-def _shapes(pipe: Pipeline, coarse: torch.Tensor, seeds: Sequence[int], latents: Sequence[np.ndarray | None],
+def _shapes(pipe: Pipeline, coarse: torch.Tensor, seeds: Sequence[int], codes: Sequence[ShapeCode | None],
             progress: ProgressFn | None) -> list[GeneratedShape]:
     from models.meshing import volume_to_mesh
 
@@ -105,31 +96,27 @@ def _shapes(pipe: Pipeline, coarse: torch.Tensor, seeds: Sequence[int], latents:
     out = []
     for k, seed in enumerate(seeds):
         check_progress(progress, "meshing", k, len(seeds))
-        out.append(GeneratedShape(volume_to_mesh(volumes[k]), int(seed), latents[k], coarse[k, 0].cpu().numpy()))
+        out.append(GeneratedShape(volume_to_mesh(volumes[k]), int(seed), codes[k], coarse[k, 0].cpu().numpy()))
     return out
 
 
-def latent_of_seed(pipe: Pipeline, seed: int, sampler: str = "ddpm", steps: int = 100,
-                   progress: ProgressFn | None = None) -> np.ndarray:
+def code_of_seed(pipe: Pipeline, seed: int, sampler: str = "ddpm", steps: int = 100,
+                 progress: ProgressFn | None = None) -> ShapeCode:
     """A generated sample as a source: sample its coarse volume unconditionally, then encode it."""
     coarse = pipe.sample_coarse([seed], sampler, steps, progress=progress)
-    return pipe.encode(coarse / pipe.preset.coarse_scale)[0].cpu().numpy()
+    return ShapeCode(pipe.encode(coarse / pipe.preset.coarse_scale)[0].cpu().numpy())
 
 
-def interpolate(pipe: Pipeline, z_a: np.ndarray, z_b: np.ndarray, alphas: Sequence[float], seed: int = 0,
+def interpolate(pipe: Pipeline, z_a: ShapeCode, z_b: ShapeCode, alphas: Sequence[float], seed: int = 0,
                 sampler: str = "ddpm", steps: int = 100, method: str = "linear",
                 progress: ProgressFn | None = None) -> list[GeneratedShape]:
-    """One shape per α; the same noise seed for every α, so only the latent moves."""
-    fn = {"linear": lerp, "slerp": slerp}.get(method)
-    if fn is None:
-        raise InvalidRequest("method must be 'linear' or 'slerp'")
-    zs = [fn(np.asarray(z_a), np.asarray(z_b), float(a)) for a in alphas]
-    z, _ = _latents(pipe, zs)
-    coarse = pipe.sample_coarse([seed] * len(zs), sampler, steps, eta=1.0, latent=z, progress=progress)
-    return _shapes(pipe, coarse, [seed] * len(zs), zs, progress)
+    """One shape per α; the same noise seed for every α, so only the code moves."""
+    path = _path(z_a, z_b, alphas, method)
+    coarse = pipe.sample_coarse([seed] * len(path), sampler, steps, eta=1.0, codes=path, progress=progress)
+    return _shapes(pipe, coarse, [seed] * len(path), path, progress)
 
 
-def part_replace(pipe: Pipeline, z_a: np.ndarray, z_b: np.ndarray, boxes: Sequence[Box], seed: int = 0,
+def part_replace(pipe: Pipeline, z_a: ShapeCode, z_b: ShapeCode, boxes: Sequence[Box], seed: int = 0,
                  donor_seed: int | None = None, margin: float = 0.0, mode: str = "full", sampler: str = "ddpm",
                  steps: int = 100, delta_t: int = 10, harmonize: int = 10,
                  progress: ProgressFn | None = None) -> GeneratedShape:
@@ -141,24 +128,21 @@ def part_replace(pipe: Pipeline, z_a: np.ndarray, z_b: np.ndarray, boxes: Sequen
     return _shapes(pipe, coarse, [seed], [z_a], progress)[0]
 
 
-def part_interpolate(pipe: Pipeline, z_a: np.ndarray, z_b: np.ndarray, boxes: Sequence[Box],
+def part_interpolate(pipe: Pipeline, z_a: ShapeCode, z_b: ShapeCode, boxes: Sequence[Box],
                      alphas: Sequence[float], seed: int = 0, margin: float = 0.0, mode: str = "full",
                      sampler: str = "ddpm", steps: int = 100, delta_t: int = 10, harmonize: int = 10,
                      method: str = "linear", progress: ProgressFn | None = None) -> list[GeneratedShape]:
-    """Only R moves from A toward B: the donor of each α is conditioned on the interpolated latent."""
-    fn = {"linear": lerp, "slerp": slerp}.get(method)
-    if fn is None:
-        raise InvalidRequest("method must be 'linear' or 'slerp'")
+    """Only R moves from A toward B: the donor of each α is conditioned on the interpolated code."""
+    donors = _path(z_a, z_b, alphas, method)
     p = pipe.preset
     mask = region_mask(boxes, p.coarse_size, p.resolution, p.levels, margin)
-    donors = [fn(np.asarray(z_a), np.asarray(z_b), float(a)) for a in alphas]
     k = len(donors)
     coarse = mixed_sample(pipe, [seed] * k, [seed] * k, [z_a] * k, donors, mask, sampler, steps, delta_t,
                           harmonize, mode, progress)
     return _shapes(pipe, coarse, [seed] * k, [z_a] * k, progress)
 
 
-def part_regenerate(pipe: Pipeline, z_a: np.ndarray, boxes: Sequence[Box], n: int, seed: int = 0,
+def part_regenerate(pipe: Pipeline, z_a: ShapeCode, boxes: Sequence[Box], n: int, seed: int = 0,
                     source_seed: int = 0, margin: float = 0.0, mode: str = "full", sampler: str = "ddpm",
                     steps: int = 100, delta_t: int = 10, harmonize: int = 10,
                     progress: ProgressFn | None = None) -> list[GeneratedShape]:

@@ -18,13 +18,15 @@ from torch import nn
 
 from models import wavelet
 from models.checkpoint import build_networks, load_checkpoint, save_checkpoint
+from models.codes import ShapeCode
 from models.config import Preset, get_preset
 from models.diffusion import Schedule
-from models.errors import Canceled, InvalidMesh
+from models.errors import Canceled, InvalidMesh, InvalidRequest
 from models.meshing import volume_to_mesh
 from models.samplers import DEFAULT_STEPS, SAMPLERS, make_sampler, sample
 
 ProgressFn = Callable[[str, int, int], "bool | None"]
+REFINE_TARGETS = ("projections", "latent")
 BUNDLED = Path(__file__).resolve().parent / "weights" / "chair"
 
 
@@ -32,7 +34,7 @@ BUNDLED = Path(__file__).resolve().parent / "weights" / "chair"
 class GeneratedShape:
     mesh: trimesh.Trimesh
     seed: int
-    latent: np.ndarray | None = None
+    code: ShapeCode | None = None
     coarse: np.ndarray | None = None
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -40,7 +42,7 @@ class GeneratedShape:
 @dataclass
 class InversionResult:
     mesh: trimesh.Trimesh
-    latent: np.ndarray
+    code: ShapeCode
     chamfer: float
     timings: dict[str, float] = field(default_factory=dict)
     refine_losses: list[float] = field(default_factory=list)
@@ -125,18 +127,43 @@ class Pipeline:
             out = out + self.nets["prior"].eps(x, t, self.schedule)
         return out
 
-    def eps_fn(self, latent: torch.Tensor | None = None,
-               z_proj: list[torch.Tensor] | None = None) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-        return lambda x, t: self.eps(x, t, latent, z_proj=z_proj)
+    @property
+    def offset_sizes(self) -> list[int]:
+        """Width of each residual block's latent projection, in ``forward`` order (a code's offset splits so)."""
+        return [b.latent.out_features for b in self.nets["generator"].res_blocks() if b.latent is not None]
+
+    @torch.no_grad()
+    def conditioning(self, codes: Sequence[ShapeCode | None]) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """Per-block projections (W·z + b + offset) of a batch of codes, and the latent mask that makes a
+        ``None`` row unconditional."""
+        dim = self.preset.generator.latent_dim
+        z = torch.zeros(len(codes), dim, device=self.device)
+        offset = torch.zeros(len(codes), sum(self.offset_sizes), device=self.device)
+        mask = torch.zeros(len(codes), device=self.device)
+        for k, code in enumerate(codes):
+            if code is None:
+                continue
+            z[k] = torch.as_tensor(np.asarray(code.z), dtype=torch.float32)
+            if code.offset is not None:
+                offset[k] = torch.as_tensor(np.asarray(code.offset), dtype=torch.float32)
+            mask[k] = 1.0
+        proj = self.nets["generator"].latent_projections(z)
+        return [p + o for p, o in zip(proj, offset.split(self.offset_sizes, dim=1), strict=True)], mask
+
+    def eps_fn(self, codes: Sequence[ShapeCode | None] | None = None) -> Callable[[torch.Tensor, torch.Tensor],
+                                                                                   torch.Tensor]:
+        if codes is None:
+            return lambda x, t: self.eps(x, t)
+        proj, mask = self.conditioning(codes)
+        return lambda x, t: self.eps(x, t, z_mask=mask, z_proj=proj)
 
     def sample_coarse(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
-                      latent: torch.Tensor | None = None, progress: ProgressFn | None = None,
-                      z_proj: list[torch.Tensor] | None = None) -> torch.Tensor:
-        """Scaled coarse volumes (B,1,C,C,C) in the networks' units; ``z_proj`` (refined per-block
-        projections, see ``refine_projections``) conditions in place of ``latent``."""
+                      codes: Sequence[ShapeCode | None] | None = None,
+                      progress: ProgressFn | None = None) -> torch.Tensor:
+        """Scaled coarse volumes (B,1,C,C,C) in the networks' units, conditioned on one code per seed."""
         s = make_sampler(sampler, self.schedule, steps, eta, clip=self.coarse_range)
         c = self.preset.coarse_size
-        return sample(self.eps_fn(latent, z_proj), (1, c, c, c), seeds, s, device=self.device, progress=progress)
+        return sample(self.eps_fn(codes), (1, c, c, c), seeds, s, device=self.device, progress=progress)
 
     @torch.no_grad()
     def predict_detail(self, coarse_scaled: torch.Tensor) -> torch.Tensor | None:
@@ -185,16 +212,16 @@ class Pipeline:
     # -- jobs -----------------------------------------------------------------------------------
     def generate(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
                  progress: ProgressFn | None = None, use_detail: bool = True,
-                 latent: torch.Tensor | None = None) -> list[GeneratedShape]:
-        """One batch of shapes; shape k depends only on seeds[k] (per-sample noise)."""
+                 codes: Sequence[ShapeCode] | None = None) -> list[GeneratedShape]:
+        """One batch of shapes; shape k depends only on seeds[k] (per-sample noise) and codes[k]."""
         seeds = [int(s) for s in seeds]
         t0 = time.perf_counter()
-        coarse = self.sample_coarse(seeds, sampler, steps, eta, latent=latent, progress=progress)
+        coarse = self.sample_coarse(seeds, sampler, steps, eta, codes=codes, progress=progress)
         t1 = time.perf_counter()
         check_progress(progress, "detail", 0, 1)
         volumes = self.decode(coarse, use_detail=use_detail)
-        if latent is None and "encoder" in self.nets:
-            latent = self.encode(coarse / self.preset.coarse_scale)  # every shape gets a reusable latent
+        if codes is None and "encoder" in self.nets:  # every shape gets a reusable code
+            codes = [ShapeCode(z) for z in self.encode(coarse / self.preset.coarse_scale).cpu().numpy()]
         t2 = time.perf_counter()
         out = []
         for k, s in enumerate(seeds):
@@ -203,28 +230,51 @@ class Pipeline:
             mesh = volume_to_mesh(volumes[k])
             timings = {"sampling": (t1 - t0) / len(seeds), "detail": (t2 - t1) / len(seeds),
                        "meshing": time.perf_counter() - tm}
-            z = latent[k].cpu().numpy() if latent is not None else None
-            out.append(GeneratedShape(mesh, s, z, coarse[k, 0].cpu().numpy(), timings))
+            out.append(GeneratedShape(mesh, s, codes[k] if codes is not None else None,
+                                      coarse[k, 0].cpu().numpy(), timings))
         check_progress(progress, "meshing", len(seeds), len(seeds))
         return out
 
     def refine_latent(self, coarse: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 5e-2, seed: int = 0,
-                      progress: ProgressFn | None = None) -> tuple[torch.Tensor, list[float]]:
+                      progress: ProgressFn | None = None) -> tuple[ShapeCode, list[float]]:
         """Shape-guided refinement: Adam on z of the training loss with x₀ = C, networks frozen."""
-        z = z0.detach().clone().requires_grad_(True)
+        z = z0.detach().clone().to(self.device).requires_grad_(True)
         losses = self._refine([z], lambda x, t: self.eps(x, t, z), coarse, steps, lr, seed, progress)
-        return z.detach(), losses
+        return ShapeCode(z.detach()[0].cpu().numpy()), losses
 
     def refine_projections(self, coarse: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 5e-2,
-                           seed: int = 0, progress: ProgressFn | None = None) -> tuple[list[torch.Tensor], list[float]]:
-        """The authors' later variant: refine each block's projection of z instead of z (more freedom,
-        but the result is no longer a point of the latent space, so it cannot be a shape handle)."""
-        with torch.no_grad():
-            proj = [p.detach().clone() for p in self.nets["generator"].latent_projections(z0.to(self.device))]
-        for p in proj:
-            p.requires_grad_(True)
-        losses = self._refine(proj, lambda x, t: self.eps(x, t, z_proj=proj), coarse, steps, lr, seed, progress)
-        return [p.detach() for p in proj], losses
+                           seed: int = 0, progress: ProgressFn | None = None) -> tuple[ShapeCode, list[float]]:
+        """The authors' later variant, and the default: z stays the encoder's, and Adam refines an offset
+        to every block's projection of z (more freedom than z alone; see :mod:`models.codes`)."""
+        base = ShapeCode(z0.detach()[0].cpu().numpy())
+        offset = torch.zeros(1, sum(self.offset_sizes), device=self.device, requires_grad=True)
+        proj0, _ = self.conditioning([base])
+
+        def eps(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            parts = offset.split(self.offset_sizes, dim=1)
+            return self.eps(x, t, z_proj=[p + o for p, o in zip(proj0, parts, strict=True)])
+
+        losses = self._refine([offset], eps, coarse, steps, lr, seed, progress)
+        return ShapeCode(base.z, offset.detach()[0].cpu().numpy()), losses
+
+    def code_of_mesh(self, mesh: trimesh.Trimesh, refine_steps: int = 400, refine_target: str = "projections",
+                     seed: int = 0, progress: ProgressFn | None = None) -> tuple[ShapeCode, list[float], dict]:
+        """A normalised mesh's code: z = Enc(C), then ``refine_steps`` of shape-guided refinement of
+        ``refine_target``; also the refinement losses and the seconds of each phase."""
+        if refine_target not in REFINE_TARGETS:
+            raise InvalidRequest(f"refine_target must be one of {REFINE_TARGETS}")
+        t0 = time.perf_counter()
+        check_progress(progress, "encoding", 0, 1)
+        coarse = self.coarse_of_mesh(mesh)
+        z = self.encode(coarse)
+        timings = {"encoding": time.perf_counter() - t0}
+        if refine_steps <= 0:
+            return ShapeCode(z[0].cpu().numpy()), [], timings
+        t0 = time.perf_counter()
+        refine = self.refine_projections if refine_target == "projections" else self.refine_latent
+        code, losses = refine(coarse, z, refine_steps, seed=seed, progress=progress)
+        timings["refine"] = time.perf_counter() - t0
+        return code, losses, timings
 
     def _refine(self, params: list[torch.Tensor], eps: Callable, coarse: torch.Tensor, steps: int, lr: float,
                 seed: int, progress: ProgressFn | None) -> list[float]:
@@ -251,28 +301,18 @@ class Pipeline:
 
     def invert(self, mesh_bytes: bytes | trimesh.Trimesh, file_type: str | None = None, seed: int = 0,
                sampler: str = "ddpm", steps: int = 100, refine_steps: int = 400,
-               progress: ProgressFn | None = None) -> InversionResult:
-        """Uploaded mesh → z = Enc(C) (→ refinement) → conditional sampling → mesh, with Chamfer."""
+               refine_target: str = "projections", progress: ProgressFn | None = None) -> InversionResult:
+        """Uploaded mesh → code (``code_of_mesh``) → conditional sampling → mesh, with Chamfer."""
         from models.evaluation import chamfer_distance, sample_surface
         from models.mesh_io import load_normalized, normalize_mesh
 
-        t: dict[str, float] = {}
-        t0 = time.perf_counter()
-        check_progress(progress, "encoding", 0, 1)
         mesh_in = (normalize_mesh(mesh_bytes) if isinstance(mesh_bytes, trimesh.Trimesh)
                    else load_normalized(mesh_bytes, file_type=file_type))
-        coarse = self.coarse_of_mesh(mesh_in)
-        z = self.encode(coarse)
-        t["encoding"] = time.perf_counter() - t0
-        losses: list[float] = []
-        if refine_steps > 0:
-            t0 = time.perf_counter()
-            z, losses = self.refine_latent(coarse, z, refine_steps, seed=seed, progress=progress)
-            t["refine"] = time.perf_counter() - t0
-        shape = self.generate([seed], sampler, steps, progress=progress, latent=z)[0]
+        code, losses, t = self.code_of_mesh(mesh_in, refine_steps, refine_target, seed, progress)
+        shape = self.generate([seed], sampler, steps, progress=progress, codes=[code])[0]
         t.update(shape.timings)
         cd = chamfer_distance(sample_surface(mesh_in, 2048, seed=0), sample_surface(shape.mesh, 2048, seed=0))
-        return InversionResult(shape.mesh, z[0].cpu().numpy(), float(cd), t, losses)
+        return InversionResult(shape.mesh, code, float(cd), t, losses)
 
     # -- ONNX -------------------------------------------------------------------------------------
     def _make_onnx_session(self):

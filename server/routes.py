@@ -274,7 +274,7 @@ async def get_first_result(request: Request, job_id: str,
     return await get_result(request, job_id, 0, format)
 
 
-@router.get("/jobs/{job_id}/results/{k}/latent", summary="Latent code of shape k (.npy)",
+@router.get("/jobs/{job_id}/results/{k}/latent", summary="Shape code of shape k (.npz: z, offset)",
             response_class=Response)
 async def get_latent(request: Request, job_id: str, k: int) -> Response:
     record = await _finished_record(request, job_id, k)
@@ -282,9 +282,9 @@ async def get_latent(request: Request, job_id: str, k: int) -> Response:
     if not exists:
         raise _expired(record)
     if data is None:
-        raise ResultNotFound(f"job {job_id} stored no latent code for shape {k}")
+        raise ResultNotFound(f"job {job_id} stored no shape code for shape {k}")
     return Response(data, media_type="application/octet-stream",
-                    headers={"Content-Disposition": f'attachment; filename="{job_id}_{k}_latent.npy"'})
+                    headers={"Content-Disposition": f'attachment; filename="{job_id}_{k}_code.npz"'})
 
 
 def _sse(event: str, data: str, event_id: int | None = None) -> bytes:

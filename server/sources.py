@@ -103,7 +103,8 @@ async def prepare_sources(store: AsyncJobStore, options: ManipulationRequest, ma
             if digest not in refs:
                 refs[digest] = UploadRef(offset=len(blob), size=len(data), file_type=file_type)
                 blob += data
-            updates[name] = StoredMeshSource(upload=refs[digest], refine_steps=source.refine_steps)
+            updates[name] = StoredMeshSource(upload=refs[digest], refine_steps=source.refine_steps,
+                                             refine_target=source.refine_target)
         elif isinstance(source, StoredMeshSource):
             raise ValidationFailed(f"body.{name}: 'upload' sources are written by the API; send "
                                    '{"mesh": "<base64>"} instead')

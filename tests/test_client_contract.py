@@ -19,8 +19,10 @@ def test_generate_bounds() -> None:
                 {"seed": SEED_MAX + 1}, {"sampler": "euler"}, {"format": "fbx"}, {"eta": 2}, {"bogus": 1}):
         with pytest.raises(ValidationError):
             GenerateRequest(**bad)
-    with pytest.raises(ValidationError):
-        InvertRequest(refine_steps=-1)
+    for bad in ({"refine_steps": -1}, {"refine_target": "weights"}):
+        with pytest.raises(ValidationError):
+            InvertRequest(**bad)
+    assert InvertRequest().refine_target == "projections"
 
 
 def test_finalize_fixes_a_random_seed_once() -> None:

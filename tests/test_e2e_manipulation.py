@@ -98,11 +98,12 @@ def test_the_four_types_on_generate_and_invert_handles(client: Client, generated
 def test_seed_and_inline_mesh_sources_then_a_manipulated_shape_as_source(client: Client, chair: Path) -> None:
     # a seed, and the chair's path sent base64 (a short refinement: the default 400 steps is for real use)
     replace = client.part_replace(7, mesh_source(chair, refine_steps=2), REGION, **FAST)
-    interp = client.interpolate({"seed": 1}, mesh_source(chair.read_bytes(), refine_steps=1), [0.5], steps=4)
+    interp = client.interpolate({"seed": 1}, mesh_source(chair.read_bytes(), refine_steps=1, refine_target="latent"),
+                                [0.5], steps=4)
     info = assert_shapes(replace, 1)
     assert info.params["a"] == {"seed": 7}
     assert info.params["b"]["upload"]["file_type"] == "glb"  # the mesh is not in the job hash
-    assert_shapes(interp, 1)
+    assert assert_shapes(interp, 1).params["b"]["refine_target"] == "latent"
     assert_shapes(client.part_regenerate(replace.handle(0), REGION, **FAST), 1)
 
 

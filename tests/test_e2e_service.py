@@ -68,7 +68,7 @@ def test_generate_poll_download(client: Client, stack: Any) -> None:
     obj_job.wait(timeout=120, progress=False)
     assert sniff_format(obj_job.result()) == "obj"
     # generated shapes carry z = Enc(C) (the tiny model has an encoder): every result is a shape handle
-    assert info.results[1].handle == f"{job.id}.1" and np.load(io.BytesIO(job.latent(1))).shape == (16,)
+    assert info.results[1].handle == f"{job.id}.1" and np.load(io.BytesIO(job.latent(1)))["z"].shape == (16,)
     metrics = httpx.get(f"{stack.url}/metrics").text
     assert 'wavediff_jobs_total{status="succeeded",type="generate"}' in metrics
     assert 'wavediff_workers{state="ready"} 1.0' in metrics and "wavediff_batch_size_bucket" in metrics
@@ -79,8 +79,8 @@ def test_invert_an_uploaded_chair(client: Client, furniture_dir: Path, tmp_path:
     info = job.wait(timeout=120, progress=False)
     assert info.params["file_type"] == "glb" and info.results[0].chamfer is not None
     assert len(job.mesh().faces) > 0
-    latent = np.load(io.BytesIO(job.latent(0)))
-    assert latent.ndim >= 1 and np.isfinite(latent).all()
+    code = np.load(io.BytesIO(job.latent(0)))  # refined by default: z and the projection offsets
+    assert code["z"].shape == (16,) and code["offset"].ndim == 1 and np.isfinite(code["offset"]).all()
     saved = job.save(tmp_path / "chair.stl")
     assert sniff_format(saved.read_bytes()) == "stl"
     flat = client.invert(b"v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", steps=1, refine_steps=0)  # all vertices coincide

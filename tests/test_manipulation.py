@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from models import manipulation as M
+from models.codes import ShapeCode
 from models.errors import InvalidRegion, InvalidRequest
 from models.pipeline import Pipeline
 from models.regions import coarse_positions, parse_region, region_mask
@@ -41,32 +42,36 @@ def test_mask_soft_margin() -> None:
     assert (soft >= hard).all()
 
 
-def test_slerp_keeps_norm_between() -> None:
-    a, b = np.array([1.0, 0.0]), np.array([0.0, 2.0])
-    mid = M.slerp(a, b, 0.5)
-    assert np.isclose(np.linalg.norm(mid), 1.5) and np.allclose(M.slerp(a, b, 0.0), a)
+def _codes(seed: int, offset: bool = False) -> tuple[ShapeCode, ShapeCode]:
+    rng = np.random.default_rng(seed)
+    return tuple(ShapeCode(rng.standard_normal(16).astype(np.float32),
+                           0.1 * rng.standard_normal(OFFSET).astype(np.float32) if offset else None)
+                 for _ in range(2))
 
 
-def test_mixing_is_local_and_modes_differ(pipe: Pipeline) -> None:
-    rng = np.random.default_rng(0)
-    z_a, z_b = rng.standard_normal(16), rng.standard_normal(16)
+OFFSET = sum(Pipeline.random("tiny", seed=1).offset_sizes)
+
+
+def test_mixing_is_local_modes_differ_and_the_donor_is_never_resampled(pipe: Pipeline) -> None:
+    z_a, z_b = _codes(0, offset=True)
     p = pipe.preset
     mask = region_mask(parse_region([{"min": [-1, -1, -1], "max": [1, 0, 1]}]), p.coarse_size, p.resolution, p.levels)
-    out = {mode: M.mixed_sample(pipe, [0], [5], [z_a], [z_b], mask, "ddpm", 20, delta_t=5, harmonize=2, mode=mode)
-           for mode in M.MODES}
-    alone_a = pipe.sample_coarse([0], "ddpm", 20, eta=1.0, latent=torch.tensor(z_a, dtype=torch.float32)[None])
-    alone_b = pipe.sample_coarse([5], "ddpm", 20, eta=1.0, latent=torch.tensor(z_b, dtype=torch.float32)[None])
+    out = {mode: M.mixed_sample(pipe, [0], [5], [z_a], [z_b], mask, "ddpm", 20, delta_t=5, harmonize=2, mode=mode,
+                                with_donors=True) for mode in M.MODES}
+    alone_a = pipe.sample_coarse([0], "ddpm", 20, eta=1.0, codes=[z_a])
+    alone_b = pipe.sample_coarse([5], "ddpm", 20, eta=1.0, codes=[z_b])
     m = torch.as_tensor(mask)
     direct = out["direct"][0, 0]
     torch.testing.assert_close(direct, m * alone_b[0, 0] + (1 - m) * alone_a[0, 0], rtol=1e-4, atol=1e-4)
-    assert not torch.allclose(out["full"], out["no_harmonize"])
+    for mode in M.MODES:  # the donor is the known region: harmonisation re-samples only the main process
+        torch.testing.assert_close(out[mode][1], alone_b[0], rtol=1e-4, atol=1e-4)
+    assert not torch.allclose(out["full"][0], out["no_harmonize"][0])
     again = M.mixed_sample(pipe, [0], [5], [z_a], [z_b], mask, "ddpm", 20, delta_t=5, harmonize=2)
-    torch.testing.assert_close(again, out["full"])
+    torch.testing.assert_close(again, out["full"][:1])
 
 
 def test_job_functions(pipe: Pipeline) -> None:
-    rng = np.random.default_rng(1)
-    z_a, z_b = rng.standard_normal(16), rng.standard_normal(16)
+    z_a, z_b = _codes(1)
     boxes = parse_region([{"min": [-1, -1, -1], "max": [1, -0.2, 1]}])
     shapes = M.interpolate(pipe, z_a, z_b, [0.0, 0.5, 1.0], steps=4, method="slerp")
     assert len(shapes) == 3 and all(len(s.mesh.faces) for s in shapes)
@@ -76,7 +81,7 @@ def test_job_functions(pipe: Pipeline) -> None:
     regen = M.part_regenerate(pipe, z_a, boxes, n=2, seed=3, steps=10, delta_t=5, harmonize=1)
     assert len(inter) == 2 and [s.seed for s in regen] == [3, 4]
     assert not np.allclose(regen[0].coarse, regen[1].coarse)
-    z_seed = M.latent_of_seed(pipe, 7, "ddim", 3)
-    assert z_seed.shape == (16,)
+    z_seed = M.code_of_seed(pipe, 7, "ddim", 3)
+    assert z_seed.z.shape == (16,) and z_seed.offset is None
     with pytest.raises(InvalidRequest):
         M.part_replace(pipe, z_a, z_b, boxes, sampler="dpmsolver", steps=4)

@@ -150,8 +150,10 @@ def test_sdk_source_arguments(tmp_path: Any) -> None:
     path = tmp_path / "tri.obj"
     path.write_bytes(obj)
     assert source(obj) == source(path) == source(str(path)) == {"mesh": base64.b64encode(obj).decode(),
-                                                                 "refine_steps": 400}
+                                                                 "refine_steps": 400,
+                                                                 "refine_target": "projections"}
     assert mesh_source(obj, refine_steps=3)["refine_steps"] == 3
+    assert mesh_source(obj, refine_target="latent")["refine_target"] == "latent"
     with pytest.raises(errors.ValidationFailed):
         source(1.5)
     with pytest.raises(errors.ValidationFailed):

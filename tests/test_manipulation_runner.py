@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from client.contract import JOB_TYPES, StoredMeshSource, UploadRef
-from worker.manipulate import source_latent
+from worker.manipulate import source_code
 from worker.runner import RUNNERS, JobInput, RunOptions, describe_error, run_manipulation
 
 pipeline = pytest.importorskip("models.pipeline")
@@ -37,9 +37,7 @@ def latents(pipe: Any) -> dict[str, bytes | None]:
     """Two stored handles, as a generate job leaves them in Redis."""
     out = {}
     for handle, shape in zip((HA, HB), pipe.generate([1, 2], steps=2), strict=True):
-        buf = io.BytesIO()
-        np.save(buf, shape.latent, allow_pickle=False)
-        out[handle] = buf.getvalue()
+        out[handle] = shape.code.to_bytes()
     return out
 
 
@@ -72,7 +70,7 @@ def test_the_four_types_on_handles_and_seeds(pipe: Any, latents: dict[str, bytes
         for s in shapes:
             mesh = trimesh.load(io.BytesIO(s.files["glb"]), file_type="glb", force="mesh")
             assert len(mesh.faces) > 0 and s.meta["faces"] == len(mesh.faces)
-            assert np.load(io.BytesIO(s.latent)).shape == (16,)  # every output is a handle
+            assert np.load(io.BytesIO(s.latent))["z"].shape == (16,)  # every output is a handle
     assert [s.meta["seed"] for s in _run(pipe, "part-regenerate", latents, a={"handle": HA}, region=BOX, n=2,
                                          **FAST).shapes] == [3, 4]
 
@@ -93,12 +91,13 @@ def test_an_inline_mesh_is_encoded_as_invert_encodes_it(pipe: Any) -> None:
     request = JOB_TYPES["part-regenerate"].model_validate({"a": {"upload": {"offset": 3, "size": len(data),
                                                                             "file_type": "obj"}, "refine_steps": 2},
                                                            "region": BOX, **FAST})
-    z = source_latent(pipe, "a", request.a, request, 4, {}, b"xyz" + data, lambda *s: None)
-    expected = pipe.invert(data, file_type="obj", seed=3, steps=1, refine_steps=2).latent
-    np.testing.assert_allclose(z, expected, rtol=0, atol=1e-6)
+    code = source_code(pipe, "a", request.a, request, 4, {}, b"xyz" + data, lambda *s: None)
+    expected = pipe.invert(data, file_type="obj", seed=3, steps=1, refine_steps=2).code
+    np.testing.assert_allclose(code.z, expected.z, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(code.offset, expected.offset, rtol=0, atol=1e-6)
     missing = StoredMeshSource(upload=UploadRef(offset=0, size=len(data), file_type="obj"))
     with pytest.raises(model_errors.InvalidMesh, match="missing"):
-        source_latent(pipe, "a", missing, request, 4, {}, None, lambda *s: None)
+        source_code(pipe, "a", missing, request, 4, {}, None, lambda *s: None)
 
 
 def test_failures_keep_their_error_type(pipe: Any, latents: dict[str, bytes | None]) -> None:
@@ -114,3 +113,11 @@ def test_failures_keep_their_error_type(pipe: Any, latents: dict[str, bytes | No
     tiny_box = [{"min": [0.0, 0.0, 0.0], "max": [0.01, 0.01, 0.01]}]
     with pytest.raises(model_errors.InvalidRegion, match="no coarse voxel"):
         _run(pipe, "part-regenerate", latents, a={"handle": HA}, region=tiny_box, **FAST)
+
+
+def test_a_handle_from_another_model_or_unreadable_is_refused(pipe: Any) -> None:
+    buf = io.BytesIO()
+    np.save(buf, np.zeros(8, np.float32))  # an 8-dimensional latent: not this model's 16
+    for stored, match in ((buf.getvalue(), "another model"), (b"junk", "no readable shape code")):
+        with pytest.raises(model_errors.InvalidRequest, match=match):
+            _run(pipe, "part-regenerate", {HA: stored}, a={"handle": HA}, region=BOX, **FAST)

@@ -9,8 +9,9 @@ import pytest
 import torch
 import trimesh
 
-from models.errors import Canceled
-from models.mesh_io import export_mesh, load_normalized
+from models.codes import ShapeCode
+from models.errors import Canceled, InvalidRequest
+from models.mesh_io import export_mesh
 from models.pipeline import Pipeline
 
 
@@ -54,12 +55,28 @@ def test_onnx_detail_parity(pipe: Pipeline, tmp_path: Path, furniture_dir) -> No
 def test_invert_encoder_only_and_refined(pipe: Pipeline) -> None:
     data = export_mesh(trimesh.creation.box(extents=(1.0, 0.6, 0.4)), "glb")
     res = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=0)
-    assert res.latent.shape == (pipe.preset.encoder.latent_dim,) and np.isfinite(res.chamfer)
-    refined = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=5)
-    assert len(refined.refine_losses) == 5 and not np.allclose(refined.latent, res.latent)
-    coarse = pipe.coarse_of_mesh(load_normalized(data, file_type="glb"))
-    z0 = pipe.encode(coarse)
-    proj, losses = pipe.refine_projections(coarse, z0, 5)
-    z_losses = pipe.refine_latent(coarse, z0, 5)[1]
-    assert len(proj) == len(pipe.nets["generator"].res_blocks()) and len(losses) == 5
-    assert losses[0] == z_losses[0]  # same start, same noise and t
+    assert res.code.z.shape == (pipe.preset.encoder.latent_dim,) and res.code.offset is None
+    assert np.isfinite(res.chamfer)
+    refined = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=5)  # default: the projections
+    assert len(refined.refine_losses) == 5 and np.array_equal(refined.code.z, res.code.z)
+    assert refined.code.offset.shape == (sum(pipe.offset_sizes),) and np.abs(refined.code.offset).max() > 0
+    by_z = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=5, refine_target="latent")
+    assert by_z.code.offset is None and not np.allclose(by_z.code.z, res.code.z)
+    assert refined.refine_losses[0] == by_z.refine_losses[0]  # same start, same noise and t
+    with pytest.raises(InvalidRequest):
+        pipe.invert(data, steps=1, refine_steps=1, refine_target="weights")
+
+
+def test_a_code_conditions_through_its_projections(pipe: Pipeline) -> None:
+    """P(z) + 0 samples exactly as z; an offset shifts each block's scale by its own slice."""
+    z = torch.randn(1, pipe.preset.generator.latent_dim)
+    proj, mask = pipe.conditioning([ShapeCode(z[0].numpy()), None])
+    direct = pipe.nets["generator"].latent_projections(z)
+    for p, d in zip(proj, direct, strict=True):
+        torch.testing.assert_close(p[:1], d)
+    assert mask.tolist() == [1.0, 0.0]
+    offset = np.arange(sum(pipe.offset_sizes), dtype=np.float32)
+    shifted, _ = pipe.conditioning([ShapeCode(z[0].numpy(), offset)])
+    sizes = np.cumsum([0, *pipe.offset_sizes])
+    for k, (p, d) in enumerate(zip(shifted, direct, strict=True)):
+        torch.testing.assert_close(p - d, torch.from_numpy(offset[sizes[k]:sizes[k + 1]])[None])

@@ -1,6 +1,6 @@
-"""Manipulation jobs on the worker: resolve each source to a latent code, then run ``models.manipulation``.
+"""Manipulation jobs on the worker: resolve each source to a shape code, then run ``models.manipulation``.
 
-Knows nothing of Redis: the service hands in the handles' latents (read just before the job runs) and
+Knows nothing of Redis: the service hands in the handles' codes (read just before the job runs) and
 the job's input blob (inline meshes). The numerical core is imported inside the functions, as in
 :mod:`worker.runner`, so that the worker loop stays light to import and test.
 """
@@ -8,7 +8,6 @@ the job's input blob (inline meshes). The numerical core is imported inside the 
 from __future__ import annotations
 
 import base64
-import io
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -30,8 +29,7 @@ from client.errors import HandleExpired
 from client.formats import sniff_format
 
 if TYPE_CHECKING:  # pragma: no cover
-    import numpy as np
-
+    from models.codes import ShapeCode
     from models.pipeline import GeneratedShape, Pipeline
 
 ProgressFn = Callable[[str, int, int], "bool | None"]
@@ -40,10 +38,10 @@ T = TypeVar("T")
 
 @dataclass
 class Made:
-    """One output shape: its mesh, the latent stored as its handle, and the result's metadata."""
+    """One output shape: its mesh, the code stored as its handle, and the result's metadata."""
 
     mesh: Any
-    latent: Any
+    code: ShapeCode | None
     meta: dict[str, Any]
 
 
@@ -103,52 +101,51 @@ def _mesh_bytes(name: str, source: StoredMeshSource | MeshSource, payload: bytes
     return payload[ref.offset:ref.offset + ref.size], ref.file_type
 
 
-def _handle_latent(pipe: Pipeline, name: str, handle: str, latents: dict[str, bytes | None]) -> np.ndarray:
-    import numpy as np
-
+def _handle_code(pipe: Pipeline, name: str, handle: str, codes: dict[str, bytes | None]) -> ShapeCode:
+    from models.codes import ShapeCode
     from models.errors import InvalidRequest
 
-    data = latents.get(handle)
+    data = codes.get(handle)
     if data is None:
         raise HandleExpired(f"shape {handle} (source {name!r}) expired before this job ran; submit its job again")
-    z = np.load(io.BytesIO(data), allow_pickle=False)
-    dim = pipe.preset.generator.latent_dim
-    if z.shape != (dim,):
-        raise InvalidRequest(f"source {name!r}: shape {handle} has a latent of shape {z.shape}, this model's "
-                             f"is ({dim},): it comes from another model")
-    return z.astype(np.float32)
+    try:
+        code = ShapeCode.from_bytes(data)
+    except ValueError as exc:
+        raise InvalidRequest(f"source {name!r}: shape {handle} holds no readable shape code ({exc})") from exc
+    why = code.check(pipe.preset.generator.latent_dim, sum(pipe.offset_sizes))
+    if why is not None:
+        raise InvalidRequest(f"source {name!r}: shape {handle} has {why}: it comes from another model")
+    return code
 
 
-def source_latent(pipe: Pipeline, name: str, source: Any, request: ManipulationRequest, steps: int,
-                  latents: dict[str, bytes | None], payload: bytes | None, progress: ProgressFn) -> np.ndarray:
-    """The latent code of one source: a stored handle, a generated sample, or an inline mesh encoded as
-    ``Pipeline.invert`` encodes it (z = Enc(C), then ``refine_steps`` of shape-guided refinement)."""
+def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationRequest, steps: int,
+                codes: dict[str, bytes | None], payload: bytes | None, progress: ProgressFn) -> ShapeCode:
+    """The shape code of one source: a stored handle, a generated sample, or an inline mesh encoded as
+    ``Pipeline.invert`` encodes it (``Pipeline.code_of_mesh``)."""
     from models import manipulation as M
     from models.mesh_io import load_normalized
 
     if isinstance(source, HandleSource):
-        return _handle_latent(pipe, name, source.handle, latents)
+        return _handle_code(pipe, name, source.handle, codes)
     if isinstance(source, SeedSource):
-        return M.latent_of_seed(pipe, source.seed, request.sampler, steps, progress=progress)
+        return M.code_of_seed(pipe, source.seed, request.sampler, steps, progress=progress)
     data, file_type = _mesh_bytes(name, source, payload)
-    coarse = pipe.coarse_of_mesh(load_normalized(data, file_type=file_type))
-    z = pipe.encode(coarse)
-    if source.refine_steps > 0:
-        z, _ = pipe.refine_latent(coarse, z, source.refine_steps, seed=request.seed or 0, progress=progress)
-    return z[0].cpu().numpy()
+    code, _, _ = pipe.code_of_mesh(load_normalized(data, file_type=file_type), source.refine_steps,
+                                   source.refine_target, seed=request.seed or 0, progress=progress)
+    return code
 
 
-def resolve_sources(pipe: Pipeline, request: ManipulationRequest, steps: int, latents: dict[str, bytes | None],
-                    payload: bytes | None, clock: StageClock) -> dict[str, np.ndarray]:
-    """``{"a": z_a, "b": z_b}``; the ``resolve`` stage (a repeated source is resolved once)."""
+def resolve_sources(pipe: Pipeline, request: ManipulationRequest, steps: int, codes: dict[str, bytes | None],
+                    payload: bytes | None, clock: StageClock) -> dict[str, ShapeCode]:
+    """``{"a": code_a, "b": code_b}``; the ``resolve`` stage (a repeated source is resolved once)."""
     sources = request.sources()
-    out: dict[str, np.ndarray] = {}
-    seen: dict[str, np.ndarray] = {}
+    out: dict[str, ShapeCode] = {}
+    seen: dict[str, ShapeCode] = {}
     for i, (name, source) in enumerate(sources.items()):
         _check(clock, "resolve", i, len(sources))
         key = source.model_dump_json()
         if key not in seen:
-            seen[key] = source_latent(pipe, name, source, request, steps, latents, payload, clock.as_stage("resolve"))
+            seen[key] = source_code(pipe, name, source, request, steps, codes, payload, clock.as_stage("resolve"))
         out[name] = seen[key]
     _check(clock, "resolve", len(sources), len(sources))
     return out
@@ -167,7 +164,7 @@ def _region(pipe: Pipeline, request: RegionRequest, steps: int) -> list[Any]:
     return parse_region([box.model_dump() for box in request.region])
 
 
-def _generated(pipe: Pipeline, request: ManipulationRequest, z: dict[str, np.ndarray], steps: int,
+def _generated(pipe: Pipeline, request: ManipulationRequest, z: dict[str, ShapeCode], steps: int,
                progress: ProgressFn, max_batch: int) -> list[tuple[GeneratedShape, dict[str, Any]]]:
     """Shapes with their result metadata, in chunks of at most ``max_batch`` processes (region-aware jobs
     run two per output); per-sample noise makes a chunked job the same as an unchunked one."""
@@ -201,27 +198,29 @@ def _generated(pipe: Pipeline, request: ManipulationRequest, z: dict[str, np.nda
     return out
 
 
-def _own_latents(pipe: Pipeline, shapes: list[GeneratedShape]) -> list[Any]:
+def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape]) -> list[ShapeCode | None]:
     """z = Enc(C) of each output's own coarse volume, as generate stores: a result's handle then stands
     for the edited shape, not for the source it was conditioned on."""
     import numpy as np
     import torch
 
+    from models.codes import ShapeCode
+
     if "encoder" not in pipe.nets:
         return [None] * len(shapes)
     coarse = torch.as_tensor(np.stack([s.coarse for s in shapes]))[:, None] / pipe.preset.coarse_scale
-    return list(pipe.encode(coarse).cpu().numpy())
+    return [ShapeCode(z) for z in pipe.encode(coarse).cpu().numpy()]
 
 
-def manipulate(pipe: Pipeline, request: ManipulationRequest, latents: dict[str, bytes | None],
+def manipulate(pipe: Pipeline, request: ManipulationRequest, codes: dict[str, bytes | None],
                payload: bytes | None, progress: ProgressFn, max_batch: int = 8) -> tuple[list[Made], dict[str, float]]:
     """Run one manipulation job: its output shapes and the seconds per stage."""
     steps = int(request.steps if request.steps is not None else pipe.sampler_steps[request.sampler])
     clock = StageClock(progress)
-    z = resolve_sources(pipe, request, steps, latents, payload, clock)
+    z = resolve_sources(pipe, request, steps, codes, payload, clock)
     generated = _generated(pipe, request, z, steps, clock, max_batch)
     timings = clock.stop()
     t0 = time.perf_counter()
-    own = _own_latents(pipe, [g for g, _ in generated])
+    own = _own_codes(pipe, [g for g, _ in generated])
     timings["encoding"] = time.perf_counter() - t0
     return [Made(g.mesh, zk, meta) for (g, meta), zk in zip(generated, own, strict=True)], timings

@@ -6,7 +6,7 @@ Everything a job is lives in Redis, so the API and the workers may run on differ
 ``{ns}:jobs``                       stream of ``{job: id}`` entries, consumer group ``workers``
 ``{ns}:job:{id}``                   hash: the job's state (status, params, progress, ...), TTL job_ttl
 ``{ns}:job:{id}:input``             uploaded mesh bytes (invert), deleted when the job ends
-``{ns}:job:{id}:result:{k}``        hash: format -> file bytes, ``latent`` -> .npy bytes, TTL result_ttl
+``{ns}:job:{id}:result:{k}``        hash: format -> file bytes, ``latent`` -> shape code .npz bytes, TTL result_ttl
 ``{ns}:queued``                     zset id -> created_at of jobs not started: positions and the bound
 ``{ns}:idem:{sha256}``              Idempotency-Key -> ``id|fingerprint``, TTL job_ttl
 ``{ns}:workers``                    set of worker ids; ``{ns}:worker:{id}`` hash with a short TTL
@@ -454,7 +454,7 @@ class JobQueue:
         return self.r.get(self.keys.input(job_id))
 
     def handle_latent(self, handle: str) -> bytes | None:
-        """The ``.npy`` latent behind a shape handle ``"{job_id}.{k}"``; None once its result expired."""
+        """The shape code (.npz, ``models.codes``) behind a handle ``"{job_id}.{k}"``; None once it expired."""
         job_id, k = parse_handle(handle)
         return self.r.hget(self.keys.result(job_id, k), "latent")
 

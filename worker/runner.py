@@ -8,7 +8,6 @@ manipulation types' numerical glue lives in :mod:`worker.manipulate`.
 
 from __future__ import annotations
 
-import io
 import time
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
@@ -22,6 +21,7 @@ from worker.queue import StoredShape
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
 
+    from models.codes import ShapeCode
     from models.pipeline import Pipeline
 
 ProgressFn = Callable[[str, int, int], "bool | None"]
@@ -110,22 +110,16 @@ def steps_of(request: JobRequest, info: dict[str, Any]) -> int:
     return int(info.get("sampler_steps", {}).get(sampler_of(request, info), info.get("default_steps", 100)))
 
 
-def export_shape(mesh: trimesh.Trimesh, primary: str, latent: Any, meta: dict[str, Any],
+def export_shape(mesh: trimesh.Trimesh, primary: str, code: ShapeCode | None, meta: dict[str, Any],
                  formats: tuple[str, ...] = EXPORT_FORMATS) -> StoredShape:
-    """The stored formats, the requested one first (it is kept first under the size cap)."""
-    import numpy as np
-
+    """The stored formats, the requested one first (it is kept first under the size cap), and the shape
+    code that makes the result a shape handle."""
     from models.mesh_io import export_mesh
 
     order = [primary, *[f for f in formats if f != primary]]
     files = {fmt: export_mesh(mesh, fmt) for fmt in order}
-    latent_bytes = None
-    if latent is not None:
-        buf = io.BytesIO()
-        np.save(buf, np.asarray(latent), allow_pickle=False)
-        latent_bytes = buf.getvalue()
     meta = {**meta, "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
-    return StoredShape(files=files, latent=latent_bytes, meta=meta)
+    return StoredShape(files=files, latent=code.to_bytes() if code is not None else None, meta=meta)
 
 
 # --- generate ----------------------------------------------------------------------------------------
@@ -155,7 +149,7 @@ def run_generate(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
         mine = generated[pos:pos + request.shapes()]
         pos += request.shapes()
         t0 = time.perf_counter()
-        shapes = [export_shape(g.mesh, request.format, g.latent, {"seed": int(g.seed)}, options.formats)
+        shapes = [export_shape(g.mesh, request.format, g.code, {"seed": int(g.seed)}, options.formats)
                   for g in mine]
         timings = {**{k: float(v) for k, v in mine[0].timings.items()}, "export": time.perf_counter() - t0}
         outputs.append(JobOutput(shapes, timings))
@@ -177,10 +171,10 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
         raise InvalidMesh("the uploaded mesh is missing (it expired before the job ran)")
     res = pipe.invert(job.payload, file_type=job.params.get("file_type"), seed=request.seed,
                       sampler=request.sampler, steps=steps_of(request, pipe.info),
-                      refine_steps=request.refine_steps, progress=progress)
+                      refine_steps=request.refine_steps, refine_target=request.refine_target, progress=progress)
     t0 = time.perf_counter()
     meta = {"seed": request.seed, "chamfer": float(res.chamfer)}
-    shape = export_shape(res.mesh, request.format, res.latent, meta, options.formats)
+    shape = export_shape(res.mesh, request.format, res.code, meta, options.formats)
     timings = {**{k: float(v) for k, v in res.timings.items()}, "export": time.perf_counter() - t0}
     return [JobOutput([shape], timings)]
 
@@ -196,7 +190,7 @@ def run_manipulation(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     assert isinstance(request, ManipulationRequest)
     made, timings = manipulate(pipe, request, job.latents, job.payload, progress, options.max_batch)
     t0 = time.perf_counter()
-    shapes = [export_shape(m.mesh, request.format, m.latent, m.meta, options.formats) for m in made]
+    shapes = [export_shape(m.mesh, request.format, m.code, m.meta, options.formats) for m in made]
     return [JobOutput(shapes, {**timings, "export": time.perf_counter() - t0})]
 
 
