@@ -134,6 +134,7 @@ def main() -> None:
         seam = (np.array([-1, seat_lo - 0.1, -1.0]), np.array([1, seat_lo + 0.1, 1.0]))
         pa, pb = sample_surface(a_gt, 4096, seed=1), sample_surface(b_gt, 4096, seed=1)
         both = np.concatenate([pa[pa[:, 1] >= seat_lo], pb[pb[:, 1] < seat_lo]])  # A above the seam, B below
+        shown = [a_gt, b_gt]
         for mode in M.MODES:
             t0 = time.perf_counter()
             out = M.part_replace(pipe, z_a, z_b, boxes, seed=0, mode=mode, steps=args.steps,
@@ -145,12 +146,14 @@ def main() -> None:
                                "seam_to_AB_x1e3": 1e3 * region_cd(out.mesh, both, *seam),
                                "extra_components": comps - 1, "seconds": dt})
             print(mode, json.dumps(rows[mode][-1]), flush=True)
-            if args.strips and k == 0 and mode == "full":
-                from models.render import render_grid, save_png
+            shown.append(out.mesh)
+        if args.strips and k == 0:
+            from models.render import render_grid, save_png
 
-                save_png(render_grid([a_gt, b_gt, out.mesh], cols=3, size=200,
-                                     labels=["A", "B (donor)", "A with B's legs"]),
-                         Path(args.strips) / "part_replace.png")
+            names = {"full": "full", "no_harmonize": "no harmonisation", "direct": "direct swap"}
+            labels = ["A", "B (donor of the legs)"] + [names[mode] for mode in M.MODES]
+            save_png(render_grid(shown, cols=len(shown), size=180, labels=labels),
+                     Path(args.strips) / "part_replace.png")
     report["replacement"] = {m: {k: float(np.nanmean([r[k] for r in v])) for k in v[0]}
                              for m, v in rows.items() if v}
     if "seconds" in sections:
