@@ -104,7 +104,7 @@ def code_of_seed(pipe: Pipeline, seed: int, sampler: str = "ddpm", steps: int = 
                  progress: ProgressFn | None = None) -> ShapeCode:
     """A generated sample as a source: sample its coarse volume unconditionally, then encode it."""
     coarse = pipe.sample_coarse([seed], sampler, steps, progress=progress)
-    return ShapeCode(pipe.encode(coarse / pipe.preset.coarse_scale)[0].cpu().numpy())
+    return pipe.codes_of_coarse(coarse)[0]
 
 
 def interpolate(pipe: Pipeline, z_a: ShapeCode, z_b: ShapeCode, alphas: Sequence[float], seed: int = 0,

@@ -199,6 +199,10 @@ class Pipeline:
             raise InvalidMesh("this model has no encoder, so it cannot invert shapes")
         return self.nets["encoder"](coarse.to(self.device) * self.preset.coarse_scale)
 
+    def codes_of_coarse(self, coarse_scaled: torch.Tensor) -> list[ShapeCode]:
+        """The code z = Enc(C) of each sampled (scaled) coarse volume: what a generated shape's handle holds."""
+        return [ShapeCode(z) for z in self.encode(coarse_scaled / self.preset.coarse_scale).cpu().numpy()]
+
     def coarse_of_mesh(self, mesh: trimesh.Trimesh) -> torch.Tensor:
         """Normalised mesh → TSDF at the preset's grid → coarse volume (1,1,C,C,C), unscaled."""
         from models.tsdf import compute_tsdf
@@ -221,7 +225,7 @@ class Pipeline:
         check_progress(progress, "detail", 0, 1)
         volumes = self.decode(coarse, use_detail=use_detail)
         if codes is None and "encoder" in self.nets:  # every shape gets a reusable code
-            codes = [ShapeCode(z) for z in self.encode(coarse / self.preset.coarse_scale).cpu().numpy()]
+            codes = self.codes_of_coarse(coarse)
         t2 = time.perf_counter()
         out = []
         for k, s in enumerate(seeds):

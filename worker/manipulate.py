@@ -204,12 +204,9 @@ def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape]) -> list[ShapeCode |
     import numpy as np
     import torch
 
-    from models.codes import ShapeCode
-
     if "encoder" not in pipe.nets:
         return [None] * len(shapes)
-    coarse = torch.as_tensor(np.stack([s.coarse for s in shapes]))[:, None] / pipe.preset.coarse_scale
-    return [ShapeCode(z) for z in pipe.encode(coarse).cpu().numpy()]
+    return pipe.codes_of_coarse(torch.as_tensor(np.stack([s.coarse for s in shapes]))[:, None])
 
 
 def manipulate(pipe: Pipeline, request: ManipulationRequest, codes: dict[str, bytes | None],
