@@ -26,6 +26,17 @@ class UNetConfig:
 class EncoderConfig:
     channels: tuple[int, ...] = (32, 64, 128, 256, 256)  # 5 conv layers, kernel 4, stride 2
     latent_dim: int = 256
+    # How the last 2³ feature map becomes z. "flatten": no instance norm on the last layer, all 8 voxels
+    # into the linear map. "mean" (models trained before session 4): instance norm on every layer, then a
+    # global average, which was measured to collapse (every input gives nearly the same z).
+    head: str = "flatten"
+
+    def __post_init__(self) -> None:
+        if self.head not in ENCODER_HEADS:
+            raise ValueError(f"encoder head must be one of {ENCODER_HEADS}, not {self.head!r}")
+
+
+ENCODER_HEADS = ("flatten", "mean")
 
 
 @dataclass(frozen=True)
@@ -73,8 +84,9 @@ class Preset:
         d["generator"] = UNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["generator"].items()})
         d["detail"] = UNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["detail"].items()})
         if d.get("encoder") is not None:
-            d["encoder"] = EncoderConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                            for k, v in d["encoder"].items()})
+            # A config written before the field existed is the collapsed "mean" head.
+            d["encoder"] = EncoderConfig(**{"head": "mean", **{k: tuple(v) if isinstance(v, list) else v
+                                                              for k, v in d["encoder"].items()}})
         return cls(**d)
 
     @classmethod

@@ -169,26 +169,34 @@ class Encoder(nn.Module):
     """5 conv layers (kernel 4, stride 2) + instance norm + LeakyReLU, then a linear map to z.
 
     The coarse volume is zero-padded to a power of two (46 → 64, as the authors do; 28 → 64) so the
-    last layer still sees 2³ voxels; a global average then feeds the linear map.
+    last layer still sees 2³ voxels. The default ``flatten`` head leaves that layer un-normalised and
+    feeds all 8 voxels to the linear map: instance norm over 8 voxels followed by a global average
+    (the legacy ``mean`` head) gives nearly the same z for every input, which is what the first
+    bundled model learned.
     """
 
     def __init__(self, cfg: EncoderConfig, coarse_size: int):
         super().__init__()
         self.pad_to = max(64, 1 << (coarse_size - 1).bit_length())
+        self.head = cfg.head
         layers: list[nn.Module] = []
         cin = 1
-        for c in cfg.channels:
-            layers += [nn.Conv3d(cin, c, 4, stride=2, padding=1, bias=False),
-                       nn.InstanceNorm3d(c), nn.LeakyReLU(0.02)]
+        for i, c in enumerate(cfg.channels):
+            last = i == len(cfg.channels) - 1
+            layers.append(nn.Conv3d(cin, c, 4, stride=2, padding=1, bias=last and cfg.head == "flatten"))
+            if not (last and cfg.head == "flatten"):
+                layers.append(nn.InstanceNorm3d(c))
+            layers.append(nn.LeakyReLU(0.02))
             cin = c
         self.conv = nn.Sequential(*layers)
-        self.fc = nn.Linear(cin, cfg.latent_dim)
+        side = self.pad_to >> len(cfg.channels)
+        self.fc = nn.Linear(cin * side**3 if cfg.head == "flatten" else cin, cfg.latent_dim)
 
     def forward(self, coarse: torch.Tensor) -> torch.Tensor:
         pad = self.pad_to - coarse.shape[-1]
         lo = pad // 2
-        x = F.pad(coarse, (lo, pad - lo) * 3)
-        return self.fc(self.conv(x).mean(dim=(2, 3, 4)))
+        h = self.conv(F.pad(coarse, (lo, pad - lo) * 3))
+        return self.fc(h.flatten(1) if self.head == "flatten" else h.mean(dim=(2, 3, 4)))
 
 
 def count_parameters(module: nn.Module) -> int:

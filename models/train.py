@@ -122,8 +122,10 @@ class Trainer:
 
     # -- losses -------------------------------------------------------------------------------
     def loss(self, nets: dict[str, nn.Module], coarse: torch.Tensor, detail: torch.Tensor | None,
-             g: torch.Generator) -> torch.Tensor:
+             g: torch.Generator, latent_drop: float | None = None) -> torch.Tensor:
+        """``latent_drop`` overrides the preset's (1 = every z dropped, 0 = none) for validation."""
         p = self.preset
+        drop = p.latent_drop if latent_drop is None else latent_drop
         x0 = coarse * p.coarse_scale
         if self.cfg.role == "detail":
             pred = nets["detail"](detail_input(x0, p.detail_size))
@@ -135,7 +137,7 @@ class Trainer:
         z = z_mask = None
         if "encoder" in nets:
             z = nets["encoder"](x0)
-            z_mask = (torch.rand(b, generator=g, device=x0.device) >= p.latent_drop).float()
+            z_mask = (torch.rand(b, generator=g, device=x0.device) >= drop).float()
         eps = nets["generator"](x_t, t, z, z_mask)
         if self.prior is not None:
             eps = eps + self.prior.eps(x_t, t, self.schedule)
@@ -150,15 +152,24 @@ class Trainer:
         return c, d
 
     @torch.no_grad()
-    def validate(self, nets: dict[str, nn.Module]) -> float:
+    def validate(self, nets: dict[str, nn.Module], latent_drop: float | None = None) -> float:
         """Loss on a fixed held-out batch with fixed noise and t (comparable across steps and weights)."""
         for m in nets.values():
             m.eval()
         g = _step_generator(self.cfg.seed + 7777, 0, self.device)
-        value = float(self.loss(nets, *self.val, g))
+        value = float(self.loss(nets, *self.val, g, latent_drop))
         for m in self.nets.values():
             m.train()
         return value
+
+    def code_gain(self) -> tuple[float, float] | tuple[str, str]:
+        """EMA validation loss with every z dropped and with none: the gap is what the code carries.
+
+        A collapsed encoder shows up here as a gap near zero.
+        """
+        if "encoder" not in self.nets:
+            return "", ""
+        return self.validate(self.ema, 1.0), self.validate(self.ema, 0.0)
 
     # -- state --------------------------------------------------------------------------------
     def save(self) -> Path:
@@ -188,12 +199,38 @@ class Trainer:
         other = Preset.load(folder / "config.json")
         for n in self.nets:
             spec = getattr(other, n)
-            if spec != getattr(self.preset, n):
-                raise ValueError(f"{folder}: {n} architecture differs from preset {self.preset.name}")
             f = folder / f"{n}.safetensors"
             if not f.is_file():
                 raise FileNotFoundError(f"{folder} has no {n}.safetensors to start from")
+            if n == "encoder" and spec is not None and spec != self.preset.encoder \
+                    and spec.latent_dim == self.preset.encoder.latent_dim:
+                self._restart_encoder(other, f)
+                continue
+            if spec != getattr(self.preset, n):
+                raise ValueError(f"{folder}: {n} architecture differs from preset {self.preset.name}")
             load_state(self.nets[n], f)
+
+    @torch.no_grad()
+    def _restart_encoder(self, other: Preset, weights: Path, n_samples: int = 64) -> None:
+        """A new encoder architecture under a warm-started generator: start it at the old mean code.
+
+        The new encoder's linear map gets zero weights and the old encoder's mean z over the first
+        training shapes as its bias, so the generator starts exactly where it was (for a collapsed old
+        encoder, the same z it always saw) and the code departs from that as the loss asks.
+        """
+        from models.networks import Encoder
+
+        old = Encoder(other.encoder, other.coarse_size)
+        load_state(old, weights)
+        old.eval()
+        ds = CoefficientDataset(self.cfg.data)
+        coarse = np.stack([ds[i][0] for i in range(min(n_samples, len(ds)))])[:, None]
+        mean_z = old(torch.from_numpy(coarse).float() * self.preset.coarse_scale).mean(0)
+        fc = self.nets["encoder"].fc
+        fc.weight.zero_()
+        fc.bias.copy_(mean_z.to(fc.bias.device))
+        tqdm.write(f"encoder: {other.encoder.head} head → {self.preset.encoder.head}; new encoder starts at "
+                   f"the old mean code (|z| = {float(mean_z.norm()):.3f})")
 
     def _load_state(self) -> None:
         ck = self.out / "latest"
@@ -236,7 +273,8 @@ class Trainer:
         log = open(log_path, "a", newline="")  # noqa: SIM115 - kept open for the whole loop
         writer = csv.writer(log)
         if new_log:
-            writer.writerow(["step", "loss", "it_per_s", "val_loss", "val_loss_ema", "wall_s"])
+            writer.writerow(["step", "loss", "it_per_s", "val_loss", "val_loss_ema", "wall_s",
+                             "val_uncond_ema", "val_cond_ema"])
         batches = self.data.batches(cfg.batch_size, cfg.seed, start_step=self.step,
                                     with_detail=cfg.role == "detail")
         for m in self.nets.values():
@@ -270,7 +308,8 @@ class Trainer:
                     v, ve = self.validate(self.nets), self.validate(self.ema)
                     mean_loss = sum(losses) / len(losses)
                     writer.writerow([self.step, f"{mean_loss:.6f}", f"{rate:.3f}", f"{v:.6f}", f"{ve:.6f}",
-                                     f"{time.perf_counter() - t_start:.1f}"])
+                                     f"{time.perf_counter() - t_start:.1f}",
+                                     *(f"{x:.6f}" if x != "" else x for x in self.code_gain())])
                     log.flush()
                     losses.clear()
                     last = {"loss": mean_loss, "val_loss": v, "val_loss_ema": ve}

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import json
+from dataclasses import replace
+
+import pytest
 import torch
 
 from models.checkpoint import build_networks
-from models.config import PRESETS, UNetConfig
+from models.config import ENCODER_HEADS, PRESETS, Preset, UNetConfig
 from models.networks import Encoder, UNet3D, count_parameters
 
 
@@ -54,3 +58,27 @@ def test_encoder_pads_to_power_of_two() -> None:
     enc = Encoder(PRESETS["cpu"].encoder, 28)
     assert enc.pad_to == 64
     assert enc(torch.randn(3, 1, 28, 28, 28)).shape == (3, PRESETS["cpu"].encoder.latent_dim)
+
+
+def _relative_spread(z: torch.Tensor) -> float:
+    n = z.shape[0]
+    return float(torch.cdist(z, z).sum() / (n * (n - 1)) / z.norm(dim=1).mean())
+
+
+@torch.no_grad()
+def test_flatten_head_keeps_inputs_apart_where_the_legacy_mean_head_washes_them_out() -> None:
+    """The legacy head (instance norm over the last 2³ voxels, then a mean) collapsed when trained."""
+    x = torch.randn(6, 1, 28, 28, 28, generator=torch.Generator().manual_seed(0))
+    spreads = {}
+    for head in ENCODER_HEADS:
+        torch.manual_seed(1)
+        spreads[head] = _relative_spread(Encoder(replace(PRESETS["cpu"].encoder, head=head), 28).eval()(x))
+    assert spreads["flatten"] > 4 * spreads["mean"]
+
+
+def test_encoder_config_written_before_the_head_field_loads_as_the_legacy_head() -> None:
+    d = json.loads(PRESETS["cpu"].to_json())
+    assert d["encoder"].pop("head") == "flatten"
+    assert Preset.from_dict(d).encoder.head == "mean"
+    with pytest.raises(ValueError, match="head"):
+        replace(PRESETS["cpu"].encoder, head="max")
