@@ -28,7 +28,8 @@ class EncoderConfig:
     latent_dim: int = 256
     # How the last 2³ feature map becomes z. "flatten": no instance norm on the last layer, all 8 voxels
     # into the linear map. "mean" (models trained before session 4): instance norm on every layer, then a
-    # global average, which was measured to collapse (every input gives nearly the same z).
+    # global average; it washes the input out (untrained, codes of 16 held-out chairs spread 0.08 of
+    # their norm against 0.40 for "flatten") and the model trained with it collapsed to one code.
     head: str = "flatten"
 
     def __post_init__(self) -> None:

@@ -170,9 +170,9 @@ class Encoder(nn.Module):
 
     The coarse volume is zero-padded to a power of two (46 → 64, as the authors do; 28 → 64) so the
     last layer still sees 2³ voxels. The default ``flatten`` head leaves that layer un-normalised and
-    feeds all 8 voxels to the linear map: instance norm over 8 voxels followed by a global average
-    (the legacy ``mean`` head) gives nearly the same z for every input, which is what the first
-    bundled model learned.
+    feeds all 8 voxels to the linear map. The legacy ``mean`` head (instance norm over those 8 voxels,
+    then a global average) leaves little of the input in z, and the first bundled model's encoder
+    trained with it gave every shape nearly the same code.
     """
 
     def __init__(self, cfg: EncoderConfig, coarse_size: int):

@@ -133,11 +133,11 @@ class Trainer:
         b = x0.shape[0]
         t = torch.randint(0, self.schedule.T, (b,), generator=g, device=x0.device)
         noise = torch.randn(x0.shape, generator=g, device=x0.device)
-        x_t = self.schedule.q_sample(x0, t, noise)
         z = z_mask = None
         if "encoder" in nets:
             z = nets["encoder"](x0)
             z_mask = (torch.rand(b, generator=g, device=x0.device) >= drop).float()
+        x_t = self.schedule.q_sample(x0, t, noise)
         eps = nets["generator"](x_t, t, z, z_mask)
         if self.prior is not None:
             eps = eps + self.prior.eps(x_t, t, self.schedule)
@@ -199,38 +199,18 @@ class Trainer:
         other = Preset.load(folder / "config.json")
         for n in self.nets:
             spec = getattr(other, n)
+            if spec != getattr(self.preset, n):
+                hint = ""
+                if n == "encoder" and spec is not None and spec.head != self.preset.encoder.head:
+                    # Measured in session 4: a generator trained with a collapsed code pulls a fresh
+                    # encoder back to one code within 200 steps, even with its latent weights zeroed.
+                    hint = (f" (its encoder has the {spec.head!r} head; train from scratch: a generator "
+                            f"warm-started from a collapsed code keeps the new encoder collapsed)")
+                raise ValueError(f"{folder}: {n} architecture differs from preset {self.preset.name}{hint}")
             f = folder / f"{n}.safetensors"
             if not f.is_file():
                 raise FileNotFoundError(f"{folder} has no {n}.safetensors to start from")
-            if n == "encoder" and spec is not None and spec != self.preset.encoder \
-                    and spec.latent_dim == self.preset.encoder.latent_dim:
-                self._restart_encoder(other, f)
-                continue
-            if spec != getattr(self.preset, n):
-                raise ValueError(f"{folder}: {n} architecture differs from preset {self.preset.name}")
             load_state(self.nets[n], f)
-
-    @torch.no_grad()
-    def _restart_encoder(self, other: Preset, weights: Path, n_samples: int = 64) -> None:
-        """A new encoder architecture under a warm-started generator: start it at the old mean code.
-
-        The new encoder's linear map gets zero weights and the old encoder's mean z over the first
-        training shapes as its bias, so the generator starts exactly where it was (for a collapsed old
-        encoder, the same z it always saw) and the code departs from that as the loss asks.
-        """
-        from models.networks import Encoder
-
-        old = Encoder(other.encoder, other.coarse_size)
-        load_state(old, weights)
-        old.eval()
-        ds = CoefficientDataset(self.cfg.data)
-        coarse = np.stack([ds[i][0] for i in range(min(n_samples, len(ds)))])[:, None]
-        mean_z = old(torch.from_numpy(coarse).float() * self.preset.coarse_scale).mean(0)
-        fc = self.nets["encoder"].fc
-        fc.weight.zero_()
-        fc.bias.copy_(mean_z.to(fc.bias.device))
-        tqdm.write(f"encoder: {other.encoder.head} head → {self.preset.encoder.head}; new encoder starts at "
-                   f"the old mean code (|z| = {float(mean_z.norm()):.3f})")
 
     def _load_state(self) -> None:
         ck = self.out / "latest"

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
+import csv
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
 from models.checkpoint import build_networks, load_checkpoint, save_checkpoint
 from models.config import get_preset
-from models.dataset import CoefficientDataset
 from models.prepare import prepare
 from models.train import TrainConfig, Trainer, export_model
 
@@ -43,6 +42,10 @@ def test_generator_training_reduces_loss(tiny_data: Path, tmp_path: Path) -> Non
     result = tr.train()
     assert result["val_loss"] < before
     assert (tmp_path / "g" / "latest" / "encoder_ema.safetensors").is_file()
+    with open(tmp_path / "g" / "log.csv") as f:
+        row = list(csv.DictReader(f))[-1]
+    # The code's worth: EMA val loss with every z dropped vs none (a collapsed encoder makes them equal).
+    assert float(row["val_uncond_ema"]) > 0 and float(row["val_cond_ema"]) > 0
 
 
 def test_resume_matches_uninterrupted(tiny_data: Path, tmp_path: Path) -> None:
@@ -99,28 +102,12 @@ def test_init_from_starts_a_new_run_from_exported_weights(tiny_data: Path, tmp_p
         Trainer(_cfg("generator", tiny_data, tmp_path / "x", preset="cpu", init_from=str(tmp_path / "model")))
 
 
-def test_init_from_a_legacy_encoder_restarts_it_at_the_old_mean_code(tiny_data: Path, tmp_path: Path) -> None:
-    """A warm start across the encoder-head change keeps the generator and the code it saw."""
+def test_init_from_a_legacy_encoder_head_is_refused_with_the_reason(tiny_data: Path, tmp_path: Path) -> None:
     tiny = get_preset("tiny")
     legacy = tiny.with_(encoder=replace(tiny.encoder, head="mean"))
-    torch.manual_seed(3)
-    nets = build_networks(legacy)
-    for block in nets["generator"].res_blocks():  # make the code matter (projections start at zero)
-        torch.nn.init.normal_(block.latent.weight, std=0.3)
-    save_checkpoint(tmp_path / "legacy", legacy, nets)
-    warm = Trainer(_cfg("generator", tiny_data, tmp_path / "warm", steps=5, init_from=str(tmp_path / "legacy")))
-    assert warm.preset.encoder.head == "flatten"
-    for k, v in warm.nets["generator"].state_dict().items():
-        torch.testing.assert_close(v, nets["generator"].state_dict()[k])
-    ds = CoefficientDataset(tiny_data)
-    coarse = torch.from_numpy(np.stack([ds[i][0] for i in range(len(ds))]))[:, None] * tiny.coarse_scale
-    with torch.no_grad():
-        old_mean = nets["encoder"].eval()(coarse).mean(0)
-        new = warm.nets["encoder"].eval()(coarse)
-    torch.testing.assert_close(new, old_mean.expand_as(new), rtol=1e-5, atol=1e-6)
-    before = {k: v.clone() for k, v in warm.nets["encoder"].state_dict().items()}
-    warm.train()
-    assert not torch.equal(warm.nets["encoder"].fc.weight, before["fc.weight"])  # the code starts moving
+    save_checkpoint(tmp_path / "legacy", legacy, build_networks(legacy))
+    with pytest.raises(ValueError, match="'mean' head; train from scratch"):
+        Trainer(_cfg("generator", tiny_data, tmp_path / "warm", steps=5, init_from=str(tmp_path / "legacy")))
 
 
 def test_export_keeps_the_detail_predictor_of_a_model_folder(tiny_data: Path, tmp_path: Path) -> None:
