@@ -6,9 +6,11 @@
 Per model, on the first ``--n`` shapes of a prepared held-out set:
 - spread: mean pairwise distance between codes over their mean norm (for z, and for the per-block AdaGN
   projections W·z + b the generator actually sees). A collapsed encoder gives ~0.
-- ε-MSE of the generator on each shape's noised coarse volume (the same ``--draws`` (t, ε) per shape for
-  every row): unconditional, with the shape's own code, and with another shape's code (the next one).
-  ``gain`` = uncond / own; ``identified`` = fraction of shapes whose own code beats the other one.
+- ε-MSE of the generator on each shape's noised coarse volume, in bins of t (``--draws`` draws of
+  (t, ε) per shape and bin, the same for every row): unconditional, with the shape's own code, and with
+  another shape's code (the next one). ``gain_by_bin`` = uncond / own; ``identified_t300`` = fraction of
+  shapes whose own code beats the other one over t ≥ 300 (at small t, x_t shows the shape and no code
+  helps).
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ def spread(x: torch.Tensor) -> float:
     return float(torch.cdist(x, x).sum() / (n * (n - 1)) / x.norm(dim=1).mean())
 
 
+BINS = ((0, 100), (100, 300), (300, 500), (500, 700), (700, 1000))
+
+
 @torch.no_grad()
 def measure(pipe: Pipeline, coarse: torch.Tensor, draws: int, seed: int = 0) -> dict:
     z = pipe.encode(coarse)
@@ -39,21 +44,24 @@ def measure(pipe: Pipeline, coarse: torch.Tensor, draws: int, seed: int = 0) -> 
     x0 = coarse * pipe.preset.coarse_scale
     n = x0.shape[0]
     g = torch.Generator().manual_seed(seed)
-    t = torch.randint(0, pipe.schedule.T, (draws, n), generator=g)
-    noise = torch.randn((draws, *x0.shape), generator=g)
     other = torch.roll(torch.arange(n), 1)
-    mse = {"uncond": torch.zeros(n), "own": torch.zeros(n), "other": torch.zeros(n)}
-    for d in range(draws):
-        x_t = pipe.schedule.q_sample(x0, t[d], noise[d])
-        for name, zz, mask in (("uncond", z, torch.zeros(n)), ("own", z, torch.ones(n)),
-                               ("other", z[other], torch.ones(n))):
-            eps = pipe.eps(x_t, t[d], zz, mask)
-            mse[name] += ((eps - noise[d]) ** 2).mean(dim=(1, 2, 3, 4)) / draws
+    rows = (("uncond", z, torch.zeros(n)), ("own", z, torch.ones(n)), ("other", z[other], torch.ones(n)))
+    mse = {k: torch.zeros(len(BINS), n) for k, _, _ in rows}
+    for b, (lo, hi) in enumerate(BINS):
+        for _ in range(draws):
+            t = torch.randint(lo, hi, (n,), generator=g)
+            noise = torch.randn(x0.shape, generator=g)
+            x_t = pipe.schedule.q_sample(x0, t, noise)
+            for name, zz, mask in rows:
+                mse[name][b] += ((pipe.eps(x_t, t, zz, mask) - noise) ** 2).mean(dim=(1, 2, 3, 4)) / draws
+    mid = slice(2, None)  # t >= 300: where x_t has lost enough of the shape for a code to matter
     return {
         "z_spread": spread(z), "proj_spread": spread(proj), "z_norm": float(z.norm(dim=1).mean()),
-        **{f"mse_{k}": float(v.mean()) for k, v in mse.items()},
-        "gain": float(mse["uncond"].mean() / mse["own"].mean()),
-        "identified": float((mse["own"] < mse["other"]).float().mean()),
+        "bins": [list(b) for b in BINS],
+        **{f"mse_{k}_x1e3": [round(1e3 * float(v), 4) for v in m.mean(1)] for k, m in mse.items()},
+        "gain_by_bin": [round(float(u / o), 4) for u, o in zip(mse["uncond"].mean(1), mse["own"].mean(1),
+                                                               strict=True)],
+        "identified_t300": float((mse["own"][mid].sum(0) < mse["other"][mid].sum(0)).float().mean()),
     }
 
 
@@ -79,8 +87,8 @@ def main() -> None:
         for r in rows[1:]:
             print(f"{r['model']} vs {base['model']}: z spread ×{r['z_spread'] / base['z_spread']:.1f}, "
                   f"projection spread ×{r['proj_spread'] / base['proj_spread']:.1f}, "
-                  f"gain {r['gain']:.3f} vs {base['gain']:.3f}, identified {r['identified']:.2f} vs "
-                  f"{base['identified']:.2f}")
+                  f"gain by t bin {r['gain_by_bin']} vs {base['gain_by_bin']}, "
+                  f"identified (t ≥ 300) {r['identified_t300']:.2f} vs {base['identified_t300']:.2f}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 
