@@ -25,14 +25,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from models.codes import spread  # noqa: E402
 from models.dataset import CoefficientDataset  # noqa: E402
 from models.pipeline import Pipeline  # noqa: E402
-
-
-def spread(x: torch.Tensor) -> float:
-    n = x.shape[0]
-    return float(torch.cdist(x, x).sum() / (n * (n - 1)) / x.norm(dim=1).mean())
-
 
 BINS = ((0, 100), (100, 300), (300, 500), (500, 700), (700, 1000))
 
@@ -56,7 +51,7 @@ def measure(pipe: Pipeline, coarse: torch.Tensor, draws: int, seed: int = 0) -> 
                 mse[name][b] += ((pipe.eps(x_t, t, zz, mask) - noise) ** 2).mean(dim=(1, 2, 3, 4)) / draws
     mid = slice(2, None)  # t >= 300: where x_t has lost enough of the shape for a code to matter
     return {
-        "z_spread": spread(z), "proj_spread": spread(proj), "z_norm": float(z.norm(dim=1).mean()),
+        "z_spread": spread(z.numpy()), "proj_spread": spread(proj.numpy()), "z_norm": float(z.norm(dim=1).mean()),
         "bins": [list(b) for b in BINS],
         **{f"mse_{k}_x1e3": [round(1e3 * float(v), 4) for v in m.mean(1)] for k, m in mse.items()},
         "gain_by_bin": [round(float(u / o), 4) for u, o in zip(mse["uncond"].mean(1), mse["own"].mean(1),

@@ -20,6 +20,18 @@ import numpy as np
 METHODS = ("linear", "slerp")
 
 
+def spread(vectors: np.ndarray) -> float:
+    """Mean pairwise distance between the rows of ``vectors`` over their mean norm.
+
+    The collapse measure for an encoder's codes (or their projections): ~0 when every shape gets the
+    same code.
+    """
+    v = np.asarray(vectors, dtype=np.float64)
+    n = v.shape[0]
+    dist = np.linalg.norm(v[:, None] - v[None], axis=-1)
+    return float(dist.sum() / (n * (n - 1)) / np.linalg.norm(v, axis=1).mean())
+
+
 @dataclass(frozen=True, eq=False)
 class ShapeCode:
     z: np.ndarray

@@ -182,9 +182,9 @@ class Encoder(nn.Module):
         layers: list[nn.Module] = []
         cin = 1
         for i, c in enumerate(cfg.channels):
-            last = i == len(cfg.channels) - 1
-            layers.append(nn.Conv3d(cin, c, 4, stride=2, padding=1, bias=last and cfg.head == "flatten"))
-            if not (last and cfg.head == "flatten"):
+            unnormed = cfg.head == "flatten" and i == len(cfg.channels) - 1  # the flatten head's last layer
+            layers.append(nn.Conv3d(cin, c, 4, stride=2, padding=1, bias=unnormed))
+            if not unnormed:
                 layers.append(nn.InstanceNorm3d(c))
             layers.append(nn.LeakyReLU(0.02))
             cin = c

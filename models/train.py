@@ -133,11 +133,11 @@ class Trainer:
         b = x0.shape[0]
         t = torch.randint(0, self.schedule.T, (b,), generator=g, device=x0.device)
         noise = torch.randn(x0.shape, generator=g, device=x0.device)
+        x_t = self.schedule.q_sample(x0, t, noise)
         z = z_mask = None
         if "encoder" in nets:
             z = nets["encoder"](x0)
             z_mask = (torch.rand(b, generator=g, device=x0.device) >= drop).float()
-        x_t = self.schedule.q_sample(x0, t, noise)
         eps = nets["generator"](x_t, t, z, z_mask)
         if self.prior is not None:
             eps = eps + self.prior.eps(x_t, t, self.schedule)
@@ -162,14 +162,14 @@ class Trainer:
             m.train()
         return value
 
-    def code_gain(self) -> tuple[float, float] | tuple[str, str]:
-        """EMA validation loss with every z dropped and with none: the gap is what the code carries.
+    def code_gain_cells(self) -> list[str]:
+        """Log cells: EMA validation loss with every z dropped and with none (blank without an encoder).
 
-        A collapsed encoder shows up here as a gap near zero.
+        The gap is what the code carries; a collapsed encoder shows up as a gap near zero.
         """
         if "encoder" not in self.nets:
-            return "", ""
-        return self.validate(self.ema, 1.0), self.validate(self.ema, 0.0)
+            return ["", ""]
+        return [f"{self.validate(self.ema, drop):.6f}" for drop in (1.0, 0.0)]
 
     # -- state --------------------------------------------------------------------------------
     def save(self) -> Path:
@@ -289,7 +289,7 @@ class Trainer:
                     mean_loss = sum(losses) / len(losses)
                     writer.writerow([self.step, f"{mean_loss:.6f}", f"{rate:.3f}", f"{v:.6f}", f"{ve:.6f}",
                                      f"{time.perf_counter() - t_start:.1f}",
-                                     *(f"{x:.6f}" if x != "" else x for x in self.code_gain())])
+                                     *self.code_gain_cells()])
                     log.flush()
                     losses.clear()
                     last = {"loss": mean_loss, "val_loss": v, "val_loss_ema": ve}

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from models.checkpoint import build_networks
+from models.codes import spread
 from models.config import ENCODER_HEADS, PRESETS, Preset, UNetConfig
 from models.networks import Encoder, UNet3D, count_parameters
 
@@ -60,11 +61,6 @@ def test_encoder_pads_to_power_of_two() -> None:
     assert enc(torch.randn(3, 1, 28, 28, 28)).shape == (3, PRESETS["cpu"].encoder.latent_dim)
 
 
-def _relative_spread(z: torch.Tensor) -> float:
-    n = z.shape[0]
-    return float(torch.cdist(z, z).sum() / (n * (n - 1)) / z.norm(dim=1).mean())
-
-
 @torch.no_grad()
 def test_flatten_head_keeps_inputs_apart_where_the_legacy_mean_head_washes_them_out() -> None:
     """The legacy head (instance norm over the last 2³ voxels, then a mean) collapsed when trained."""
@@ -72,7 +68,7 @@ def test_flatten_head_keeps_inputs_apart_where_the_legacy_mean_head_washes_them_
     spreads = {}
     for head in ENCODER_HEADS:
         torch.manual_seed(1)
-        spreads[head] = _relative_spread(Encoder(replace(PRESETS["cpu"].encoder, head=head), 28).eval()(x))
+        spreads[head] = spread(Encoder(replace(PRESETS["cpu"].encoder, head=head), 28).eval()(x).numpy())
     assert spreads["flatten"] > 4 * spreads["mean"]
 
 
