@@ -5,14 +5,19 @@
 
 1. Inversion CD/EMD (×10³ / ×10², bbox-normalised, 2048 points) between input and output, encoder only vs
    with shape-guided refinement of z vs refinement of the per-block projections of z (the authors' later
-   variant), on held-out procedural chairs and on real furniture from ../shared.
+   variant), each sampled from the seed's noise (the paper's setting, ddpm); and encoder only and refined
+   projections sampled by DDIM from the shape's own inverted x_T (``noise='inverted'``, the API default).
+   On held-out procedural chairs and on real furniture from ../shared.
 2. Part replacement of the legs region (everything below A's seat) from B into A, for the three modes
    (direct coefficient swap, no harmonisation, full): CD of the untouched region to A, of the replaced
    region to B, and two boundary-artifact measures: extra connected components, and CD to A∪B's ground
-   truth inside a slab around the seam.
+   truth inside a slab around the seam; in both noise modes (seed: ddpm; inverted: ddim).
 3. Seconds per job on this CPU for each job type at the API's defaults (read from ``client.contract``
-   and the model: invert = ddpm 100 steps + 400 refinement steps; manipulation = ddpm 100 steps,
-   ΔT 10, 10 harmonisation rounds; generate = the model's default sampler).
+   and the model: invert = 400 refinement steps + DDIM inversion + ddim 50 steps; manipulation = ddim
+   50 steps from inverted noise, ΔT 10, 10 harmonisation rounds; generate = the model's default sampler).
+
+With ``strips``, the interpolation strip is measured too: CD of each α's output to A and to B, in both
+noise modes (does the path move from A to B?).
 
 ``--sections inversion,replacement,seconds,strips`` picks what to run (the first three by default; with
 ``--strips DIR`` inversion and replacement render their PNG strips, and ``strips`` renders the
@@ -95,11 +100,18 @@ def main() -> None:
         for key, refine, target in (("encoder", 0, "latent"), (f"refined{args.refine}", args.refine, "latent"),
                                     (f"projections{args.refine}", args.refine, "projections")):
             t0 = time.perf_counter()
-            out = pipe.invert(mesh, seed=0, sampler="ddpm", steps=args.steps, refine_steps=refine,
-                              refine_target=target)
-            cd, e = cd_emd(mesh, out.mesh)
-            row[key] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e, "seconds": time.perf_counter() - t0}
-            strip.append(out.mesh)
+            code, _, _ = pipe.code_of_mesh(mesh, refine, target, seed=0, with_noise=key != f"refined{args.refine}")
+            t_code = time.perf_counter() - t0
+            for noise, sampler in (("seed", "ddpm"), ("inverted", "ddim")):
+                if code.noise is None and noise == "inverted":
+                    continue
+                t0 = time.perf_counter()
+                out = pipe.generate([0], sampler, args.steps, codes=[code], use_noise=noise == "inverted")[0]
+                cd, e = cd_emd(mesh, out.mesh)
+                name_ = key if noise == "seed" else f"{key}+inverted"
+                row[name_] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e, "seconds": t_code + time.perf_counter() - t0}
+                if noise == "seed" or key != "encoder":
+                    strip.append(out.mesh)
         print(json.dumps(row), flush=True)
         return row
 
@@ -116,12 +128,13 @@ def main() -> None:
         if args.strips and strip:
             from models.render import render_grid, save_png
 
-            labels = ["input", "encoder only", f"refined z ({args.refine})", f"refined proj. ({args.refine})"]
-            save_png(render_grid(strip, cols=4, size=180, labels=labels * (len(strip) // 4)),
+            labels = ["input", "encoder only", f"refined z ({args.refine})", f"refined proj. ({args.refine})",
+                      "refined proj. + own x_T"]
+            save_png(render_grid(strip, cols=5, size=160, labels=labels * (len(strip) // 5)),
                      Path(args.strips) / "inversion.png")
 
     # 2. part replacement: legs (below A's seat) from B into A
-    rows = {mode: [] for mode in M.MODES}
+    rows: dict[str, list] = {f"{noise}/{mode}": [] for noise in ("seed", "inverted") for mode in M.MODES}
     for k in range(args.pairs if "replacement" in sections else 0):
         sa, sb = HOLDOUT + 2 * k, HOLDOUT + 2 * k + 1
         a_gt, b_gt = gt_mesh(sa, res), gt_mesh(sb, res)
@@ -135,23 +148,26 @@ def main() -> None:
         pa, pb = sample_surface(a_gt, 4096, seed=1), sample_surface(b_gt, 4096, seed=1)
         both = np.concatenate([pa[pa[:, 1] >= seat_lo], pb[pb[:, 1] < seat_lo]])  # A above the seam, B below
         shown = [a_gt, b_gt]
-        for mode in M.MODES:
+        for key in rows:
+            noise, mode = key.split("/")
             t0 = time.perf_counter()
             out = M.part_replace(pipe, z_a, z_b, boxes, seed=0, mode=mode, steps=args.steps,
-                                 delta_t=args.delta_t, harmonize=args.harmonize)
+                                 delta_t=args.delta_t, harmonize=args.harmonize, use_noise=noise == "inverted",
+                                 sampler="ddim" if noise == "inverted" else "ddpm")
             dt = time.perf_counter() - t0
             comps = len(out.mesh.split(only_watertight=False))
-            rows[mode].append({"untouched_to_A_x1e3": 1e3 * region_cd(out.mesh, a_gt, *above),
+            rows[key].append({"untouched_to_A_x1e3": 1e3 * region_cd(out.mesh, a_gt, *above),
                                "replaced_to_B_x1e3": 1e3 * region_cd(out.mesh, b_gt, *below),
                                "seam_to_AB_x1e3": 1e3 * region_cd(out.mesh, both, *seam),
                                "extra_components": comps - 1, "seconds": dt})
-            print(mode, json.dumps(rows[mode][-1]), flush=True)
+            print(key, json.dumps(rows[key][-1]), flush=True)
             shown.append(out.mesh)
         if args.strips and k == 0:
             from models.render import render_grid, save_png
 
             names = {"full": "full", "no_harmonize": "no harmonisation", "direct": "direct swap"}
-            labels = ["A", "B (donor of the legs)"] + [names[mode] for mode in M.MODES]
+            labels = ["A", "B (donor of the legs)"] + [f"{names[key.split('/')[1]]}, {key.split('/')[0]} noise"
+                                                       for key in rows]
             save_png(render_grid(shown, cols=len(shown), size=180, labels=labels),
                      Path(args.strips) / "part_replace.png")
     report["replacement"] = {m: {k: float(np.nanmean([r[k] for r in v])) for k in v[0]}
@@ -159,32 +175,40 @@ def main() -> None:
     if "seconds" in sections:
         report["seconds"] = job_seconds(pipe, res)
     if "strips" in sections and args.strips:
-        part_strips(pipe, res, args)
-    print(json.dumps({"replacement": report["replacement"], "seconds": report["seconds"]}, indent=1))
+        report["interpolation"] = part_strips(pipe, res, args)
+    print(json.dumps({k: report.get(k) for k in ("replacement", "seconds", "interpolation")}, indent=1))
     inv = report["inversion"]
-    for key in ("encoder", f"refined{args.refine}", f"projections{args.refine}") if inv else ():
+    keys = ("encoder", f"refined{args.refine}", f"projections{args.refine}", "encoder+inverted",
+            f"projections{args.refine}+inverted")
+    for key in keys if inv else ():
         print(key, "mean CD x1e3", np.mean([r[key]["CD_x1e3"] for r in inv]),
               "mean EMD x1e2", np.mean([r[key]["EMD_x1e2"] for r in inv]))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
 
 
-def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> None:
+def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> dict:
     """PNG strips of interpolate, part-interpolate (the back, A → B) and part-regenerate (the legs)."""
     from models.render import render_grid, save_png
 
     a_mesh, b_mesh = gt_mesh(HOLDOUT + 2, res), gt_mesh(HOLDOUT + 3, res)
     z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).code
     z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).code
-    kw = dict(steps=args.steps, delta_t=args.delta_t, harmonize=args.harmonize)
+    kw = dict(steps=args.steps, delta_t=args.delta_t, harmonize=args.harmonize, sampler="ddim", use_noise=True)
     sweep = [0.0, 0.25, 0.5, 0.75, 1.0]
-    path = M.interpolate(pipe, z_a, z_b, sweep, steps=args.steps)
-    save_png(render_grid([a_mesh] + [m.mesh for m in path] + [b_mesh], cols=7, size=160,
-                         labels=["A (input)"] + [f"alpha={a}" for a in sweep] + ["B (input)"]),
-             Path(args.strips) / "interpolation.png")
+    moved = {}
+    for noise, sampler in (("seed", "ddpm"), ("inverted", "ddim")):
+        path = M.interpolate(pipe, z_a, z_b, sweep, sampler=sampler, steps=args.steps, use_noise=noise == "inverted")
+        moved[noise] = {"alphas": sweep, "CD_to_A_x1e3": [1e3 * cd_emd(a_mesh, m.mesh)[0] for m in path],
+                        "CD_to_B_x1e3": [1e3 * cd_emd(b_mesh, m.mesh)[0] for m in path]}
+        print("interpolation", noise, json.dumps(moved[noise]), flush=True)
+        name = "interpolation.png" if noise == "inverted" else "interpolation_seed_noise.png"
+        save_png(render_grid([a_mesh] + [m.mesh for m in path] + [b_mesh], cols=7, size=160,
+                             labels=["A (input)"] + [f"alpha={a}" for a in sweep] + ["B (input)"]),
+                 Path(args.strips) / name)
     back = parse_region([{"min": [-1, -0.1, -1], "max": [1, 1, 1]}])  # above the seat: the back (and arms)
     alphas = [0.25, 0.5, 0.75, 1.0]
-    mix = M.part_interpolate(pipe, z_a, z_b, back, alphas, **kw)
+    mix = M.part_interpolate(pipe, z_a, z_b, back, alphas, **kw)  # the API's default: inverted noise
     save_png(render_grid([a_mesh, b_mesh] + [m.mesh for m in mix], cols=6, size=170,
                          labels=["A", "B"] + [f"back alpha={a}" for a in alphas]),
              Path(args.strips) / "part_interpolate.png")
@@ -193,6 +217,7 @@ def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> None:
     save_png(render_grid([a_mesh] + [v.mesh for v in variants], cols=5, size=170,
                          labels=["A"] + [f"legs re-generated, seed {v.seed}" for v in variants]),
              Path(args.strips) / "part_regenerate.png")
+    return moved
 
 
 def job_seconds(pipe: Pipeline, res: int) -> dict[str, float]:
@@ -202,22 +227,24 @@ def job_seconds(pipe: Pipeline, res: int) -> dict[str, float]:
     info = pipe.info
     gen_sampler = info["default_sampler"]
     gen_steps = pipe.sampler_steps[gen_sampler]
-    mix = ManipulationRequest.model_fields["sampler"].default
-    mix_steps = pipe.sampler_steps[mix]
-    inv_sampler = InvertRequest.model_fields["sampler"].default
+    mix, inv = ManipulationRequest(), InvertRequest()  # the defaults a bare request gets
+    mix_steps = pipe.sampler_steps[mix.run_sampler()]
+    inv_sampler = inv.run_sampler()
     region = RegionRequest.model_fields
     dt, rounds = region["delta_t"].default, region["harmonize"].default
     a_mesh, b_mesh = gt_mesh(HOLDOUT, res), gt_mesh(HOLDOUT + 1, res)
     z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=0).code
     z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=0).code
     boxes = parse_region([{"min": [-1, -1, -1], "max": [1, -0.3, 1]}])
-    mixing = dict(steps=mix_steps, delta_t=dt, harmonize=rounds)
+    mixing = dict(steps=mix_steps, delta_t=dt, harmonize=rounds, sampler=mix.run_sampler(),
+                  use_noise=mix.noise == "inverted")
     jobs = {
         f"generate ({gen_sampler} {gen_steps})": lambda: pipe.generate([0], gen_sampler, gen_steps),
         f"invert ({inv_sampler} {pipe.sampler_steps[inv_sampler]} + refine {REFINE_STEPS})":
             lambda: pipe.invert(a_mesh, sampler=inv_sampler, steps=pipe.sampler_steps[inv_sampler],
-                                refine_steps=REFINE_STEPS),
-        "interpolate (5 alphas)": lambda: M.interpolate(pipe, z_a, z_b, [0, .25, .5, .75, 1], steps=mix_steps),
+                                refine_steps=REFINE_STEPS, noise=inv.noise),
+        "interpolate (5 alphas)": lambda: M.interpolate(pipe, z_a, z_b, [0, .25, .5, .75, 1], steps=mix_steps,
+                                                        sampler=mixing["sampler"], use_noise=mixing["use_noise"]),
         "part-replace": lambda: M.part_replace(pipe, z_a, z_b, boxes, **mixing),
         "part-interpolate (3 alphas)": lambda: M.part_interpolate(pipe, z_a, z_b, boxes, [.25, .5, .75], **mixing),
         "part-regenerate (n=2)": lambda: M.part_regenerate(pipe, z_a, boxes, 2, **mixing),

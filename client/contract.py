@@ -93,11 +93,35 @@ class GenerateRequest(JobRequest):
         return [(base + k) % (SEED_MAX + 1) for k in range(self.n)]
 
 
-class InvertRequest(JobRequest):
+NoiseMode = Literal["inverted", "seed"]
+NOISE_HELP = ("inverted: a source starts from its own x_T (DDIM inversion of its coarse volume) and is sampled by "
+              "deterministic DDIM, so it comes back as it was and interpolation moves from a to b; seed: the "
+              "paper's setting, every process starts from the seed's noise and only the code carries the shape.")
+
+
+class NoiseChoice(_Strict):
+    """Where sampling starts (``noise``), and the sampler that follows from it unless one is named."""
+
+    noise: NoiseMode = Field("inverted", description=NOISE_HELP)
+
+    @model_validator(mode="after")
+    def _deterministic(self) -> NoiseChoice:
+        sampler = getattr(self, "sampler", None)
+        if self.noise == "inverted" and sampler not in (None, "ddim"):
+            raise ValueError(f"noise='inverted' needs the deterministic sampler 'ddim', not {sampler!r}; "
+                             "leave sampler unset, or send noise='seed'")
+        return self
+
+    def run_sampler(self) -> str:
+        """The sampler this job runs: the named one, else ddim (inverted noise) or ddpm (the paper's)."""
+        return getattr(self, "sampler", None) or ("ddim" if self.noise == "inverted" else "ddpm")
+
+
+class InvertRequest(NoiseChoice, JobRequest):
     """Options of ``POST /v1/invert`` (multipart form fields beside the uploaded mesh)."""
 
     seed: int = Field(0, ge=0, le=SEED_MAX)
-    sampler: Sampler = "ddpm"
+    sampler: Sampler | None = Field(None, description="Unset: ddim with noise='inverted', ddpm with 'seed'.")
     steps: int | None = Field(None, ge=1, le=MAX_STEPS)
     refine_steps: int = Field(REFINE_STEPS, ge=0, le=MAX_STEPS,
                               description="Shape-guided latent refinement steps after encoding (0: encoder only).")
@@ -228,11 +252,13 @@ MixSampler = Literal["ddpm", "ddim"]  # the harmonisation re-noises: ancestral s
 Method = Literal["linear", "slerp"]
 
 
-class ManipulationRequest(JobRequest):
+class ManipulationRequest(NoiseChoice, JobRequest):
     """Options every manipulation job has. Sources are the fields ``a`` and ``b``."""
 
     seed: int | None = Field(None, ge=0, le=SEED_MAX, description="Noise seed; random (and recorded) if unset.")
-    sampler: MixSampler = Field("ddpm", description="Ancestral samplers only (the mixing re-noises).")
+    sampler: MixSampler | None = Field(None, description=(
+        "ddpm or ddim (the mixing re-noises, which DPM-Solver's history cannot follow); unset: ddim with "
+        "noise='inverted', ddpm with 'seed'."))
     steps: int | None = Field(None, ge=1, le=MAX_STEPS, description="Denoising steps (model default).")
 
     def finalize(self) -> ManipulationRequest:
@@ -280,7 +306,8 @@ class _LatentPath(_Strict):
 
 
 class InterpolateRequest(_LatentPath, ManipulationRequest):
-    """Shapes along the latent path from ``a`` to ``b``, one per α, all with the same noise seed."""
+    """Shapes along the path from ``a`` to ``b``, one per α: the codes interpolated, and x_T slerped
+    (noise='inverted') or the same seed's noise for every α (noise='seed')."""
 
 
 class PartReplaceRequest(RegionRequest):

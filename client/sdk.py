@@ -360,11 +360,13 @@ class Client:
                            format=format)
         return self.submit("generate", options, idempotency_key)
 
-    def invert(self, mesh: MeshSource, seed: int = 0, sampler: str = "ddpm", steps: int | None = None,
+    def invert(self, mesh: MeshSource, seed: int = 0, sampler: str | None = None,
+               noise: str = "inverted", steps: int | None = None,
                refine_steps: int = REFINE_STEPS, refine_target: str = REFINE_TARGET, format: str = "glb",
                filename: str | None = None, idempotency_key: str | None = None) -> Job:
         """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
-        options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
+        options = _options(InvertRequest, seed=seed, sampler=sampler,
+                           noise=noise, steps=steps, refine_steps=refine_steps,
                            refine_target=refine_target, format=format)
         data, files = _invert_form(mesh, options, filename)
         headers = _idempotency(idempotency_key)
@@ -373,40 +375,45 @@ class Client:
 
     # -- manipulation: sources are handles, Jobs, seeds or meshes (see the module docstring) -------------
     def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",
-                    seed: int | None = None, sampler: str = "ddpm", steps: int | None = None, format: str = "glb",
+                    seed: int | None = None, sampler: str | None = None,
+                    noise: str = "inverted", steps: int | None = None, format: str = "glb",
                     idempotency_key: str | None = None) -> Job:
-        """One shape per α in [0, 1] along the latent path from ``a`` to ``b`` (same noise seed for all)."""
+        """One shape per α in [0, 1] along the path from ``a`` to ``b`` (see ``InterpolateRequest``)."""
         options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
-                                sampler=sampler, steps=steps, format=format)
+                                sampler=sampler, noise=noise, steps=steps, format=format)
         return self.submit("interpolate", options, idempotency_key)
 
     def part_replace(self, a: SourceLike, b: SourceLike, region: RegionLike, *, margin: float = 0.0,
                      mode: str = "full", delta_t: int = 10, harmonize: int = 10, seed: int | None = None,
-                     donor_seed: int | None = None, sampler: str = "ddpm", steps: int | None = None,
+                     donor_seed: int | None = None, sampler: str | None = None,
+                     noise: str = "inverted", steps: int | None = None,
                      format: str = "glb", idempotency_key: str | None = None) -> Job:
         """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
         options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
-                                harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler,
+                                harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler, noise=noise,
                                 steps=steps, format=format)
         return self.submit("part-replace", options, idempotency_key)
 
     def part_interpolate(self, a: SourceLike, b: SourceLike, region: RegionLike, alphas: Sequence[float], *,
                          method: str = "linear", margin: float = 0.0, mode: str = "full", delta_t: int = 10,
-                         harmonize: int = 10, seed: int | None = None, sampler: str = "ddpm",
-                         steps: int | None = None, format: str = "glb", idempotency_key: str | None = None) -> Job:
+                         harmonize: int = 10, seed: int | None = None, sampler: str | None = None,
+                         noise: str = "inverted", steps: int | None = None, format: str = "glb",
+                         idempotency_key: str | None = None) -> Job:
         """One shape per α: only the region of ``a`` moves toward ``b``."""
         options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
-                                sampler=sampler, steps=steps, format=format)
+                                sampler=sampler, noise=noise, steps=steps, format=format)
         return self.submit("part-interpolate", options, idempotency_key)
 
     def part_regenerate(self, a: SourceLike, region: RegionLike, n: int = 1, *, seed: int | None = None,
                         source_seed: int = 0, margin: float = 0.0, mode: str = "full", delta_t: int = 10,
-                        harmonize: int = 10, sampler: str = "ddpm", steps: int | None = None, format: str = "glb",
+                        harmonize: int = 10, sampler: str | None = None,
+                        noise: str = "inverted", steps: int | None = None, format: str = "glb",
                         idempotency_key: str | None = None) -> Job:
         """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
         options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
+                                noise=noise,
                                 steps=steps, format=format)
         return self.submit("part-regenerate", options, idempotency_key)
 
@@ -545,11 +552,13 @@ class AsyncClient:
                            format=format)
         return await self.submit("generate", options, idempotency_key)
 
-    async def invert(self, mesh: MeshSource, seed: int = 0, sampler: str = "ddpm", steps: int | None = None,
+    async def invert(self, mesh: MeshSource, seed: int = 0, sampler: str | None = None,
+                     noise: str = "inverted", steps: int | None = None,
                      refine_steps: int = REFINE_STEPS, refine_target: str = REFINE_TARGET,
                      format: str = "glb", filename: str | None = None,
                      idempotency_key: str | None = None) -> AsyncJob:
-        options = _options(InvertRequest, seed=seed, sampler=sampler, steps=steps, refine_steps=refine_steps,
+        options = _options(InvertRequest, seed=seed, sampler=sampler,
+                           noise=noise, steps=steps, refine_steps=refine_steps,
                            refine_target=refine_target, format=format)
         data, files = _invert_form(mesh, options, filename)
         headers = _idempotency(idempotency_key)
@@ -558,41 +567,45 @@ class AsyncClient:
 
     # -- manipulation: sources are handles, Jobs, seeds or meshes (see the module docstring) -------------
     async def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",
-                          seed: int | None = None, sampler: str = "ddpm", steps: int | None = None, format: str = "glb",
+                          seed: int | None = None, sampler: str | None = None,
+                          noise: str = "inverted", steps: int | None = None, format: str = "glb",
                           idempotency_key: str | None = None) -> AsyncJob:
-        """One shape per α in [0, 1] along the latent path from ``a`` to ``b`` (same noise seed for all)."""
+        """One shape per α in [0, 1] along the path from ``a`` to ``b`` (see ``InterpolateRequest``)."""
         options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
-                                sampler=sampler, steps=steps, format=format)
+                                sampler=sampler, noise=noise, steps=steps, format=format)
         return await self.submit("interpolate", options, idempotency_key)
 
     async def part_replace(self, a: SourceLike, b: SourceLike, region: RegionLike, *, margin: float = 0.0,
                            mode: str = "full", delta_t: int = 10, harmonize: int = 10, seed: int | None = None,
-                           donor_seed: int | None = None, sampler: str = "ddpm", steps: int | None = None,
+                           donor_seed: int | None = None, sampler: str | None = None,
+                           noise: str = "inverted", steps: int | None = None,
                            format: str = "glb", idempotency_key: str | None = None) -> AsyncJob:
         """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
         options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
-                                harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler,
+                                harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler, noise=noise,
                                 steps=steps, format=format)
         return await self.submit("part-replace", options, idempotency_key)
 
     async def part_interpolate(self, a: SourceLike, b: SourceLike, region: RegionLike, alphas: Sequence[float], *,
                                method: str = "linear", margin: float = 0.0, mode: str = "full", delta_t: int = 10,
-                               harmonize: int = 10, seed: int | None = None, sampler: str = "ddpm",
-                               steps: int | None = None, format: str = "glb",
+                               harmonize: int = 10, seed: int | None = None, sampler: str | None = None,
+                               noise: str = "inverted", steps: int | None = None, format: str = "glb",
                                idempotency_key: str | None = None) -> AsyncJob:
         """One shape per α: only the region of ``a`` moves toward ``b``."""
         options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
-                                sampler=sampler, steps=steps, format=format)
+                                sampler=sampler, noise=noise, steps=steps, format=format)
         return await self.submit("part-interpolate", options, idempotency_key)
 
     async def part_regenerate(self, a: SourceLike, region: RegionLike, n: int = 1, *, seed: int | None = None,
                               source_seed: int = 0, margin: float = 0.0, mode: str = "full", delta_t: int = 10,
-                              harmonize: int = 10, sampler: str = "ddpm", steps: int | None = None, format: str = "glb",
+                              harmonize: int = 10, sampler: str | None = None,
+                              noise: str = "inverted", steps: int | None = None, format: str = "glb",
                               idempotency_key: str | None = None) -> AsyncJob:
         """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
         options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
+                                noise=noise,
                                 steps=steps, format=format)
         return await self.submit("part-regenerate", options, idempotency_key)
 

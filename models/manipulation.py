@@ -16,6 +16,11 @@ legs went from CD 5.1e-3 to 437e-3 against B (``benchmarks/bench_manipulation.py
 donor is unchanged and the harmonisation costs half the network passes.
 
 Only the ancestral samplers (ddpm, ddim) support the re-noising; DPM-Solver's multistep history does not.
+
+With ``use_noise`` (the API's ``noise='inverted'``) every process whose code holds an x_T starts from it
+and the reverse steps are deterministic DDIM (η = 0), so A and B come back as they were; harmonisation
+still re-noises with fresh noise. Without it (the paper's setting) all processes start from their seeds'
+noise and take ancestral steps (η = 1).
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from models import codes as C
 from models.codes import ShapeCode
 from models.diffusion import make_generators, per_sample_noise
 from models.errors import InvalidRequest
-from models.pipeline import GeneratedShape, Pipeline, ProgressFn, check_progress
+from models.pipeline import GeneratedShape, Pipeline, ProgressFn, check_noise_mode, check_progress, code_noise
 from models.regions import Box, region_mask
 from models.samplers import make_sampler
 
@@ -47,18 +52,21 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
                  main_codes: Sequence[ShapeCode | None], donor_codes: Sequence[ShapeCode | None],
                  mask: np.ndarray, sampler: str = "ddpm", steps: int = 100, delta_t: int = 10,
                  harmonize: int = 10, mode: str = "full", progress: ProgressFn | None = None,
-                 with_donors: bool = False) -> torch.Tensor:
+                 with_donors: bool = False, use_noise: bool = False) -> torch.Tensor:
     """Main processes' final coarse volumes (n,1,C,C,C), region taken from the paired donors (a ``None``
     code is an unconditional process); ``with_donors`` appends the donors' own final volumes."""
     if mode not in MODES:
         raise InvalidRequest(f"mode must be one of {MODES}")
     if sampler not in MIX_SAMPLERS:
         raise InvalidRequest(f"region-aware manipulation needs an ancestral sampler {MIX_SAMPLERS}, not {sampler}")
+    check_noise_mode("inverted" if use_noise else "seed", sampler)
     n = len(main_seeds)
-    s = make_sampler(sampler, pipe.schedule, steps, eta=1.0, clip=pipe.coarse_range)
+    s = make_sampler(sampler, pipe.schedule, steps, eta=0.0 if use_noise else 1.0, clip=pipe.coarse_range)
     gens = make_generators([*main_seeds, *donor_seeds], pipe.device)
     c = pipe.preset.coarse_size
     x = per_sample_noise(gens, (1, c, c, c), pipe.device)
+    if use_noise:
+        x = code_noise(x, [*main_codes, *donor_codes])
     proj, z_mask = pipe.conditioning([*main_codes, *donor_codes])
     m = torch.as_tensor(mask, device=pipe.device)[None, None]
 
@@ -101,55 +109,65 @@ def _shapes(pipe: Pipeline, coarse: torch.Tensor, seeds: Sequence[int], codes: S
 
 
 def code_of_seed(pipe: Pipeline, seed: int, sampler: str = "ddpm", steps: int = 100,
-                 progress: ProgressFn | None = None) -> ShapeCode:
-    """A generated sample as a source: sample its coarse volume unconditionally, then encode it."""
+                 progress: ProgressFn | None = None, use_noise: bool = False) -> ShapeCode:
+    """A generated sample as a source: sample its coarse volume unconditionally, then encode it; with
+    ``use_noise`` it is sampled deterministically and keeps the seed's noise as its x_T."""
+    check_noise_mode("inverted" if use_noise else "seed", sampler)
     coarse = pipe.sample_coarse([seed], sampler, steps, progress=progress)
-    return pipe.codes_of_coarse(coarse)[0]
+    code = pipe.codes_of_coarse(coarse)[0]
+    return code.with_noise(pipe.start_noise([seed])[0].cpu().numpy()) if use_noise else code
 
 
 def interpolate(pipe: Pipeline, z_a: ShapeCode, z_b: ShapeCode, alphas: Sequence[float], seed: int = 0,
                 sampler: str = "ddpm", steps: int = 100, method: str = "linear",
-                progress: ProgressFn | None = None) -> list[GeneratedShape]:
-    """One shape per α; the same noise seed for every α, so only the code moves."""
+                progress: ProgressFn | None = None, use_noise: bool = False) -> list[GeneratedShape]:
+    """One shape per α. With ``use_noise`` and x_T in both codes, x_T is slerped along with the code and
+    sampled by deterministic DDIM; otherwise every α starts from the same seed's noise and only the code
+    moves (the paper's setting)."""
+    check_noise_mode("inverted" if use_noise else "seed", sampler)
     path = _path(z_a, z_b, alphas, method)
-    coarse = pipe.sample_coarse([seed] * len(path), sampler, steps, eta=1.0, codes=path, progress=progress)
+    coarse = pipe.sample_coarse([seed] * len(path), sampler, steps, eta=0.0 if use_noise else 1.0, codes=path,
+                                progress=progress, use_noise=use_noise)
     return _shapes(pipe, coarse, [seed] * len(path), path, progress)
 
 
 def part_replace(pipe: Pipeline, z_a: ShapeCode, z_b: ShapeCode, boxes: Sequence[Box], seed: int = 0,
                  donor_seed: int | None = None, margin: float = 0.0, mode: str = "full", sampler: str = "ddpm",
                  steps: int = 100, delta_t: int = 10, harmonize: int = 10,
-                 progress: ProgressFn | None = None) -> GeneratedShape:
+                 progress: ProgressFn | None = None, use_noise: bool = False) -> GeneratedShape:
     """A with region R taken from B."""
     p = pipe.preset
     mask = region_mask(boxes, p.coarse_size, p.resolution, p.levels, margin)
     coarse = mixed_sample(pipe, [seed], [seed if donor_seed is None else donor_seed], [z_a], [z_b], mask,
-                          sampler, steps, delta_t, harmonize, mode, progress)
+                          sampler, steps, delta_t, harmonize, mode, progress, use_noise=use_noise)
     return _shapes(pipe, coarse, [seed], [z_a], progress)[0]
 
 
 def part_interpolate(pipe: Pipeline, z_a: ShapeCode, z_b: ShapeCode, boxes: Sequence[Box],
                      alphas: Sequence[float], seed: int = 0, margin: float = 0.0, mode: str = "full",
                      sampler: str = "ddpm", steps: int = 100, delta_t: int = 10, harmonize: int = 10,
-                     method: str = "linear", progress: ProgressFn | None = None) -> list[GeneratedShape]:
-    """Only R moves from A toward B: the donor of each α is conditioned on the interpolated code."""
+                     method: str = "linear", progress: ProgressFn | None = None,
+                     use_noise: bool = False) -> list[GeneratedShape]:
+    """Only R moves from A toward B: the donor of each α is conditioned on the interpolated code (and
+    starts from the slerped x_T with ``use_noise``)."""
     donors = _path(z_a, z_b, alphas, method)
     p = pipe.preset
     mask = region_mask(boxes, p.coarse_size, p.resolution, p.levels, margin)
     k = len(donors)
     coarse = mixed_sample(pipe, [seed] * k, [seed] * k, [z_a] * k, donors, mask, sampler, steps, delta_t,
-                          harmonize, mode, progress)
+                          harmonize, mode, progress, use_noise=use_noise)
     return _shapes(pipe, coarse, [seed] * k, [z_a] * k, progress)
 
 
 def part_regenerate(pipe: Pipeline, z_a: ShapeCode, boxes: Sequence[Box], n: int, seed: int = 0,
                     source_seed: int = 0, margin: float = 0.0, mode: str = "full", sampler: str = "ddpm",
                     steps: int = 100, delta_t: int = 10, harmonize: int = 10,
-                    progress: ProgressFn | None = None) -> list[GeneratedShape]:
-    """n variants of A with R re-generated by unconditional processes of seeds seed..seed+n−1."""
+                    progress: ProgressFn | None = None, use_noise: bool = False) -> list[GeneratedShape]:
+    """n variants of A with R re-generated by unconditional processes of seeds seed..seed+n−1 (they
+    start from those seeds' noise in both noise modes: the region must vary)."""
     p = pipe.preset
     mask = region_mask(boxes, p.coarse_size, p.resolution, p.levels, margin)
     seeds = [seed + k for k in range(n)]
     coarse = mixed_sample(pipe, [source_seed] * n, seeds, [z_a] * n, [None] * n, mask, sampler, steps, delta_t,
-                          harmonize, mode, progress)
+                          harmonize, mode, progress, use_noise=use_noise)
     return _shapes(pipe, coarse, seeds, [z_a] * n, progress)

@@ -20,13 +20,17 @@ from models import wavelet
 from models.checkpoint import build_networks, load_checkpoint, save_checkpoint
 from models.codes import ShapeCode
 from models.config import Preset, get_preset
-from models.diffusion import Schedule
+from models.diffusion import Schedule, make_generators, per_sample_noise
 from models.errors import Canceled, InvalidMesh, InvalidRequest
 from models.meshing import volume_to_mesh
-from models.samplers import DEFAULT_STEPS, SAMPLERS, make_sampler, sample
+from models.samplers import DEFAULT_STEPS, SAMPLERS, invert_ddim, make_sampler, sample
 
 ProgressFn = Callable[[str, int, int], "bool | None"]
 REFINE_TARGETS = ("projections", "latent")
+NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from the seed's noise (the paper)
+# DDIM inversion steps: 50 gives back a held-out chair's coarse volume within 1.3 (L2, scaled units) when
+# sampled with 100 DDIM steps, 20 within 2.7; two chairs are 38 apart (session 5's measurement).
+NOISE_STEPS = 50
 BUNDLED = Path(__file__).resolve().parent / "weights" / "chair"
 
 
@@ -46,6 +50,24 @@ class InversionResult:
     chamfer: float
     timings: dict[str, float] = field(default_factory=dict)
     refine_losses: list[float] = field(default_factory=list)
+
+
+def code_noise(x_T: torch.Tensor, codes: Sequence[ShapeCode | None] | None) -> torch.Tensor:
+    """``x_T`` with each row replaced by its code's own noise, where the code has one."""
+    x = x_T.clone()
+    for k, code in enumerate(codes or []):
+        if code is not None and code.noise is not None:
+            x[k] = torch.as_tensor(code.noise, device=x.device, dtype=x.dtype)
+    return x
+
+
+def check_noise_mode(noise: str, sampler: str) -> None:
+    """Starting from a shape's own x_T only makes sense for the deterministic sampler that inverted it."""
+    if noise not in NOISE_MODES:
+        raise InvalidRequest(f"noise must be one of {NOISE_MODES}")
+    if noise == "inverted" and sampler != "ddim":
+        raise InvalidRequest(f"noise='inverted' needs the deterministic sampler 'ddim' (η = 0), not {sampler!r}; "
+                             "or send noise='seed'")
 
 
 def check_progress(progress: ProgressFn | None, stage: str, step: int, total: int) -> None:
@@ -157,13 +179,30 @@ class Pipeline:
         proj, mask = self.conditioning(codes)
         return lambda x, t: self.eps(x, t, z_mask=mask, z_proj=proj)
 
+    def start_noise(self, seeds: Sequence[int], codes: Sequence[ShapeCode | None] | None = None,
+                    use_noise: bool = False) -> torch.Tensor:
+        """x_T per row: the code's own (``use_noise`` and the code has one), else the seed's."""
+        c = self.preset.coarse_size
+        x = per_sample_noise(make_generators(seeds, self.device), (1, c, c, c), self.device)
+        return code_noise(x, codes) if use_noise else x
+
     def sample_coarse(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
                       codes: Sequence[ShapeCode | None] | None = None,
-                      progress: ProgressFn | None = None) -> torch.Tensor:
-        """Scaled coarse volumes (B,1,C,C,C) in the networks' units, conditioned on one code per seed."""
+                      progress: ProgressFn | None = None, use_noise: bool = False) -> torch.Tensor:
+        """Scaled coarse volumes (B,1,C,C,C) in the networks' units, conditioned on one code per seed;
+        with ``use_noise``, rows whose code has an x_T start from it (see :meth:`start_noise`)."""
         s = make_sampler(sampler, self.schedule, steps, eta, clip=self.coarse_range)
         c = self.preset.coarse_size
-        return sample(self.eps_fn(codes), (1, c, c, c), seeds, s, device=self.device, progress=progress)
+        x_T = self.start_noise(seeds, codes, use_noise) if use_noise else None
+        return sample(self.eps_fn(codes), (1, c, c, c), seeds, s, device=self.device, progress=progress, x_T=x_T)
+
+    def invert_noise(self, coarse_scaled: torch.Tensor, codes: Sequence[ShapeCode | None],
+                     progress: ProgressFn | None = None) -> list[ShapeCode | None]:
+        """The codes with their x_T: DDIM inversion of each scaled coarse volume under its code, so that
+        deterministic DDIM from x_T gives the volume back. ``None`` codes stay ``None``."""
+        x_T = invert_ddim(self.eps_fn(codes), coarse_scaled.to(self.device), self.schedule, NOISE_STEPS, progress)
+        return [None if code is None else code.with_noise(x.cpu().numpy()) for code, x in zip(codes, x_T,
+                                                                                                   strict=True)]
 
     @torch.no_grad()
     def predict_detail(self, coarse_scaled: torch.Tensor) -> torch.Tensor | None:
@@ -216,16 +255,25 @@ class Pipeline:
     # -- jobs -----------------------------------------------------------------------------------
     def generate(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
                  progress: ProgressFn | None = None, use_detail: bool = True,
-                 codes: Sequence[ShapeCode] | None = None) -> list[GeneratedShape]:
-        """One batch of shapes; shape k depends only on seeds[k] (per-sample noise) and codes[k]."""
+                 codes: Sequence[ShapeCode] | None = None, use_noise: bool = False) -> list[GeneratedShape]:
+        """One batch of shapes; shape k depends only on seeds[k] (per-sample noise) and codes[k]
+        (``use_noise``: its x_T, when it has one).
+
+        Unconditional shapes get the code z = Enc(C) and, from a deterministic sampler, the seed's noise
+        as their x_T: sampling from it under z comes back to nearly the same shape, since z conditions
+        weakly, so such a shape is an interpolation endpoint as it is."""
         seeds = [int(s) for s in seeds]
         t0 = time.perf_counter()
-        coarse = self.sample_coarse(seeds, sampler, steps, eta, codes=codes, progress=progress)
+        coarse = self.sample_coarse(seeds, sampler, steps, eta, codes=codes, progress=progress,
+                                    use_noise=use_noise)
         t1 = time.perf_counter()
         check_progress(progress, "detail", 0, 1)
         volumes = self.decode(coarse, use_detail=use_detail)
         if codes is None and "encoder" in self.nets:  # every shape gets a reusable code
             codes = self.codes_of_coarse(coarse)
+            if not make_sampler(sampler, self.schedule, steps, eta).stochastic:  # x_T determines the shape
+                codes = [code.with_noise(x.cpu().numpy()) for code, x in zip(codes, self.start_noise(seeds),
+                                                                             strict=True)]
         t2 = time.perf_counter()
         out = []
         for k, s in enumerate(seeds):
@@ -262,9 +310,11 @@ class Pipeline:
         return ShapeCode(base.z, offset.detach()[0].cpu().numpy()), losses
 
     def code_of_mesh(self, mesh: trimesh.Trimesh, refine_steps: int = 400, refine_target: str = "projections",
-                     seed: int = 0, progress: ProgressFn | None = None) -> tuple[ShapeCode, list[float], dict]:
+                     seed: int = 0, progress: ProgressFn | None = None,
+                     with_noise: bool = True) -> tuple[ShapeCode, list[float], dict]:
         """A normalised mesh's code: z = Enc(C), then ``refine_steps`` of shape-guided refinement of
-        ``refine_target``; also the refinement losses and the seconds of each phase."""
+        ``refine_target``, then (``with_noise``) its x_T by DDIM inversion under that code; also the
+        refinement losses and the seconds of each phase."""
         if refine_target not in REFINE_TARGETS:
             raise InvalidRequest(f"refine_target must be one of {REFINE_TARGETS}")
         t0 = time.perf_counter()
@@ -272,12 +322,16 @@ class Pipeline:
         coarse = self.coarse_of_mesh(mesh)
         z = self.encode(coarse)
         timings = {"encoding": time.perf_counter() - t0}
-        if refine_steps <= 0:
-            return ShapeCode(z[0].cpu().numpy()), [], timings
-        t0 = time.perf_counter()
-        refine = self.refine_projections if refine_target == "projections" else self.refine_latent
-        code, losses = refine(coarse, z, refine_steps, seed=seed, progress=progress)
-        timings["refine"] = time.perf_counter() - t0
+        code, losses = ShapeCode(z[0].cpu().numpy()), []
+        if refine_steps > 0:
+            t0 = time.perf_counter()
+            refine = self.refine_projections if refine_target == "projections" else self.refine_latent
+            code, losses = refine(coarse, z, refine_steps, seed=seed, progress=progress)
+            timings["refine"] = time.perf_counter() - t0
+        if with_noise:
+            t0 = time.perf_counter()
+            code = self.invert_noise(coarse * self.preset.coarse_scale, [code], progress)[0]
+            timings["noise"] = time.perf_counter() - t0
         return code, losses, timings
 
     def _refine(self, params: list[torch.Tensor], eps: Callable, coarse: torch.Tensor, steps: int, lr: float,
@@ -304,16 +358,24 @@ class Pipeline:
         return losses
 
     def invert(self, mesh_bytes: bytes | trimesh.Trimesh, file_type: str | None = None, seed: int = 0,
-               sampler: str = "ddpm", steps: int = 100, refine_steps: int = 400,
-               refine_target: str = "projections", progress: ProgressFn | None = None) -> InversionResult:
-        """Uploaded mesh → code (``code_of_mesh``) → conditional sampling → mesh, with Chamfer."""
+               sampler: str = "ddim", steps: int = 100, refine_steps: int = 400,
+               refine_target: str = "projections", progress: ProgressFn | None = None,
+               noise: str = "inverted") -> InversionResult:
+        """Uploaded mesh → code (``code_of_mesh``) → conditional sampling → mesh, with Chamfer.
+
+        ``noise='inverted'`` samples by deterministic DDIM from the shape's own x_T (``sampler`` must
+        then be ddim): the output is the input as the model can represent it. ``'seed'`` is the paper's
+        conditional sampling from the seed's noise, where only the code carries the shape."""
         from models.evaluation import chamfer_distance, sample_surface
         from models.mesh_io import load_normalized, normalize_mesh
 
+        check_noise_mode(noise, sampler)
         mesh_in = (normalize_mesh(mesh_bytes) if isinstance(mesh_bytes, trimesh.Trimesh)
                    else load_normalized(mesh_bytes, file_type=file_type))
-        code, losses, t = self.code_of_mesh(mesh_in, refine_steps, refine_target, seed, progress)
-        shape = self.generate([seed], sampler, steps, progress=progress, codes=[code])[0]
+        code, losses, t = self.code_of_mesh(mesh_in, refine_steps, refine_target, seed, progress,
+                                            with_noise=True)
+        shape = self.generate([seed], sampler, steps, progress=progress, codes=[code],
+                              use_noise=noise == "inverted")[0]
         t.update(shape.timings)
         cd = chamfer_distance(sample_surface(mesh_in, 2048, seed=0), sample_surface(shape.mesh, 2048, seed=0))
         return InversionResult(shape.mesh, code, float(cd), t, losses)

@@ -156,14 +156,15 @@ def make_sampler(name: str, schedule: Schedule, steps: int, eta: float = 0.0,
 
 def sample(eps_fn: EpsFn, shape: Sequence[int], seeds: Sequence[int], sampler: Sampler,
            device: str | torch.device = "cpu", progress: ProgressFn | None = None,
-           stage: str = "sampling") -> torch.Tensor:
-    """Run the reverse process for len(seeds) samples of ``shape``; x_T is drawn per sample.
+           stage: str = "sampling", x_T: torch.Tensor | None = None) -> torch.Tensor:
+    """Run the reverse process for len(seeds) samples of ``shape``; x_T is drawn per sample unless given.
 
     ``progress(stage, step, total)`` is called after every step; returning ``False`` cancels
     (raises :class:`Canceled`), checked between steps.
     """
     gens = make_generators(seeds, device)
-    x = per_sample_noise(gens, shape, device)
+    noise = per_sample_noise(gens, shape, device)  # drawn even when x_T is given: later draws stay the same
+    x = noise if x_T is None else x_T.to(device=device, dtype=noise.dtype)
     total = len(sampler.timesteps)
     for i, t in enumerate(sampler.timesteps):
         if progress is not None and progress(stage, i, total) is False:
@@ -174,4 +175,25 @@ def sample(eps_fn: EpsFn, shape: Sequence[int], seeds: Sequence[int], sampler: S
         x = sampler.step(i, x, eps, gens)
     if progress is not None:
         progress(stage, total, total)
+    return x
+
+
+def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
+                progress: ProgressFn | None = None, stage: str = "noise") -> torch.Tensor:
+    """x_T whose deterministic DDIM (η = 0) reverse process returns to ``x0``: DDIM's update run upward
+    on the respaced chain, with ε̂ taken at the current step (Song et al. 2021 §4.3). No clamp of x̂₀:
+    it would break the symmetry with the reverse process."""
+    ts = space_timesteps(schedule.T, steps)
+    x, cur = x0, -1
+    for i, t_next in enumerate(ts):
+        if progress is not None and progress(stage, i, len(ts)) is False:
+            raise Canceled(f"canceled at step {i}/{len(ts)}")
+        t_batch = torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long)
+        with torch.no_grad():
+            eps = eps_fn(x, t_batch)
+        a_cur, a_next = schedule.abar(cur, x), schedule.abar(t_next, x)
+        x0_hat = (x - (1 - a_cur).sqrt() * eps) / a_cur.sqrt()
+        x, cur = a_next.sqrt() * x0_hat + (1 - a_next).sqrt() * eps, t_next
+    if progress is not None:
+        progress(stage, len(ts), len(ts))
     return x

@@ -62,3 +62,21 @@ def test_slerp_keeps_norm_between_and_moves_only_z_on_the_sphere() -> None:
     np.testing.assert_allclose(half.offset, [0.5, 0.5])
     with pytest.raises(ValueError):
         interpolate(ca, cb, 0.5, "cubic")
+
+
+def test_noise_round_trips_is_checked_and_is_slerped() -> None:
+    rng = np.random.default_rng(1)
+    na, nb = (rng.standard_normal((1, 3, 3, 3)).astype(np.float32) for _ in range(2))
+    a, b = ShapeCode(np.zeros(4, np.float32), noise=na), ShapeCode(np.ones(4, np.float32), noise=nb)
+    back = ShapeCode.from_bytes(a.to_bytes())
+    np.testing.assert_array_equal(back.noise, na)
+    assert back.offset is None and ShapeCode.from_bytes(ShapeCode(a.z).to_bytes()).noise is None
+    assert a.check(4, 6, 3) is None and "noise" in a.check(4, 6, 4)
+    assert "non-finite" in ShapeCode(a.z, noise=np.full((1, 3, 3, 3), np.inf, np.float32)).check(4, 6, 3)
+    np.testing.assert_allclose(interpolate(a, b, 0.0).noise, na, atol=1e-6)
+    np.testing.assert_allclose(interpolate(a, b, 1.0).noise, nb, atol=1e-6)
+    mid = interpolate(a, b, 0.5, "linear").noise  # slerped whatever the code's method: the norm holds
+    mean_norm = (np.linalg.norm(na) + np.linalg.norm(nb)) / 2
+    assert np.isclose(np.linalg.norm(mid), mean_norm, rtol=1e-5)
+    assert np.linalg.norm((na + nb) / 2) < 0.9 * mean_norm  # what a lerp would have given
+    assert interpolate(a, ShapeCode(b.z), 0.5).noise is None  # one side without x_T: none

@@ -85,3 +85,30 @@ def test_job_functions(pipe: Pipeline) -> None:
     assert z_seed.z.shape == (16,) and z_seed.offset is None
     with pytest.raises(InvalidRequest):
         M.part_replace(pipe, z_a, z_b, boxes, sampler="dpmsolver", steps=4)
+
+
+def _noisy(pipe: Pipeline, seeds: tuple[int, int]) -> tuple[ShapeCode, ShapeCode]:
+    """Two codes with x_T (as generated shapes of a deterministic sampler have)."""
+    a, b = pipe.generate(list(seeds), "ddim", 6)
+    return a.code, b.code
+
+
+def test_inverted_noise_gives_the_endpoints_back(pipe: Pipeline) -> None:
+    """Interpolation's α = 0 and 1 are A's and B's own samples from their x_T, whatever the seed; the
+    part-replace donor is B's own sample."""
+    z_a, z_b = _noisy(pipe, (2, 3))
+    own = [pipe.sample_coarse([0], "ddim", 6, codes=[z], use_noise=True) for z in (z_a, z_b)]
+    path = M.interpolate(pipe, z_a, z_b, [0.0, 0.5, 1.0], seed=11, sampler="ddim", steps=6, use_noise=True)
+    np.testing.assert_allclose(path[0].coarse, own[0][0, 0].numpy(), atol=1e-4)
+    np.testing.assert_allclose(path[2].coarse, own[1][0, 0].numpy(), atol=1e-4)
+    assert not np.allclose(path[1].coarse, path[0].coarse, atol=1e-3)
+    seeded = M.interpolate(pipe, z_a, z_b, [0.0], seed=11, sampler="ddim", steps=6)
+    assert not np.allclose(seeded[0].coarse, path[0].coarse, atol=1e-3)  # the paper's setting: the seed's noise
+    p = pipe.preset
+    mask = region_mask(parse_region([{"min": [-1, -1, -1], "max": [1, 0, 1]}]), p.coarse_size, p.resolution, p.levels)
+    mixed = M.mixed_sample(pipe, [0], [1], [z_a], [z_b], mask, "ddim", 6, delta_t=2, harmonize=1,
+                           with_donors=True, use_noise=True)
+    torch.testing.assert_close(mixed[1], own[1][0], rtol=1e-4, atol=1e-4)
+    with pytest.raises(InvalidRequest, match="deterministic"):
+        M.interpolate(pipe, z_a, z_b, [0.5], sampler="ddpm", steps=4, use_noise=True)
+    assert M.code_of_seed(pipe, 7, "ddim", 3, use_noise=True).noise is not None

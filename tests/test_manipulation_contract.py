@@ -16,6 +16,7 @@ from client.contract import (
     MANIPULATION_JOB_TYPES,
     HandleSource,
     InterpolateRequest,
+    InvertRequest,
     MeshSource,
     PartInterpolateRequest,
     PartRegenerateRequest,
@@ -132,12 +133,27 @@ def test_bounds_are_validation_errors(model: Any, options: dict[str, Any]) -> No
 
 def test_defaults_sizes_and_seed() -> None:
     r = PartRegenerateRequest(a={"seed": 1}, region=[BOX])
-    assert (r.n, r.mode, r.delta_t, r.harmonize, r.margin, r.sampler) == (1, "full", 10, 10, 0.0, "ddpm")
+    assert (r.n, r.mode, r.delta_t, r.harmonize, r.margin, r.noise) == (1, "full", 10, 10, 0.0, "inverted")
+    assert r.sampler is None and r.run_sampler() == "ddim"
+    assert PartRegenerateRequest(a={"seed": 1}, region=[BOX], noise="seed").run_sampler() == "ddpm"
     assert PartRegenerateRequest(a={"seed": 1}, region=[BOX], n=3).shapes() == 3
     assert InterpolateRequest(a={"seed": 1}, b={"seed": 2}, alphas=[0, 0.5, 1]).shapes() == 3
     assert PartReplaceRequest(a={"seed": 1}, b={"seed": 2}, region=[BOX], mode="direct", steps=2).shapes() == 1
     fixed = PartReplaceRequest(a={"seed": 1}, b={"seed": 2}, region=[BOX]).finalize()
     assert fixed.seed is not None and fixed.finalize().seed == fixed.seed
+
+
+@pytest.mark.parametrize("model", [InvertRequest, InterpolateRequest])
+def test_inverted_noise_refuses_a_stochastic_sampler(model: Any) -> None:
+    """x_T from DDIM inversion only comes back under deterministic DDIM: ddpm with it is a 422, not a
+    silently different sampler."""
+    sources = {} if model is InvertRequest else {"a": {"seed": 1}, "b": {"seed": 2}, "alphas": [0.5]}
+    with pytest.raises(ValidationError, match="deterministic sampler"):
+        model(**sources, sampler="ddpm")
+    assert model(**sources, sampler="ddpm", noise="seed").run_sampler() == "ddpm"
+    assert model(**sources, sampler="ddim").run_sampler() == "ddim"
+    with pytest.raises(ValidationError):
+        model(**sources, noise="fresh")
 
 
 def test_sdk_source_arguments(tmp_path: Any) -> None:

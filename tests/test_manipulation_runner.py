@@ -108,8 +108,9 @@ def test_failures_keep_their_error_type(pipe: Any, latents: dict[str, bytes | No
     with pytest.raises(model_errors.Canceled):
         _run(pipe, "part-regenerate", latents, progress=lambda stage, *_: stage != "sampling",
              a={"handle": HA}, region=BOX, **FAST)
-    with pytest.raises(model_errors.InvalidRequest, match="delta_t"):  # the model's default steps (10) <= delta_t
-        _run(pipe, "part-replace", latents, a={"handle": HA}, b={"handle": HB}, region=BOX, delta_t=10)
+    with pytest.raises(model_errors.InvalidRequest, match="delta_t"):  # the model's ddpm default (10) <= delta_t
+        _run(pipe, "part-replace", latents, a={"handle": HA}, b={"handle": HB}, region=BOX, delta_t=10,
+             noise="seed")
     tiny_box = [{"min": [0.0, 0.0, 0.0], "max": [0.01, 0.01, 0.01]}]
     with pytest.raises(model_errors.InvalidRegion, match="no coarse voxel"):
         _run(pipe, "part-regenerate", latents, a={"handle": HA}, region=tiny_box, **FAST)

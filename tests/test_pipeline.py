@@ -80,3 +80,26 @@ def test_a_code_conditions_through_its_projections(pipe: Pipeline) -> None:
     sizes = np.cumsum([0, *pipe.offset_sizes])
     for k, (p, d) in enumerate(zip(shifted, direct, strict=True)):
         torch.testing.assert_close(p - d, torch.from_numpy(offset[sizes[k]:sizes[k + 1]])[None])
+
+
+def test_own_noise_makes_sampling_seed_free_and_generated_codes_keep_theirs(pipe: Pipeline) -> None:
+    shapes = pipe.generate([4, 5], "ddim", 4)  # deterministic: each code keeps its seed's x_T
+    c = pipe.preset.coarse_size
+    assert shapes[0].code.noise.shape == (1, c, c, c)
+    np.testing.assert_array_equal(shapes[0].code.noise, pipe.start_noise([4])[0].numpy())
+    assert pipe.generate([4], "ddpm", 4)[0].code.noise is None  # stochastic: x_T does not fix the shape
+    code = shapes[0].code
+    one = pipe.sample_coarse([0], "ddim", 4, codes=[code], use_noise=True)
+    other = pipe.sample_coarse([9], "ddim", 4, codes=[code], use_noise=True)
+    torch.testing.assert_close(one, other)  # x_T is the code's, not the seed's
+    assert not torch.allclose(one, pipe.sample_coarse([9], "ddim", 4, codes=[code]))
+
+
+def test_invert_with_inverted_noise_comes_back_from_it(pipe: Pipeline) -> None:
+    data = trimesh.creation.box(extents=(1.0, 0.5, 0.7)).export(file_type="obj").encode()
+    res = pipe.invert(data, file_type="obj", seed=0, sampler="ddim", steps=3, refine_steps=0)
+    assert res.code.noise is not None and {"encoding", "noise"} <= set(res.timings)
+    seed_mode = pipe.invert(data, file_type="obj", seed=0, sampler="ddpm", steps=3, refine_steps=0, noise="seed")
+    np.testing.assert_allclose(seed_mode.code.z, res.code.z, atol=1e-6)
+    with pytest.raises(InvalidRequest, match="deterministic"):
+        pipe.invert(data, file_type="obj", sampler="ddpm", steps=3, refine_steps=0)

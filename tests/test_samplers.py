@@ -8,7 +8,7 @@ import torch
 
 from models.diffusion import Schedule
 from models.errors import Canceled
-from models.samplers import make_sampler, sample, space_timesteps
+from models.samplers import invert_ddim, make_sampler, sample, space_timesteps
 
 MU, SD = 0.7, 0.4
 
@@ -78,3 +78,22 @@ def test_clip_keeps_samples_in_range() -> None:
         s = make_sampler(name, schedule, 10, clip=(-1.0, 2.0))
         x = sample(wild, (4, 4, 4), [0, 1], s)
         assert x.min() >= -1.0 - 1e-4 and x.max() <= 2.0 + 1e-4
+
+
+def test_ddim_inversion_comes_back_and_can_fail() -> None:
+    """With the exact ε, deterministic DDIM from invert_ddim(x₀) returns x₀ up to the scheme's first-order
+    error (halved by doubling the steps: 0.027 RMS at 100 steps for data of SD 0.4); the inverted x_T of
+    N(MU, SD²) data is ~N(0, 1). The same x_T under the wrong model does not come back."""
+    schedule = Schedule()
+    x0 = MU + SD * torch.randn((4, 8, 8, 8), generator=torch.Generator().manual_seed(0))
+    rms = {}
+    for steps in (100, 200):
+        x_T = invert_ddim(exact_eps(schedule), x0, schedule, steps)
+        assert abs(x_T.std().item() - 1) < 0.05 and abs(x_T.mean().item()) < 0.05
+        back = sample(exact_eps(schedule), (8, 8, 8), seeds=range(4), sampler=make_sampler("ddim", schedule, steps),
+                      x_T=x_T)
+        rms[steps] = (back - x0).pow(2).mean().sqrt().item()
+    assert rms[100] < 0.1 * SD and rms[200] < 0.6 * rms[100]
+    wrong = sample(lambda x, t: torch.zeros_like(x), (8, 8, 8), seeds=range(4),
+                   sampler=make_sampler("ddim", schedule, 200), x_T=x_T)
+    assert (wrong - x0).pow(2).mean().sqrt().item() > 1.0

@@ -112,7 +112,7 @@ def _handle_code(pipe: Pipeline, name: str, handle: str, codes: dict[str, bytes 
         code = ShapeCode.from_bytes(data)
     except ValueError as exc:
         raise InvalidRequest(f"source {name!r}: shape {handle} holds no readable shape code ({exc})") from exc
-    why = code.check(pipe.preset.generator.latent_dim, sum(pipe.offset_sizes))
+    why = code.check(pipe.preset.generator.latent_dim, sum(pipe.offset_sizes), pipe.preset.coarse_size)
     if why is not None:
         raise InvalidRequest(f"source {name!r}: shape {handle} has {why}: it comes from another model")
     return code
@@ -128,10 +128,12 @@ def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationReq
     if isinstance(source, HandleSource):
         return _handle_code(pipe, name, source.handle, codes)
     if isinstance(source, SeedSource):
-        return M.code_of_seed(pipe, source.seed, request.sampler, steps, progress=progress)
+        return M.code_of_seed(pipe, source.seed, request.run_sampler(), steps, progress=progress,
+                              use_noise=request.noise == "inverted")
     data, file_type = _mesh_bytes(name, source, payload)
     code, _, _ = pipe.code_of_mesh(load_normalized(data, file_type=file_type), source.refine_steps,
-                                   source.refine_target, seed=request.seed or 0, progress=progress)
+                                   source.refine_target, seed=request.seed or 0, progress=progress,
+                                   with_noise=request.noise == "inverted")
     return code
 
 
@@ -170,7 +172,9 @@ def _generated(pipe: Pipeline, request: ManipulationRequest, z: dict[str, ShapeC
     run two per output); per-sample noise makes a chunked job the same as an unchunked one."""
     from models import manipulation as M
 
-    seed, common = request.seed or 0, {"sampler": request.sampler, "steps": steps, "progress": progress}
+    seed = request.seed or 0
+    common = {"sampler": request.run_sampler(), "steps": steps, "progress": progress,
+              "use_noise": request.noise == "inverted"}
     out: list[tuple[GeneratedShape, dict[str, Any]]] = []
     if isinstance(request, InterpolateRequest):
         for chunk in _chunks(request.alphas, max_batch):
@@ -198,26 +202,29 @@ def _generated(pipe: Pipeline, request: ManipulationRequest, z: dict[str, ShapeC
     return out
 
 
-def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape]) -> list[ShapeCode | None]:
+def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool,
+               progress: ProgressFn) -> list[ShapeCode | None]:
     """z = Enc(C) of each output's own coarse volume, as generate stores: a result's handle then stands
-    for the edited shape, not for the source it was conditioned on."""
+    for the edited shape, not for the source it was conditioned on. ``with_noise`` adds each output's x_T
+    by DDIM inversion under that code (harmonisation's fresh noise means no start noise reproduces it)."""
     import numpy as np
     import torch
 
     if "encoder" not in pipe.nets:
         return [None] * len(shapes)
-    return pipe.codes_of_coarse(torch.as_tensor(np.stack([s.coarse for s in shapes]))[:, None])
+    coarse = torch.as_tensor(np.stack([s.coarse for s in shapes]))[:, None]
+    codes: list[ShapeCode | None] = list(pipe.codes_of_coarse(coarse))
+    return pipe.invert_noise(coarse, codes, progress) if with_noise else codes
 
 
 def manipulate(pipe: Pipeline, request: ManipulationRequest, codes: dict[str, bytes | None],
                payload: bytes | None, progress: ProgressFn, max_batch: int = 8) -> tuple[list[Made], dict[str, float]]:
     """Run one manipulation job: its output shapes and the seconds per stage."""
-    steps = int(request.steps if request.steps is not None else pipe.sampler_steps[request.sampler])
+    steps = int(request.steps if request.steps is not None else pipe.sampler_steps[request.run_sampler()])
     clock = StageClock(progress)
     z = resolve_sources(pipe, request, steps, codes, payload, clock)
     generated = _generated(pipe, request, z, steps, clock, max_batch)
+    _check(clock, "encoding", 0, 1)
+    own = _own_codes(pipe, [g for g, _ in generated], request.noise == "inverted", clock.as_stage("encoding"))
     timings = clock.stop()
-    t0 = time.perf_counter()
-    own = _own_codes(pipe, [g for g, _ in generated])
-    timings["encoding"] = time.perf_counter() - t0
     return [Made(g.mesh, zk, meta) for (g, meta), zk in zip(generated, own, strict=True)], timings

@@ -13,7 +13,14 @@ from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from client.contract import MANIPULATION_JOB_TYPES, GenerateRequest, InvertRequest, JobRequest, ManipulationRequest
+from client.contract import (
+    MANIPULATION_JOB_TYPES,
+    GenerateRequest,
+    InvertRequest,
+    JobRequest,
+    ManipulationRequest,
+    NoiseChoice,
+)
 from client.formats import EXPORT_FORMATS
 from worker.manipulate import manipulate
 from worker.queue import StoredShape
@@ -98,7 +105,10 @@ def describe_error(exc: BaseException) -> tuple[str, str]:
 
 
 def sampler_of(request: JobRequest, info: dict[str, Any]) -> str:
-    """The request's sampler, or the model's default when the request leaves it open."""
+    """The request's sampler, or the default when the request leaves it open: its noise mode's (invert,
+    manipulation), else the model's."""
+    if isinstance(request, NoiseChoice):
+        return request.run_sampler()
     return getattr(request, "sampler", None) or info.get("default_sampler", "ddpm")
 
 
@@ -170,10 +180,11 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
 
         raise InvalidMesh("the uploaded mesh is missing (it expired before the job ran)")
     res = pipe.invert(job.payload, file_type=job.params.get("file_type"), seed=request.seed,
-                      sampler=request.sampler, steps=steps_of(request, pipe.info),
-                      refine_steps=request.refine_steps, refine_target=request.refine_target, progress=progress)
+                      sampler=sampler_of(request, pipe.info), steps=steps_of(request, pipe.info),
+                      refine_steps=request.refine_steps, refine_target=request.refine_target, progress=progress,
+                      noise=request.noise)
     t0 = time.perf_counter()
-    meta = {"seed": request.seed, "chamfer": float(res.chamfer)}
+    meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise}
     shape = export_shape(res.mesh, request.format, res.code, meta, options.formats)
     timings = {**{k: float(v) for k, v in res.timings.items()}, "export": time.perf_counter() - t0}
     return [JobOutput([shape], timings)]
