@@ -110,8 +110,7 @@ def main() -> None:
                 cd, e = cd_emd(mesh, out.mesh)
                 name_ = key if noise == "seed" else f"{key}+inverted"
                 row[name_] = {"CD_x1e3": 1e3 * cd, "EMD_x1e2": 1e2 * e, "seconds": t_code + time.perf_counter() - t0}
-                if noise == "seed" or key != "encoder":
-                    strip.append(out.mesh)
+                strip.append(out.mesh)
         print(json.dumps(row), flush=True)
         return row
 
@@ -128,9 +127,9 @@ def main() -> None:
         if args.strips and strip:
             from models.render import render_grid, save_png
 
-            labels = ["input", "encoder only", f"refined z ({args.refine})", f"refined proj. ({args.refine})",
-                      "refined proj. + own x_T"]
-            save_png(render_grid(strip, cols=5, size=160, labels=labels * (len(strip) // 5)),
+            labels = ["input", "encoder only", "encoder + own x_T", f"refined z ({args.refine})",
+                      f"refined proj. ({args.refine})", "refined proj. + own x_T"]
+            save_png(render_grid(strip, cols=6, size=150, labels=labels * (len(strip) // 6)),
                      Path(args.strips) / "inversion.png")
 
     # 2. part replacement: legs (below A's seat) from B into A

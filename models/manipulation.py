@@ -19,8 +19,10 @@ Only the ancestral samplers (ddpm, ddim) support the re-noising; DPM-Solver's mu
 
 With ``use_noise`` (the API's ``noise='inverted'``) every process whose code holds an x_T starts from it
 and the reverse steps are deterministic DDIM (η = 0), so A and B come back as they were; harmonisation
-still re-noises with fresh noise. Without it (the paper's setting) all processes start from their seeds'
-noise and take ancestral steps (η = 1).
+then backs up by DDIM's deterministic inverse step instead of fresh noise. Fresh noise erased what A's
+x_T carries: A's untouched region drifted from CD 1.2×10⁻³ (direct swap) to 9.5×10⁻³, against 1.8×10⁻³
+with the inverse step (4 pairs, ``benchmarks/bench_manipulation.py``). Without ``use_noise`` (the
+paper's setting) all processes start from their seeds' noise and take ancestral steps (η = 1).
 """
 
 from __future__ import annotations
@@ -69,13 +71,26 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
         x = code_noise(x, [*main_codes, *donor_codes])
     proj, z_mask = pipe.conditioning([*main_codes, *donor_codes])
     m = torch.as_tensor(mask, device=pipe.device)[None, None]
+    everyone, mains = slice(None), slice(0, n)
+
+    def eps_at(x: torch.Tensor, t: int, rows: slice) -> torch.Tensor:
+        t_batch = torch.full((x.shape[0],), t, device=pipe.device, dtype=torch.long)
+        with torch.no_grad():
+            return pipe.eps(x, t_batch, z_mask=z_mask[rows], z_proj=[p[rows] for p in proj])
 
     def denoise(i: int, x: torch.Tensor, rows: slice) -> torch.Tensor:
-        t = torch.full((x.shape[0],), s.timesteps[i], device=pipe.device, dtype=torch.long)
-        with torch.no_grad():
-            return s.step(i, x, pipe.eps(x, t, z_mask=z_mask[rows], z_proj=[p[rows] for p in proj]), gens[rows])
+        return s.step(i, x, eps_at(x, s.timesteps[i], rows), gens[rows])
 
-    everyone, mains = slice(None), slice(0, n)
+    def renoise(x: torch.Tensor, t_from: int, t_to: int) -> torch.Tensor:
+        """Back up one step: q(x_t | x_t') with fresh noise, or (``use_noise``) DDIM's deterministic
+        inverse step, which keeps the main process on the path its own x_T set."""
+        if not use_noise:
+            return pipe.schedule.q_step(x, t_from, t_to, per_sample_noise(gens[:n], x.shape[1:], pipe.device))
+        eps = eps_at(x, t_from, mains)
+        a_from, a_to = pipe.schedule.abar(t_from, x), pipe.schedule.abar(t_to, x)
+        x0 = (x - (1 - a_from).sqrt() * eps) / a_from.sqrt()
+        return a_to.sqrt() * x0 + (1 - a_to).sqrt() * eps
+
     total = len(s.timesteps)
     for i, t in enumerate(s.timesteps):
         check_progress(progress, "sampling", i, total)
@@ -85,8 +100,7 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
             main, donor = x[:n], x[n:]
             main = m * donor + (1 - m) * main
             for _ in range(harmonize if mode == "full" else 0):
-                main = pipe.schedule.q_step(main, tp, t, per_sample_noise(gens[:n], main.shape[1:], pipe.device))
-                main = m * donor + (1 - m) * denoise(i, main, mains)
+                main = m * donor + (1 - m) * denoise(i, renoise(main, tp, t), mains)
             x = torch.cat([main, donor])
     check_progress(progress, "sampling", total, total)
     main, donor = x[:n], x[n:]

@@ -29,7 +29,8 @@ ProgressFn = Callable[[str, int, int], "bool | None"]
 REFINE_TARGETS = ("projections", "latent")
 NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from the seed's noise (the paper)
 # DDIM inversion steps: 50 gives back a held-out chair's coarse volume within 1.3 (L2, scaled units) when
-# sampled with 100 DDIM steps, 20 within 2.7; two chairs are 38 apart (session 5's measurement).
+# sampled with 100 DDIM steps, where two chairs are 38 apart (benchmarks/bench_noise.py); 20 gave 2.7.
+# The worker uses min(NOISE_STEPS, the job's steps): a fast job gets a fast inversion.
 NOISE_STEPS = 50
 BUNDLED = Path(__file__).resolve().parent / "weights" / "chair"
 
@@ -197,10 +198,10 @@ class Pipeline:
         return sample(self.eps_fn(codes), (1, c, c, c), seeds, s, device=self.device, progress=progress, x_T=x_T)
 
     def invert_noise(self, coarse_scaled: torch.Tensor, codes: Sequence[ShapeCode | None],
-                     progress: ProgressFn | None = None) -> list[ShapeCode | None]:
+                     progress: ProgressFn | None = None, steps: int = NOISE_STEPS) -> list[ShapeCode | None]:
         """The codes with their x_T: DDIM inversion of each scaled coarse volume under its code, so that
         deterministic DDIM from x_T gives the volume back. ``None`` codes stay ``None``."""
-        x_T = invert_ddim(self.eps_fn(codes), coarse_scaled.to(self.device), self.schedule, NOISE_STEPS, progress)
+        x_T = invert_ddim(self.eps_fn(codes), coarse_scaled.to(self.device), self.schedule, steps, progress)
         return [None if code is None else code.with_noise(x.cpu().numpy()) for code, x in zip(codes, x_T,
                                                                                                    strict=True)]
 
@@ -310,8 +311,8 @@ class Pipeline:
         return ShapeCode(base.z, offset.detach()[0].cpu().numpy()), losses
 
     def code_of_mesh(self, mesh: trimesh.Trimesh, refine_steps: int = 400, refine_target: str = "projections",
-                     seed: int = 0, progress: ProgressFn | None = None,
-                     with_noise: bool = True) -> tuple[ShapeCode, list[float], dict]:
+                     seed: int = 0, progress: ProgressFn | None = None, with_noise: bool = True,
+                     noise_steps: int = NOISE_STEPS) -> tuple[ShapeCode, list[float], dict]:
         """A normalised mesh's code: z = Enc(C), then ``refine_steps`` of shape-guided refinement of
         ``refine_target``, then (``with_noise``) its x_T by DDIM inversion under that code; also the
         refinement losses and the seconds of each phase."""
@@ -330,7 +331,7 @@ class Pipeline:
             timings["refine"] = time.perf_counter() - t0
         if with_noise:
             t0 = time.perf_counter()
-            code = self.invert_noise(coarse * self.preset.coarse_scale, [code], progress)[0]
+            code = self.invert_noise(coarse * self.preset.coarse_scale, [code], progress, noise_steps)[0]
             timings["noise"] = time.perf_counter() - t0
         return code, losses, timings
 
@@ -360,7 +361,7 @@ class Pipeline:
     def invert(self, mesh_bytes: bytes | trimesh.Trimesh, file_type: str | None = None, seed: int = 0,
                sampler: str = "ddim", steps: int = 100, refine_steps: int = 400,
                refine_target: str = "projections", progress: ProgressFn | None = None,
-               noise: str = "inverted") -> InversionResult:
+               noise: str = "inverted", noise_steps: int = NOISE_STEPS) -> InversionResult:
         """Uploaded mesh → code (``code_of_mesh``) → conditional sampling → mesh, with Chamfer.
 
         ``noise='inverted'`` samples by deterministic DDIM from the shape's own x_T (``sampler`` must
@@ -373,7 +374,7 @@ class Pipeline:
         mesh_in = (normalize_mesh(mesh_bytes) if isinstance(mesh_bytes, trimesh.Trimesh)
                    else load_normalized(mesh_bytes, file_type=file_type))
         code, losses, t = self.code_of_mesh(mesh_in, refine_steps, refine_target, seed, progress,
-                                            with_noise=True)
+                                            with_noise=True, noise_steps=noise_steps)
         shape = self.generate([seed], sampler, steps, progress=progress, codes=[code],
                               use_noise=noise == "inverted")[0]
         t.update(shape.timings)

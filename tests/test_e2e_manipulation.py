@@ -21,6 +21,7 @@ from worker.queue import Keys
 pytest_plugins = ["service_fixtures"]
 pytestmark = pytest.mark.slow
 trimesh = pytest.importorskip("trimesh")
+np = pytest.importorskip("numpy")
 
 REGION = [{"min": [-1, -1, -1], "max": [1, 0, 1]}]
 FAST = {"steps": 4, "delta_t": 2, "harmonize": 1}
@@ -76,6 +77,10 @@ def test_generate_and_invert_results_are_handles(generated: tuple[Job, JobInfo],
                                                  inverted: tuple[Job, JobInfo]) -> None:
     for job, info in (generated, inverted):
         assert [r.handle for r in info.results] == [f"{job.id}.{k}" for k in range(len(info.results))]
+    job, info = inverted
+    with np.load(io.BytesIO(job.latent(0))) as code:  # the default noise='inverted' stores the shape's x_T
+        assert {"z", "offset", "noise"} <= set(code.files) and code["noise"].ndim == 4
+    assert info.params["noise"] == "inverted" and info.results[0].chamfer is not None
 
 
 def test_the_four_types_on_generate_and_invert_handles(client: Client, generated: tuple[Job, JobInfo],
@@ -116,6 +121,8 @@ def test_seed_and_inline_mesh_sources_then_a_manipulated_shape_as_source(client:
     ("interpolate", {"alphas": [0.5] * 17}, 422, "validation_error"),
     ("part-regenerate", {"region": REGION, "n": 9}, 422, "validation_error"),
     ("part-replace", {"region": REGION, "sampler": "dpmsolver"}, 422, "validation_error"),
+    ("interpolate", {"alphas": [0.5], "sampler": "ddpm"}, 422, "validation_error"),  # inverted noise needs ddim
+    ("interpolate", {"alphas": [0.5], "noise": "fresh"}, 422, "validation_error"),
 ])
 def test_bad_requests(stack: Any, path: str, body: dict[str, Any], status: int, error_type: str) -> None:
     sources = {"a": {"seed": 1}} if path == "part-regenerate" else {"a": {"seed": 1}, "b": {"seed": 2}}

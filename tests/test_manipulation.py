@@ -109,6 +109,12 @@ def test_inverted_noise_gives_the_endpoints_back(pipe: Pipeline) -> None:
     mixed = M.mixed_sample(pipe, [0], [1], [z_a], [z_b], mask, "ddim", 6, delta_t=2, harmonize=1,
                            with_donors=True, use_noise=True)
     torch.testing.assert_close(mixed[1], own[1][0], rtol=1e-4, atol=1e-4)
+    # harmonisation backs up by DDIM's inverse step, not fresh noise: the seeds no longer matter
+    reseeded = M.mixed_sample(pipe, [7], [8], [z_a], [z_b], mask, "ddim", 6, delta_t=2, harmonize=1, use_noise=True)
+    torch.testing.assert_close(reseeded, mixed[:1], rtol=1e-4, atol=1e-4)
+    unharmonised = M.mixed_sample(pipe, [0], [1], [z_a], [z_b], mask, "ddim", 6, delta_t=2, mode="no_harmonize",
+                                  use_noise=True)
+    assert not torch.allclose(unharmonised, mixed[:1], atol=1e-4)
     with pytest.raises(InvalidRequest, match="deterministic"):
         M.interpolate(pipe, z_a, z_b, [0.5], sampler="ddpm", steps=4, use_noise=True)
     assert M.code_of_seed(pipe, 7, "ddim", 3, use_noise=True).noise is not None

@@ -76,6 +76,13 @@ class StageClock:
         self._stage, self._since = stage, now
 
 
+def noise_steps(steps: int) -> int:
+    """DDIM inversion steps for a job sampling with ``steps``: never more than the job's own."""
+    from models.pipeline import NOISE_STEPS
+
+    return min(NOISE_STEPS, steps)
+
+
 def _check(progress: ProgressFn, stage: str, step: int, total: int) -> None:
     from models.pipeline import check_progress  # models stays a lazy import of the worker
 
@@ -133,7 +140,7 @@ def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationReq
     data, file_type = _mesh_bytes(name, source, payload)
     code, _, _ = pipe.code_of_mesh(load_normalized(data, file_type=file_type), source.refine_steps,
                                    source.refine_target, seed=request.seed or 0, progress=progress,
-                                   with_noise=request.noise == "inverted")
+                                   with_noise=request.noise == "inverted", noise_steps=noise_steps(steps))
     return code
 
 
@@ -202,7 +209,7 @@ def _generated(pipe: Pipeline, request: ManipulationRequest, z: dict[str, ShapeC
     return out
 
 
-def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool,
+def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool, steps: int,
                progress: ProgressFn) -> list[ShapeCode | None]:
     """z = Enc(C) of each output's own coarse volume, as generate stores: a result's handle then stands
     for the edited shape, not for the source it was conditioned on. ``with_noise`` adds each output's x_T
@@ -214,7 +221,7 @@ def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool,
         return [None] * len(shapes)
     coarse = torch.as_tensor(np.stack([s.coarse for s in shapes]))[:, None]
     codes: list[ShapeCode | None] = list(pipe.codes_of_coarse(coarse))
-    return pipe.invert_noise(coarse, codes, progress) if with_noise else codes
+    return pipe.invert_noise(coarse, codes, progress, noise_steps(steps)) if with_noise else codes
 
 
 def manipulate(pipe: Pipeline, request: ManipulationRequest, codes: dict[str, bytes | None],
@@ -225,6 +232,7 @@ def manipulate(pipe: Pipeline, request: ManipulationRequest, codes: dict[str, by
     z = resolve_sources(pipe, request, steps, codes, payload, clock)
     generated = _generated(pipe, request, z, steps, clock, max_batch)
     _check(clock, "encoding", 0, 1)
-    own = _own_codes(pipe, [g for g, _ in generated], request.noise == "inverted", clock.as_stage("encoding"))
+    own = _own_codes(pipe, [g for g, _ in generated], request.noise == "inverted", steps,
+                     clock.as_stage("encoding"))
     timings = clock.stop()
     return [Made(g.mesh, zk, meta) for (g, meta), zk in zip(generated, own, strict=True)], timings

@@ -22,7 +22,7 @@ from client.contract import (
     NoiseChoice,
 )
 from client.formats import EXPORT_FORMATS
-from worker.manipulate import manipulate
+from worker.manipulate import manipulate, noise_steps
 from worker.queue import StoredShape
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -182,7 +182,7 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     res = pipe.invert(job.payload, file_type=job.params.get("file_type"), seed=request.seed,
                       sampler=sampler_of(request, pipe.info), steps=steps_of(request, pipe.info),
                       refine_steps=request.refine_steps, refine_target=request.refine_target, progress=progress,
-                      noise=request.noise)
+                      noise=request.noise, noise_steps=noise_steps(steps_of(request, pipe.info)))
     t0 = time.perf_counter()
     meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise}
     shape = export_shape(res.mesh, request.format, res.code, meta, options.formats)
