@@ -147,7 +147,9 @@ def test_every_awkward_file_ends_cleanly(stack: Any, awkward_dir: Path) -> None:
     with httpx.Client(base_url=stack.url, timeout=30) as http:
         for path in files:
             upload = {"file": (path.name, path.read_bytes())}
-            resp = http.post("/v1/invert", files=upload, data={"steps": "1", "refine_steps": "0"})
+            # noise='seed': this sweeps the upload path; with the default (the input's own x_T) a
+            # degenerate input comes back as its own, often empty, surface
+            resp = http.post("/v1/invert", files=upload, data={"steps": "1", "refine_steps": "0", "noise": "seed"})
             assert resp.status_code in (202, 400, 413, 415, 422), (path.name, resp.status_code, resp.text)
             if resp.status_code == 202:
                 submitted[path.name] = resp.json()["job_id"]
