@@ -180,12 +180,10 @@ class Pipeline:
         proj, mask = self.conditioning(codes)
         return lambda x, t: self.eps(x, t, z_mask=mask, z_proj=proj)
 
-    def start_noise(self, seeds: Sequence[int], codes: Sequence[ShapeCode | None] | None = None,
-                    use_noise: bool = False) -> torch.Tensor:
-        """x_T per row: the code's own (``use_noise`` and the code has one), else the seed's."""
+    def start_noise(self, seeds: Sequence[int], codes: Sequence[ShapeCode | None] | None = None) -> torch.Tensor:
+        """x_T per row: the code's own where it has one, else the seed's."""
         c = self.preset.coarse_size
-        x = per_sample_noise(make_generators(seeds, self.device), (1, c, c, c), self.device)
-        return code_noise(x, codes) if use_noise else x
+        return code_noise(per_sample_noise(make_generators(seeds, self.device), (1, c, c, c), self.device), codes)
 
     def sample_coarse(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
                       codes: Sequence[ShapeCode | None] | None = None,
@@ -194,7 +192,7 @@ class Pipeline:
         with ``use_noise``, rows whose code has an x_T start from it (see :meth:`start_noise`)."""
         s = make_sampler(sampler, self.schedule, steps, eta, clip=self.coarse_range)
         c = self.preset.coarse_size
-        x_T = self.start_noise(seeds, codes, use_noise) if use_noise else None
+        x_T = self.start_noise(seeds, codes) if use_noise else None
         return sample(self.eps_fn(codes), (1, c, c, c), seeds, s, device=self.device, progress=progress, x_T=x_T)
 
     def invert_noise(self, coarse_scaled: torch.Tensor, codes: Sequence[ShapeCode | None],
@@ -374,7 +372,7 @@ class Pipeline:
         mesh_in = (normalize_mesh(mesh_bytes) if isinstance(mesh_bytes, trimesh.Trimesh)
                    else load_normalized(mesh_bytes, file_type=file_type))
         code, losses, t = self.code_of_mesh(mesh_in, refine_steps, refine_target, seed, progress,
-                                            with_noise=True, noise_steps=noise_steps)
+                                            noise_steps=noise_steps)
         shape = self.generate([seed], sampler, steps, progress=progress, codes=[code],
                               use_noise=noise == "inverted")[0]
         t.update(shape.timings)

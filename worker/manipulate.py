@@ -213,7 +213,8 @@ def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool, s
                progress: ProgressFn) -> list[ShapeCode | None]:
     """z = Enc(C) of each output's own coarse volume, as generate stores: a result's handle then stands
     for the edited shape, not for the source it was conditioned on. ``with_noise`` adds each output's x_T
-    by DDIM inversion under that code (harmonisation's fresh noise means no start noise reproduces it)."""
+    by DDIM inversion under that code (an output mixes two processes, or was sampled under another code,
+    so no start noise reproduces it under its own)."""
     import numpy as np
     import torch
 

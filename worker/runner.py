@@ -179,10 +179,11 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
         from models.errors import InvalidMesh
 
         raise InvalidMesh("the uploaded mesh is missing (it expired before the job ran)")
+    steps = steps_of(request, pipe.info)
     res = pipe.invert(job.payload, file_type=job.params.get("file_type"), seed=request.seed,
-                      sampler=sampler_of(request, pipe.info), steps=steps_of(request, pipe.info),
+                      sampler=sampler_of(request, pipe.info), steps=steps,
                       refine_steps=request.refine_steps, refine_target=request.refine_target, progress=progress,
-                      noise=request.noise, noise_steps=noise_steps(steps_of(request, pipe.info)))
+                      noise=request.noise, noise_steps=noise_steps(steps))
     t0 = time.perf_counter()
     meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise}
     shape = export_shape(res.mesh, request.format, res.code, meta, options.formats)
