@@ -13,14 +13,15 @@ app = typer.Typer(help="Train the generator (+ encoder) and the detail predictor
 def _run(role: str, data: Path, preset: str, out: Path, encoder: bool, steps: int, batch_size: int, lr: float,
          grad_clip: float, ema_decay: float, ckpt_every: int, sample_every: int, val_data: Path | None,
          seed: int, device: str, threads: int, resume: bool, amp: bool = True,
-         init_from: Path | None = None) -> None:
+         init_from: Path | None = None, high_t_weight: float = 1.0) -> None:
     from models.train import TrainConfig, Trainer
 
     cfg = TrainConfig(role=role, data=str(data), out=str(out), preset=preset, encoder=encoder, steps=steps,
                       batch_size=batch_size, lr=lr, grad_clip=grad_clip, ema_decay=ema_decay,
                       ckpt_every=ckpt_every, sample_every=sample_every,
                       val_data=str(val_data) if val_data else None, seed=seed, device=device, threads=threads,
-                      amp=amp, init_from=str(init_from) if init_from else None)
+                      amp=amp, init_from=str(init_from) if init_from else None,
+                      high_t_weight=high_t_weight)
     typer.echo(json.dumps(Trainer(cfg, resume=resume).train()))
 
 
@@ -48,10 +49,13 @@ def generator_cmd(data: Path = _DATA, preset: str = _PRESET,
                   grad_clip: float = _CLIP, ema_decay: float = _EMA, ckpt_every: int = _CKPT,
                   sample_every: int = typer.Option(0, "--sample-every", help="Dump a sample GLB every K steps."),
                   val_data: Path | None = _VAL, seed: int = 0, device: str = _DEVICE, threads: int = _THREADS,
-                  resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT) -> None:
+                  resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT,
+                  high_t_weight: float = typer.Option(
+                      1.0, "--high-t-weight", min=1.0,
+                      help="γ: weigh each t's ε-MSE by clip(1/SNR, 1, γ) (1 = the paper's uniform loss).")) -> None:
     """Train the coarse-volume diffusion generator (ε-prediction MSE)."""
     _run("generator", data, preset, out, encoder, steps, batch_size, lr, grad_clip, ema_decay, ckpt_every,
-         sample_every, val_data, seed, device, threads, resume, amp, init_from)
+         sample_every, val_data, seed, device, threads, resume, amp, init_from, high_t_weight)
 
 
 @app.command("detail")

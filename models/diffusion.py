@@ -40,6 +40,19 @@ class Schedule:
         ratio = self.abar(t_to, x) / self.abar(t_from, x)
         return ratio.sqrt() * x + (1 - ratio).sqrt() * noise
 
+    def loss_weights(self, high_t_weight: float = 1.0) -> np.ndarray:
+        """Per-t weights of the ε-MSE: clip(1/SNR_t, 1, γ), normalised to mean 1 over t.
+
+        ε-MSE / SNR is the x₀ error, so this is the ε loss where x_t still shows the shape and the x₀ loss,
+        capped at γ, where it does not: the steps where a shape code can matter weigh up to γ× more.
+        γ = 1 gives the paper's uniform ε-MSE.
+        """
+        if high_t_weight < 1:
+            raise ValueError("high_t_weight must be >= 1")
+        snr = self.alphas_cumprod / (1.0 - self.alphas_cumprod)
+        w = np.clip(1.0 / snr, 1.0, high_t_weight)
+        return w / w.mean()
+
     def predict_x0(self, x_t: torch.Tensor, t: int | torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
         a = self.abar(t, x_t)
         return (x_t - (1 - a).sqrt() * eps) / a.sqrt()

@@ -54,6 +54,9 @@ class TrainConfig:
     # Warm start: a checkpoint folder (e.g. an exported model) whose weights initialise the networks of a
     # new run; the optimiser starts fresh. Ignored when resuming (the run's own state wins).
     init_from: str | None = None
+    # γ of Schedule.loss_weights: 1 = the paper's uniform ε-MSE; > 1 moves weight to t where x_t has lost
+    # the shape, the only steps where the jointly trained code can lower the loss. Validation stays uniform.
+    high_t_weight: float = 1.0
     # float16 autocast + GradScaler on CUDA. Not used on CPU: bfloat16 autocast was measured slower there
     # (GroupNorm's bf16 backward dominates the step).
     amp: bool = True
@@ -97,6 +100,8 @@ class Trainer:
         self.amp = cfg.amp and self.device.startswith("cuda")
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.schedule = Schedule(self.preset.timesteps, self.preset.beta_start, self.preset.beta_end)
+        self.t_weights = torch.as_tensor(self.schedule.loss_weights(cfg.high_t_weight), dtype=torch.float32,
+                                         device=self.device)
         self.data = CoefficientDataset(cfg.data)
         self._check_data(self.data)
         self.prior = None
@@ -122,8 +127,9 @@ class Trainer:
 
     # -- losses -------------------------------------------------------------------------------
     def loss(self, nets: dict[str, nn.Module], coarse: torch.Tensor, detail: torch.Tensor | None,
-             g: torch.Generator, latent_drop: float | None = None) -> torch.Tensor:
-        """``latent_drop`` overrides the preset's (1 = every z dropped, 0 = none) for validation."""
+             g: torch.Generator, latent_drop: float | None = None, weighted: bool = True) -> torch.Tensor:
+        """``latent_drop`` overrides the preset's (1 = every z dropped, 0 = none) for validation;
+        ``weighted=False`` gives the uniform ε-MSE whatever ``high_t_weight`` is (comparable validation)."""
         p = self.preset
         drop = p.latent_drop if latent_drop is None else latent_drop
         x0 = coarse * p.coarse_scale
@@ -141,7 +147,10 @@ class Trainer:
         eps = nets["generator"](x_t, t, z, z_mask)
         if self.prior is not None:
             eps = eps + self.prior.eps(x_t, t, self.schedule)
-        return torch.mean((eps - noise) ** 2)
+        per_sample = ((eps - noise) ** 2).mean(dim=tuple(range(1, eps.dim())))
+        if weighted:
+            per_sample = per_sample * self.t_weights[t]
+        return per_sample.mean()
 
     def _val_batch(self) -> tuple[torch.Tensor, torch.Tensor]:
         ds = CoefficientDataset(self.cfg.val_data) if self.cfg.val_data else self.data
@@ -157,7 +166,7 @@ class Trainer:
         for m in nets.values():
             m.eval()
         g = _step_generator(self.cfg.seed + 7777, 0, self.device)
-        value = float(self.loss(nets, *self.val, g, latent_drop))
+        value = float(self.loss(nets, *self.val, g, latent_drop, weighted=False))
         for m in self.nets.values():
             m.train()
         return value

@@ -6,6 +6,7 @@ import csv
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -46,6 +47,35 @@ def test_generator_training_reduces_loss(tiny_data: Path, tmp_path: Path) -> Non
         row = list(csv.DictReader(f))[-1]
     # The code's worth: EMA val loss with every z dropped vs none (a collapsed encoder makes them equal).
     assert float(row["val_uncond_ema"]) > 0 and float(row["val_cond_ema"]) > 0
+
+
+def test_high_t_weight_moves_the_loss_to_where_the_shape_is_lost() -> None:
+    from models.diffusion import Schedule
+
+    sched = Schedule()
+    np.testing.assert_array_equal(sched.loss_weights(1.0), np.ones(sched.T))  # the paper's uniform loss
+    w = sched.loss_weights(20.0)
+    assert w.mean() == pytest.approx(1.0)
+    assert np.all(np.diff(w) >= 0) and w[-1] / w[0] == pytest.approx(20.0)
+    assert w[100] == w[0] and w[900] == w[-1]  # ε weight while SNR > 1, capped x₀ weight at large t
+    with pytest.raises(ValueError):
+        sched.loss_weights(0.5)
+
+
+def test_weighted_training_scales_each_sample_and_validation_stays_uniform(tiny_data: Path,
+                                                                          tmp_path: Path) -> None:
+    plain = Trainer(_cfg("generator", tiny_data, tmp_path / "u", steps=1))
+    heavy = Trainer(_cfg("generator", tiny_data, tmp_path / "w", steps=1, high_t_weight=20.0))
+    coarse = plain.val[0]
+
+    def loss(tr: Trainer, weighted: bool) -> float:
+        with torch.no_grad():
+            return float(tr.loss(tr.nets, coarse, None, torch.Generator().manual_seed(3), latent_drop=0.0,
+                                 weighted=weighted))
+
+    assert loss(heavy, False) == pytest.approx(loss(plain, True))  # same init, same draws
+    assert loss(heavy, True) != pytest.approx(loss(heavy, False), rel=1e-3)
+    assert heavy.validate(heavy.nets) == pytest.approx(plain.validate(plain.nets))
 
 
 def test_resume_matches_uninterrupted(tiny_data: Path, tmp_path: Path) -> None:
