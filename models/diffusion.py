@@ -57,6 +57,12 @@ class Schedule:
         a = self.abar(t, x_t)
         return (x_t - (1 - a).sqrt() * eps) / a.sqrt()
 
+    def ddim_move(self, x: torch.Tensor, t_from: int, t_to: int, eps: torch.Tensor) -> torch.Tensor:
+        """Deterministic DDIM (η = 0) from t_from to any t_to, up or down: x̂₀ from ε̂, then re-noised
+        with the same ε̂ (DDIM inversion, and harmonisation's deterministic back-up step)."""
+        a_to = self.abar(t_to, x)
+        return a_to.sqrt() * self.predict_x0(x, t_from, eps) + (1 - a_to).sqrt() * eps
+
 
 def make_generators(seeds: Sequence[int], device: str | torch.device = "cpu") -> list[torch.Generator]:
     gens = []

@@ -86,10 +86,7 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
         inverse step, which keeps the main process on the path its own x_T set."""
         if not use_noise:
             return pipe.schedule.q_step(x, t_from, t_to, per_sample_noise(gens[:n], x.shape[1:], pipe.device))
-        eps = eps_at(x, t_from, mains)
-        a_from, a_to = pipe.schedule.abar(t_from, x), pipe.schedule.abar(t_to, x)
-        x0 = (x - (1 - a_from).sqrt() * eps) / a_from.sqrt()
-        return a_to.sqrt() * x0 + (1 - a_to).sqrt() * eps
+        return pipe.schedule.ddim_move(x, t_from, t_to, eps_at(x, t_from, mains))
 
     total = len(s.timesteps)
     for i, t in enumerate(s.timesteps):

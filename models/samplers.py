@@ -191,9 +191,7 @@ def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
         t_batch = torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long)
         with torch.no_grad():
             eps = eps_fn(x, t_batch)
-        a_cur, a_next = schedule.abar(cur, x), schedule.abar(t_next, x)
-        x0_hat = (x - (1 - a_cur).sqrt() * eps) / a_cur.sqrt()
-        x, cur = a_next.sqrt() * x0_hat + (1 - a_next).sqrt() * eps, t_next
+        x, cur = schedule.ddim_move(x, cur, t_next, eps), t_next
     if progress is not None:
         progress(stage, len(ts), len(ts))
     return x
