@@ -23,9 +23,13 @@ redis-server:
 serve: install
 	$(BIN)/wavediff serve
 
-test: install redis-server
-	$(BIN)/ruff check .
-	$(BIN)/python -m pytest
+# pytest, not `python -m pytest`: the checkout stays off sys.path, so the tests import the installed
+# `wavediff.*` names as users do.
+test: lint redis-server
+	$(BIN)/pytest
 
+# ruff, then mypy on the contract, the client, the API and the worker (scripts/typecheck.sh says why it
+# stages the installed layout).
 lint: install
 	$(BIN)/ruff check .
+	MYPY=$(BIN)/mypy scripts/typecheck.sh

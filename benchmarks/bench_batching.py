@@ -20,22 +20,21 @@ from pathlib import Path
 
 import httpx
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from wavediff.client import AsyncClient
+from wavediff.server.embedded import RedisServer, free_port, ready_workers, worker_command
 
-from client import AsyncClient  # noqa: E402
-from server.embedded import RedisServer, free_port, ready_workers, worker_command  # noqa: E402
+RUN_DIR = tempfile.gettempdir()  # subprocesses run outside the checkout: they import the installed package
 
 
 def pick_model(requested: str | None, tmp: Path) -> tuple[str | None, str]:
     """``(path or None, label)``: the requested checkpoint, the bundled one, or a tiny random one."""
     if requested:
         return requested, requested
-    from models.pipeline import BUNDLED
+    from wavediff.models.inference.pipeline import BUNDLED
 
     if (BUNDLED / "config.json").is_file():
         return None, f"bundled ({BUNDLED.name})"
-    from models.pipeline import Pipeline
+    from wavediff.models.inference.pipeline import Pipeline
 
     path = tmp / "tiny"
     Pipeline.random("tiny", seed=0).save(path)
@@ -60,7 +59,7 @@ def measure(redis_url: str, api_url: str, model: str | None, max_batch: int, arg
     if args.threads:
         extra += ["--threads", str(args.threads)]
     with log.open("ab") as out:
-        worker = subprocess.Popen(worker_command(redis_url, model, args.device, extra), cwd=REPO, stdout=out,
+        worker = subprocess.Popen(worker_command(redis_url, model, args.device, extra), cwd=RUN_DIR, stdout=out,
                                   stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + 600
@@ -94,8 +93,8 @@ def main() -> None:
         redis = RedisServer().start()
         port = free_port()
         log = Path(tmp) / "bench.log"
-        api = subprocess.Popen([sys.executable, "-m", "server", "--redis-url", redis.url, "--port", str(port),
-                                "--log-level", "warning"], cwd=REPO, stdout=subprocess.DEVNULL,
+        api = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--redis-url", redis.url, "--port", str(port),
+                                "--log-level", "warning"], cwd=RUN_DIR, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
         api_url = f"http://127.0.0.1:{port}"
         try:

@@ -17,17 +17,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models.codes import spread  # noqa: E402
-from models.dataset import CoefficientDataset  # noqa: E402
-from models.pipeline import Pipeline  # noqa: E402
+from wavediff.models.data.dataset import CoefficientDataset
+from wavediff.models.inference.codes import spread
+from wavediff.models.inference.pipeline import Pipeline
 
 BINS = ((0, 100), (100, 300), (300, 500), (500, 700), (700, 1000))
 

@@ -28,22 +28,28 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models import manipulation as M  # noqa: E402
-from models.evaluation import chamfer_distance, emd, sample_surface  # noqa: E402
-from models.meshing import volume_to_mesh  # noqa: E402
-from models.pipeline import Pipeline  # noqa: E402
-from models.regions import parse_region  # noqa: E402
-from models.shapes import make_shape  # noqa: E402
+from wavediff.models.data.shapes import make_shape
+from wavediff.models.evaluation import chamfer_distance, emd, sample_surface
+from wavediff.models.inference import manipulation
+from wavediff.models.inference.codes import ShapeCode
+from wavediff.models.inference.inversion import code_of_mesh, invert
+from wavediff.models.inference.pipeline import Pipeline
+from wavediff.models.representation.mesh_io import normalize_mesh
+from wavediff.models.representation.meshing import volume_to_mesh
+from wavediff.models.representation.regions import parse_region
 
 HOLDOUT = 100_000
+
+
+def own_code(pipe: Pipeline, mesh: trimesh.Trimesh, refine_steps: int) -> ShapeCode:
+    """A ground-truth mesh's code with its x_T, as invert computes it (50 DDIM inversion steps)."""
+    return code_of_mesh(pipe, normalize_mesh(mesh), refine_steps)[0]
 
 
 def gt_mesh(seed: int, res: int):
@@ -100,7 +106,7 @@ def main() -> None:
         for key, refine, target in (("encoder", 0, "latent"), (f"refined{args.refine}", args.refine, "latent"),
                                     (f"projections{args.refine}", args.refine, "projections")):
             t0 = time.perf_counter()
-            code, _, _ = pipe.code_of_mesh(mesh, refine, target, seed=0, with_noise=key != f"refined{args.refine}")
+            code, _, _ = code_of_mesh(pipe, mesh, refine, target, seed=0, with_noise=key != f"refined{args.refine}")
             t_code = time.perf_counter() - t0
             for noise, sampler in (("seed", "ddpm"), ("inverted", "ddim")):
                 if code.noise is None and noise == "inverted":
@@ -119,13 +125,13 @@ def main() -> None:
             report["inversion"].append(invert_row(f"chair_{HOLDOUT + k}", gt_mesh(HOLDOUT + k, res)))
         furniture = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "furniture"
         if furniture.is_dir():
-            from models.mesh_io import load_normalized
+            from wavediff.models.representation.mesh_io import load_normalized
 
             real = sorted({f for g in args.real_glob.split(",") for f in furniture.glob(g)})[: args.real]
             for f in real:
                 report["inversion"].append(invert_row(f.name, load_normalized(f)))
         if args.strips and strip:
-            from models.render import render_grid, save_png
+            from wavediff.models.evaluation.render import render_grid, save_png
 
             labels = ["input", "encoder only", "encoder + own x_T", f"refined z ({args.refine})",
                       f"refined proj. ({args.refine})", "refined proj. + own x_T"]
@@ -133,13 +139,13 @@ def main() -> None:
                      Path(args.strips) / "inversion.png")
 
     # 2. part replacement: legs (below A's seat) from B into A
-    rows: dict[str, list] = {f"{noise}/{mode}": [] for noise in ("seed", "inverted") for mode in M.MODES}
+    rows: dict[str, list] = {f"{noise}/{mode}": [] for noise in ("seed", "inverted") for mode in manipulation.MODES}
     for k in range(args.pairs if "replacement" in sections else 0):
         sa, sb = HOLDOUT + 2 * k, HOLDOUT + 2 * k + 1
         a_gt, b_gt = gt_mesh(sa, res), gt_mesh(sb, res)
         seat_lo = make_shape("chair", sa).part_boxes()["seat"][0][1]
-        z_a = pipe.invert(a_gt, steps=4, refine_steps=args.pair_refine, sampler="ddim").code
-        z_b = pipe.invert(b_gt, steps=4, refine_steps=args.pair_refine, sampler="ddim").code
+        z_a = own_code(pipe, a_gt, args.pair_refine)
+        z_b = own_code(pipe, b_gt, args.pair_refine)
         boxes = parse_region([{"min": [-1, -1, -1], "max": [1, seat_lo, 1]}])
         below = (np.array([-1, -1, -1.0]), np.array([1, seat_lo, 1.0]))
         above = (np.array([-1, seat_lo + 0.05, -1.0]), np.array([1, 1, 1.0]))
@@ -150,7 +156,7 @@ def main() -> None:
         for key in rows:
             noise, mode = key.split("/")
             t0 = time.perf_counter()
-            out = M.part_replace(pipe, z_a, z_b, boxes, seed=0, mode=mode, steps=args.steps,
+            out = manipulation.part_replace(pipe, z_a, z_b, boxes, seed=0, mode=mode, steps=args.steps,
                                  delta_t=args.delta_t, harmonize=args.harmonize, use_noise=noise == "inverted",
                                  sampler="ddim" if noise == "inverted" else "ddpm")
             dt = time.perf_counter() - t0
@@ -162,7 +168,7 @@ def main() -> None:
             print(key, json.dumps(rows[key][-1]), flush=True)
             shown.append(out.mesh)
         if args.strips and k == 0:
-            from models.render import render_grid, save_png
+            from wavediff.models.evaluation.render import render_grid, save_png
 
             names = {"full": "full", "no_harmonize": "no harmonisation", "direct": "direct swap"}
             labels = ["A", "B (donor of the legs)"] + [f"{names[key.split('/')[1]]}, {key.split('/')[0]} noise"
@@ -188,16 +194,17 @@ def main() -> None:
 
 def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> dict:
     """PNG strips of interpolate, part-interpolate (the back, A → B) and part-regenerate (the legs)."""
-    from models.render import render_grid, save_png
+    from wavediff.models.evaluation.render import render_grid, save_png
 
     a_mesh, b_mesh = gt_mesh(HOLDOUT + 2, res), gt_mesh(HOLDOUT + 3, res)
-    z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).code
-    z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=args.pair_refine).code
+    z_a = own_code(pipe, a_mesh, args.pair_refine)
+    z_b = own_code(pipe, b_mesh, args.pair_refine)
     kw = dict(steps=args.steps, delta_t=args.delta_t, harmonize=args.harmonize, sampler="ddim", use_noise=True)
     sweep = [0.0, 0.25, 0.5, 0.75, 1.0]
     moved = {}
     for noise, sampler in (("seed", "ddpm"), ("inverted", "ddim")):
-        path = M.interpolate(pipe, z_a, z_b, sweep, sampler=sampler, steps=args.steps, use_noise=noise == "inverted")
+        path = manipulation.interpolate(pipe, z_a, z_b, sweep, sampler=sampler, steps=args.steps,
+                                        use_noise=noise == "inverted")
         moved[noise] = {"alphas": sweep, "CD_to_A_x1e3": [1e3 * cd_emd(a_mesh, m.mesh)[0] for m in path],
                         "CD_to_B_x1e3": [1e3 * cd_emd(b_mesh, m.mesh)[0] for m in path]}
         print("interpolation", noise, json.dumps(moved[noise]), flush=True)
@@ -207,12 +214,12 @@ def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> dict:
                  Path(args.strips) / name)
     back = parse_region([{"min": [-1, -0.1, -1], "max": [1, 1, 1]}])  # above the seat: the back (and arms)
     alphas = [0.25, 0.5, 0.75, 1.0]
-    mix = M.part_interpolate(pipe, z_a, z_b, back, alphas, **kw)  # the API's default: inverted noise
+    mix = manipulation.part_interpolate(pipe, z_a, z_b, back, alphas, **kw)  # the API's default: inverted noise
     save_png(render_grid([a_mesh, b_mesh] + [m.mesh for m in mix], cols=6, size=170,
                          labels=["A", "B"] + [f"back alpha={a}" for a in alphas]),
              Path(args.strips) / "part_interpolate.png")
     legs = parse_region([{"min": [-1, -1, -1], "max": [1, -0.3, 1]}])
-    variants = M.part_regenerate(pipe, z_a, legs, 4, seed=1, **kw)
+    variants = manipulation.part_regenerate(pipe, z_a, legs, 4, seed=1, **kw)
     save_png(render_grid([a_mesh] + [v.mesh for v in variants], cols=5, size=170,
                          labels=["A"] + [f"legs re-generated, seed {v.seed}" for v in variants]),
              Path(args.strips) / "part_regenerate.png")
@@ -221,10 +228,9 @@ def part_strips(pipe: Pipeline, res: int, args: argparse.Namespace) -> dict:
 
 def job_seconds(pipe: Pipeline, res: int) -> dict[str, float]:
     """Seconds per job type at the API's defaults (one job each, on this machine as it is)."""
-    from client.contract import REFINE_STEPS, InvertRequest, ManipulationRequest, RegionRequest
+    from wavediff.client.contract import REFINE_STEPS, InvertRequest, ManipulationRequest, RegionRequest
 
-    info = pipe.info
-    gen_sampler = info["default_sampler"]
+    gen_sampler = pipe.card.default_sampler
     gen_steps = pipe.sampler_steps[gen_sampler]
     mix, inv = ManipulationRequest(), InvertRequest()  # the defaults a bare request gets
     mix_steps = pipe.sampler_steps[mix.run_sampler()]
@@ -232,21 +238,23 @@ def job_seconds(pipe: Pipeline, res: int) -> dict[str, float]:
     region = RegionRequest.model_fields
     dt, rounds = region["delta_t"].default, region["harmonize"].default
     a_mesh, b_mesh = gt_mesh(HOLDOUT, res), gt_mesh(HOLDOUT + 1, res)
-    z_a = pipe.invert(a_mesh, steps=4, sampler="ddim", refine_steps=0).code
-    z_b = pipe.invert(b_mesh, steps=4, sampler="ddim", refine_steps=0).code
+    z_a = own_code(pipe, a_mesh, 0)
+    z_b = own_code(pipe, b_mesh, 0)
     boxes = parse_region([{"min": [-1, -1, -1], "max": [1, -0.3, 1]}])
     mixing = dict(steps=mix_steps, delta_t=dt, harmonize=rounds, sampler=mix.run_sampler(),
                   use_noise=mix.noise == "inverted")
     jobs = {
         f"generate ({gen_sampler} {gen_steps})": lambda: pipe.generate([0], gen_sampler, gen_steps),
         f"invert ({inv_sampler} {pipe.sampler_steps[inv_sampler]} + refine {REFINE_STEPS})":
-            lambda: pipe.invert(a_mesh, sampler=inv_sampler, steps=pipe.sampler_steps[inv_sampler],
-                                refine_steps=REFINE_STEPS, noise=inv.noise),
-        "interpolate (5 alphas)": lambda: M.interpolate(pipe, z_a, z_b, [0, .25, .5, .75, 1], steps=mix_steps,
-                                                        sampler=mixing["sampler"], use_noise=mixing["use_noise"]),
-        "part-replace": lambda: M.part_replace(pipe, z_a, z_b, boxes, **mixing),
-        "part-interpolate (3 alphas)": lambda: M.part_interpolate(pipe, z_a, z_b, boxes, [.25, .5, .75], **mixing),
-        "part-regenerate (n=2)": lambda: M.part_regenerate(pipe, z_a, boxes, 2, **mixing),
+            lambda: invert(pipe, a_mesh, sampler=inv_sampler, steps=pipe.sampler_steps[inv_sampler],
+                           refine_steps=REFINE_STEPS, noise=inv.noise),
+        "interpolate (5 alphas)": lambda: manipulation.interpolate(
+            pipe, z_a, z_b, [0, .25, .5, .75, 1], steps=mix_steps, sampler=mixing["sampler"],
+            use_noise=mixing["use_noise"]),
+        "part-replace": lambda: manipulation.part_replace(pipe, z_a, z_b, boxes, **mixing),
+        "part-interpolate (3 alphas)": lambda: manipulation.part_interpolate(pipe, z_a, z_b, boxes, [.25, .5, .75],
+                                                                             **mixing),
+        "part-regenerate (n=2)": lambda: manipulation.part_regenerate(pipe, z_a, boxes, 2, **mixing),
     }
     seconds = {}
     for name, fn in jobs.items():

@@ -15,19 +15,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 
 def make_clouds(n_shapes: int, n_points: int, seed: int = 0, pool: int = 12) -> np.ndarray:
-    from models.evaluation import normalize_points, sample_surface
-    from models.meshing import volume_to_mesh
-    from models.shapes.families import make_shape
+    from wavediff.models.data.shapes.families import make_shape
+    from wavediff.models.evaluation import normalize_points, sample_surface
+    from wavediff.models.representation.meshing import volume_to_mesh
 
     meshes = [volume_to_mesh(make_shape(("chair", "table")[k % 2], k // 2).tsdf(40)) for k in range(pool)]
     rng = np.random.default_rng(seed)
@@ -69,7 +65,7 @@ def main() -> None:
     ap.add_argument("--compare-torch", action="store_true", help="also time the torch CD backend on 10 × 10")
     args = ap.parse_args()
 
-    from models.evaluation import emd, pairwise_chamfer, pairwise_emd
+    from wavediff.models.evaluation import emd, pairwise_chamfer, pairwise_emd
 
     s, n = args.shapes, args.points
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")

@@ -21,19 +21,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models.codes import ShapeCode  # noqa: E402
-from models.dataset import CoefficientDataset  # noqa: E402
-from models.pipeline import Pipeline  # noqa: E402
-from models.samplers import make_sampler, sample  # noqa: E402
+from wavediff.models.data.dataset import CoefficientDataset
+from wavediff.models.diffusion.samplers import make_sampler, sample
+from wavediff.models.inference.codes import ShapeCode
+from wavediff.models.inference.pipeline import Pipeline
 
 
 def scores(samples: torch.Tensor, truth: torch.Tensor) -> dict[str, float]:

@@ -6,15 +6,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models.pipeline import BUNDLED, Pipeline  # noqa: E402
+from wavediff.models.inference.pipeline import BUNDLED, Pipeline
 
 
 def bench(fn, repeats: int) -> float:

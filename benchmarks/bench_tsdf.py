@@ -14,20 +14,16 @@ that one-off cost is printed.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from wavediff.models.evaluation.exact_distance import brute_force_distance
+from wavediff.models.representation.mesh_io import load_normalized
+from wavediff.models.representation.tsdf import compute_tsdf, grid_points, winding_number
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-
-from test_tsdf import brute_force_distance  # noqa: E402
-
-from models.mesh_io import load_normalized  # noqa: E402
-from models.tsdf import compute_tsdf, grid_points, winding_number  # noqa: E402
 
 DEFAULT = "kenney_chair.glb,kaykit_armchair.glb,kenney_table.glb"
 

@@ -14,18 +14,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models.evaluation import generation_metrics, sample_surface  # noqa: E402
-from models.meshing import volume_to_mesh  # noqa: E402
-from models.pipeline import Pipeline  # noqa: E402
-from models.shapes import make_shape  # noqa: E402
+from wavediff.models.data.shapes import make_shape
+from wavediff.models.evaluation import generation_metrics, sample_surface
+from wavediff.models.inference.pipeline import Pipeline
+from wavediff.models.representation.meshing import volume_to_mesh
 
 HOLDOUT_SEED = 100_000
 
@@ -90,7 +87,7 @@ def main() -> None:
         Path(args.json).write_text(json.dumps({"model": pipe.name, "preset": p.name, "normalize": "bbox",
                                                "points": args.points, "rows": rows}, indent=1))
     if args.gallery:
-        from models.render import render_grid, save_png
+        from wavediff.models.evaluation.render import render_grid, save_png
 
         shown = meshes[:8] + [volume_to_mesh(make_shape(fam, s).tsdf(res)) for s in range(8)]
         labels = [f"generated {k}" for k in range(8)] + [f"training {k}" for k in range(8)]

@@ -7,7 +7,7 @@
 ...     job.save("chair.glb")
 """
 
-from client.contract import (
+from wavediff.client.contract import (
     JOB_TYPES,
     GenerateRequest,
     InterpolateRequest,
@@ -22,8 +22,8 @@ from client.contract import (
     Progress,
     ResultInfo,
 )
-from client.errors import ERROR_CLASSES, WavediffAPIError
-from client.sdk import AsyncClient, AsyncJob, Client, Job, mesh_source
+from wavediff.client.errors import ERROR_CLASSES, WavediffAPIError
+from wavediff.client.sdk import AsyncClient, AsyncJob, Client, Job, mesh_source
 
 __all__ = [
     "ERROR_CLASSES",

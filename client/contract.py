@@ -14,6 +14,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, model_validator
 from pydantic_core import PydanticCustomError
+from typing_extensions import Self
 
 API_VERSION = "v1"
 SAMPLERS = ("ddpm", "ddim", "dpmsolver")
@@ -23,8 +24,8 @@ MAX_STEPS = 1000
 REFINE_STEPS = 400
 # What the refinement moves: offsets to the generator's per-block projections of z (the default: it inverts
 # better, see benchmarks/bench_manipulation.py), or z itself as in the paper.
-REFINE_TARGET = "projections"
 RefineTarget = Literal["projections", "latent"]
+REFINE_TARGET: RefineTarget = "projections"
 SEED_MAX = 2**31 - 1  # seeds are non-negative int32, valid for every backend's generator
 MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
 MAX_VARIANTS = 8  # part-regenerate outputs
@@ -55,7 +56,7 @@ class _Strict(BaseModel):
 class JobRequest(_Strict):
     """Base of every job type's options; ``finalize`` runs once in the API before the job is stored."""
 
-    format: OutputFormat = Field("glb", description="Preferred download format (all are stored).")
+    format: OutputFormat = Field(default="glb", description="Preferred download format (all are stored).")
 
     def finalize(self) -> JobRequest:
         """Resolve server-chosen values (e.g. a random seed) so the stored job is reproducible."""
@@ -70,7 +71,18 @@ class JobRequest(_Strict):
         return []
 
 
-class GenerateRequest(JobRequest):
+class RandomSeed(_Strict):
+    """A request whose unset ``seed`` the API draws once, so the stored job is reproducible."""
+
+    seed: int | None = None
+
+    def finalize(self) -> Self:
+        if self.seed is not None:
+            return self
+        return self.model_copy(update={"seed": secrets.randbelow(SEED_MAX - MAX_SHAPES)})
+
+
+class GenerateRequest(RandomSeed, JobRequest):
     """Unconditional generation of ``n`` shapes; shape ``k`` uses seed ``seed + k``."""
 
     n: int = Field(1, ge=1, le=MAX_SHAPES, description="Number of shapes.")
@@ -78,11 +90,6 @@ class GenerateRequest(JobRequest):
     sampler: Sampler | None = Field(None, description="ddpm, ddim or dpmsolver; unset: the model's default.")
     steps: int | None = Field(None, ge=1, le=MAX_STEPS, description="Denoising steps (model default).")
     eta: float = Field(0.0, ge=0.0, le=1.0, description="DDIM stochasticity.")
-
-    def finalize(self) -> GenerateRequest:
-        if self.seed is not None:
-            return self
-        return self.model_copy(update={"seed": secrets.randbelow(SEED_MAX - MAX_SHAPES)})
 
     def shapes(self) -> int:
         return self.n
@@ -252,7 +259,7 @@ MixSampler = Literal["ddpm", "ddim"]  # the harmonisation re-noises: ancestral s
 Method = Literal["linear", "slerp"]
 
 
-class ManipulationRequest(NoiseChoice, JobRequest):
+class ManipulationRequest(RandomSeed, NoiseChoice, JobRequest):
     """Options every manipulation job has. Sources are the fields ``a`` and ``b``."""
 
     seed: int | None = Field(None, ge=0, le=SEED_MAX, description="Noise seed; random (and recorded) if unset.")
@@ -260,11 +267,6 @@ class ManipulationRequest(NoiseChoice, JobRequest):
         "ddpm or ddim (the mixing re-noises, which DPM-Solver's history cannot follow); unset: ddim with "
         "noise='inverted', ddpm with 'seed'."))
     steps: int | None = Field(None, ge=1, le=MAX_STEPS, description="Denoising steps (model default).")
-
-    def finalize(self) -> ManipulationRequest:
-        if self.seed is not None:
-            return self
-        return self.model_copy(update={"seed": secrets.randbelow(SEED_MAX - MAX_SHAPES)})
 
     def sources(self) -> dict[str, Any]:
         """``{"a": source, "b": source}`` (those the type has)."""
@@ -405,17 +407,45 @@ class JobInfo(BaseModel):
     results_expire_at: float | None = None
 
 
-class ModelInfo(BaseModel):
-    """A model served by at least one live worker (``GET /v1/models``)."""
+class ModelCard(BaseModel):
+    """What a worker's model is and how it samples by default. The worker publishes it with its heartbeat,
+    the API lists it, and :meth:`sampling` is the one place a job's unset sampler and steps are decided."""
 
     name: str
-    preset: str | None = None
-    category: str | None = None
-    resolution: int | None = None
-    has_encoder: bool | None = None
-    samplers: list[str] = Field(default_factory=list)
-    default_steps: int | None = None
-    workers: int = 0
+    version: str | None = Field(None, description="The model's version (from its config.json).")
+    preset: str
+    category: str
+    resolution: int = Field(description="TSDF grid of the output meshes (N³).")
+    levels: int
+    coarse_size: int
+    detail_size: int
+    has_encoder: bool = Field(description="Whether the model can invert meshes and manipulate them.")
+    has_detail: bool
+    samplers: list[str]
+    default_sampler: str
+    sampler_steps: dict[str, int] = Field(description="Default steps per sampler (the model's own for its "
+                                                      "default sampler).")
+    detail_backend: str = "torch"
+
+    @property
+    def default_steps(self) -> int:
+        return self.sampler_steps[self.default_sampler]
+
+    def sampling(self, request: JobRequest) -> tuple[str, int]:
+        """``(sampler, steps)`` a job runs: the request's own, else its noise mode's sampler (invert and the
+        manipulation types) or the model's default, with that sampler's default steps."""
+        if isinstance(request, NoiseChoice):
+            sampler = request.run_sampler()
+        else:
+            sampler = getattr(request, "sampler", None) or self.default_sampler
+        steps = getattr(request, "steps", None)
+        return sampler, int(steps if steps is not None else self.sampler_steps.get(sampler, self.default_steps))
+
+
+class ModelInfo(ModelCard):
+    """A model served by at least one live worker (``GET /v1/models``): its card and where it runs."""
+
+    workers: int = Field(0, description="Live workers with the model loaded.")
     devices: list[str] = Field(default_factory=list)
 
 

@@ -6,14 +6,18 @@ raises it from ``Job.wait``), so a caller catches ``InvalidMesh`` whichever way 
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
+
+if TYPE_CHECKING:  # pragma: no cover
+    from wavediff.client.contract import JobInfo
 
 
 class WavediffAPIError(Exception):
     """Base class. ``error_type`` is the stable machine-readable name; ``str(exc)`` the message."""
 
-    error_type: ClassVar[str] = "wavediff_error"
+    error_type: str = "wavediff_error"  # per class; an instance keeps a name this SDK does not know
     status: ClassVar[int] = 500  # HTTP status the API answers with when it raises this class
+    job: JobInfo  # set only on the error of a finished job, raised by the SDK's ``Job.wait``
 
     def __init__(
         self,
@@ -26,7 +30,7 @@ class WavediffAPIError(Exception):
         super().__init__(message)
         self.message = message
         if error_type is not None and error_type != self.error_type:
-            self.error_type = error_type  # type: ignore[misc]  # unknown to this SDK: keep its name
+            self.error_type = error_type  # unknown to this SDK: keep its name
         self.status_code = status_code if status_code is not None else self.status
         self.headers = headers or {}
 

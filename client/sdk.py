@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import httpx
 from pydantic import ValidationError
 
-from client.contract import (
+from wavediff.client.contract import (
     HANDLE_PATTERN,
     JOB_TYPES,
     REFINE_STEPS,
@@ -39,7 +39,7 @@ from client.contract import (
     ModelList,
     ResultInfo,
 )
-from client.errors import (
+from wavediff.client.errors import (
     ConnectionFailed,
     InvalidRegion,
     ValidationFailed,
@@ -57,7 +57,7 @@ DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)  # per request; long jobs are
 # resend (GET/DELETE are idempotent and each POST carries an Idempotency-Key), so the SDK retries these.
 RETRYABLE = (httpx.ConnectError, httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError)
 RETRIES = 2
-MeshSource = str | Path | bytes
+MeshSource = str | Path | bytes | bytearray
 # What a manipulation source argument may be (see the module docstring); a region is boxes {min, max}.
 SourceLike = Any
 RegionLike = Sequence[Mapping[str, Sequence[float]]] | Mapping[str, Sequence[float]]
@@ -141,7 +141,7 @@ def _job_error(info: JobInfo) -> WavediffAPIError:
     body = info.error.model_dump() if info.error else {"error": f"job {info.status.value}",
                                                         "error_type": info.status.value}
     exc = error_from_body(body)
-    exc.job = info  # type: ignore[attr-defined]
+    exc.job = info
     return exc
 
 
@@ -175,7 +175,8 @@ class _SSE:
     """Incremental Server-Sent Events parser: feed lines, get ``(event, data)`` at each blank line."""
 
     def __init__(self) -> None:
-        self.event, self.data = "message", []
+        self.event = "message"
+        self.data: list[str] = []
 
     def feed(self, line: str) -> tuple[str, str] | None:
         if not line:
@@ -205,7 +206,8 @@ def _event_info(event: str, data: str) -> JobInfo | None:
 
 
 class _ProgressBar:
-    """A tqdm bar of the current stage's steps (created lazily, only if asked for)."""
+    """A tqdm bar of the current stage's steps (created lazily, only if asked for). It turns itself off when
+    stderr is not a terminal (``disable=None``): a piped or logged ``wait()`` writes no progress lines."""
 
     def __init__(self, enabled: bool, job_id: str) -> None:
         self.enabled, self.label = enabled, job_id[:8]
@@ -218,7 +220,7 @@ class _ProgressBar:
         if self.bar is None:
             from tqdm.auto import tqdm
 
-            self.bar = tqdm(total=None, unit="step", desc=f"{self.label} {info.status.value}")
+            self.bar = tqdm(total=None, unit="step", desc=f"{self.label} {info.status.value}", disable=None)
         p = info.progress
         if p is None:
             if info.queue_position is not None:
@@ -638,4 +640,7 @@ def _load_mesh(glb: bytes) -> trimesh.Trimesh:
         import trimesh
     except ImportError as exc:  # pragma: no cover - trimesh is optional for the SDK
         raise ImportError("Job.mesh() needs trimesh: pip install trimesh (or use result()/save())") from exc
-    return trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh")
+    mesh = trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh")
+    if not isinstance(mesh, trimesh.Trimesh):  # force="mesh" makes one; trimesh types load() as any Geometry
+        raise TypeError(f"trimesh loaded the result as a {type(mesh).__name__}, not a mesh")
+    return mesh

@@ -6,7 +6,7 @@ import json
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from models.wavelet import pyramid_sizes
+from wavediff.models.representation.wavelet import pyramid_sizes
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,7 @@ class EncoderConfig:
     channels: tuple[int, ...] = (32, 64, 128, 256, 256)  # 5 conv layers, kernel 4, stride 2
     latent_dim: int = 256
     # How the last 2³ feature map becomes z. "flatten": no instance norm on the last layer, all 8 voxels
-    # into the linear map. "mean" (models trained before session 4): instance norm on every layer, then a
+    # into the linear map. "mean" (chair v1, 2026-12-13, and earlier): instance norm on every layer, then a
     # global average; it washes the input out (untrained, codes of 16 held-out chairs spread 0.08 of
     # their norm against 0.40 for "flatten") and the model trained with it collapsed to one code.
     head: str = "flatten"
@@ -62,6 +62,7 @@ class Preset:
     default_sampler: str = "ddpm"
     default_steps: int = 100
     category: str = "chair"
+    version: str | None = None  # a trained model's version (its card's changelog); None for a bare preset
     extra: dict = field(default_factory=dict)
 
     @property

@@ -1,8 +1,8 @@
-"""``python -m server ...``: the ``wavediff serve`` command without the rest of the CLI."""
+"""``python -m wavediff.server ...``: the ``wavediff serve`` command without the rest of the CLI."""
 
 import typer
 
-from server.cli import serve_cmd
+from wavediff.server.cli import serve_cmd
 
 if __name__ == "__main__":
     typer.run(serve_cmd)

@@ -12,13 +12,14 @@ import redis.asyncio as aioredis
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
-from client.contract import MANIPULATION_JOB_TYPES
-from server import ops, routes
-from server.errors import install_error_handlers
-from server.limits import BodySizeLimit
-from server.settings import ServerSettings
-from server.sources import json_body_limit
-from worker.queue import AsyncJobStore, Keys
+from wavediff.client.contract import MANIPULATION_JOB_TYPES
+from wavediff.server import ops, routes
+from wavediff.server.errors import install_error_handlers
+from wavediff.server.limits import BodySizeLimit
+from wavediff.server.settings import ServerSettings
+from wavediff.server.sources import json_body_limit
+from wavediff.server.store import AsyncJobStore
+from wavediff.worker.protocol import Keys
 
 _MULTIPART_SLACK = 64 * 1024  # form fields and boundaries around the file itself
 

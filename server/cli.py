@@ -42,9 +42,9 @@ def serve_cmd(
     try:
         import uvicorn
 
-        from server.app import create_app
-        from server.embedded import EmbeddedError, EmbeddedQueue
-        from server.settings import ServerSettings
+        from wavediff.server.app import create_app
+        from wavediff.server.embedded import EmbeddedError, EmbeddedQueue
+        from wavediff.server.settings import ServerSettings
     except ImportError as exc:  # the light install has the SDK only
         hint = f"the server needs its extras: pip install 'wavediff[server]' ({exc})"
         raise typer.BadParameter(hint) from exc

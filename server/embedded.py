@@ -2,7 +2,7 @@
 
 The embedded mode runs the very code path of a deployment (API -> Redis stream -> worker process),
 just on one machine: the queue is a throwaway redis-server on a free port (temp dir, no persistence)
-and each worker is ``python -m worker`` (a subprocess, so the API process never imports torch).
+and each worker is ``python -m wavediff.worker`` (a subprocess, so the API process never imports torch).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import redis
 
-from worker.queue import Keys
+from wavediff.worker.protocol import Keys, decoded
 
 log = logging.getLogger("wavediff.embedded")
 
@@ -97,8 +97,8 @@ class RedisServer:
 
 def worker_command(redis_url: str, model: str | None = None, device: str = "cpu",
                    extra: Sequence[str] = ()) -> list[str]:
-    """``python -m worker ...`` for the current interpreter."""
-    cmd = [sys.executable, "-m", "worker", "--redis-url", redis_url, "--device", device]
+    """``python -m wavediff.worker ...`` for the current interpreter."""
+    cmd = [sys.executable, "-m", "wavediff.worker", "--redis-url", redis_url, "--device", device]
     if model:
         cmd += ["--model", str(model)]
     return cmd + list(extra)
@@ -109,7 +109,7 @@ def ready_workers(redis_url: str, namespace: str = "wavediff") -> int:
     keys, client = Keys(namespace), redis.Redis.from_url(redis_url, socket_connect_timeout=1)
     try:
         ids = client.smembers(keys.workers)
-        return sum(client.hget(keys.worker(i.decode()), "state") == b"ready" for i in ids)
+        return sum(client.hget(keys.worker(decoded(i) or ""), "state") == b"ready" for i in ids)
     finally:
         client.close()
 

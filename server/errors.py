@@ -12,7 +12,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from client.errors import WavediffAPIError
+from wavediff.client.errors import WavediffAPIError
 
 log = logging.getLogger("wavediff.server")
 

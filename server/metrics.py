@@ -12,7 +12,8 @@ from collections.abc import Iterator
 from prometheus_client import CollectorRegistry, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily, Metric
 
-from worker.queue import HISTOGRAMS, MetricsSnapshot
+from wavediff.server.store import MetricsSnapshot
+from wavediff.worker.protocol import HISTOGRAMS
 
 _HELP = {
     "queue_wait_seconds": "Seconds from submission to start, by job type.",
@@ -74,5 +75,5 @@ def _bound(value: float) -> str:
 
 def render(snapshot: MetricsSnapshot) -> bytes:
     registry = CollectorRegistry(auto_describe=False)
-    registry.register(_SnapshotCollector(snapshot))  # type: ignore[arg-type]
+    registry.register(_SnapshotCollector(snapshot))
     return generate_latest(registry)

@@ -6,9 +6,9 @@ from __future__ import annotations
 from fastapi import APIRouter, Request, Response
 from prometheus_client import CONTENT_TYPE_LATEST
 
-from client.errors import NotReady
-from server.metrics import render
-from server.routes import store_of
+from wavediff.client.errors import NotReady
+from wavediff.server.deps import store_of
+from wavediff.server.metrics import render
 
 router = APIRouter(tags=["operations"])
 

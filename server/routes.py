@@ -5,7 +5,6 @@ the registry, and FastAPI must see each one's body model as a real annotation.
 """
 
 import asyncio
-import re
 import secrets
 import time
 from collections.abc import AsyncIterator
@@ -18,7 +17,7 @@ from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
-from client.contract import (
+from wavediff.client.contract import (
     JOB_TYPES,
     UPLOAD_JOB_TYPES,
     InvertRequest,
@@ -30,7 +29,7 @@ from client.contract import (
     ModelInfo,
     ModelList,
 )
-from client.errors import (
+from wavediff.client.errors import (
     BadRequest,
     JobFinished,
     JobNotFound,
@@ -39,18 +38,16 @@ from client.errors import (
     QueueFull,
     ResultExpired,
     ResultNotFound,
-    Unauthorized,
     UnsupportedMediaType,
 )
-from client.formats import MIME_TYPES, UPLOAD_FORMATS, sniff_format
-from server.errors import error_response
-from server.limits import BodyTooLarge
-from server.settings import ServerSettings
-from server.sources import prepare_sources
-from server.views import job_info, job_path
-from worker.queue import AsyncJobStore, JobRecord, request_fingerprint
+from wavediff.client.formats import MIME_TYPES, UPLOAD_FORMATS, sniff_format
+from wavediff.server.deps import load_job, require_api_key, settings_of, store_of
+from wavediff.server.errors import error_response
+from wavediff.server.limits import BodyTooLarge
+from wavediff.server.sources import prepare_sources
+from wavediff.server.views import job_info, job_path
+from wavediff.worker.protocol import JobRecord, request_fingerprint
 
-_JOB_ID = re.compile(r"[A-Za-z0-9_-]{8,64}")
 _ERRORS: dict[int | str, dict[str, Any]] = {
     code: {"description": text,
            "content": {"application/json": {"example": {"error": "...", "error_type": kind}}}}
@@ -61,35 +58,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
-def settings_of(request: Request) -> ServerSettings:
-    return request.app.state.settings
-
-
-def store_of(request: Request) -> AsyncJobStore:
-    return request.app.state.store
-
-
-def require_api_key(request: Request,
-                    authorization: str | None = Header(None, include_in_schema=False)) -> None:
-    """Bearer auth on every /v1 route when an API key is configured (constant-time comparison)."""
-    expected = settings_of(request).api_key
-    if not expected:
-        return
-    scheme, _, token = (authorization or "").partition(" ")
-    if scheme.lower() != "bearer" or not secrets.compare_digest(token.strip().encode(), expected.encode()):
-        raise Unauthorized("missing or wrong API key: send 'Authorization: Bearer <key>'",
-                           headers={"WWW-Authenticate": "Bearer"})
-
-
 router = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)], responses=_ERRORS)
-
-
-async def load_job(request: Request, job_id: str) -> JobRecord:
-    record = await store_of(request).get(job_id) if _JOB_ID.fullmatch(job_id) else None
-    if record is None:
-        ttl = settings_of(request).job_ttl
-        raise JobNotFound(f"no job {job_id!r}: unknown id, or it expired (jobs are kept {ttl} s)")
-    return record
 
 
 async def current_info(request: Request, record: JobRecord) -> JobInfo:
@@ -138,12 +107,14 @@ def _json_submit_route(job_type: str, model: type[JobRequest]) -> None:
     required = any(f.is_required() for f in model.model_fields.values())
     manipulation = issubclass(model, ManipulationRequest)
 
-    async def submit(request: Request, body: model | None = Body(... if required else None),  # type: ignore[valid-type]
+    async def submit(request: Request,
+                     body: model | None = Body(... if required else None),  # type: ignore[valid-type]  # a runtime class, for FastAPI
                      idempotency_key: str | None = Header(None)) -> JSONResponse:
         if body is None and required:  # a JSON null
             raise RequestValidationError([{"loc": ("body",), "msg": "Field required", "type": "missing"}])
-        options, payload = body or model(), None
-        if manipulation:
+        options: JobRequest = body or model()
+        payload: bytes | None = None
+        if isinstance(options, ManipulationRequest):  # i.e. `manipulation` (options is a `model`), narrowed
             options, payload = await prepare_sources(store_of(request), options,
                                                      settings_of(request).max_upload_bytes)
         return await enqueue(request, job_type, options, idempotency_key, payload=payload)
@@ -309,7 +280,7 @@ async def job_events(request: Request, job_id: str) -> StreamingResponse:
             try:
                 record = await store.get(job_id)
             except redis.RedisError as exc:  # Redis went away mid-stream: say so, end cleanly
-                yield _sse("error", error_response(503, "redis_unavailable", str(exc)).body.decode())
+                yield _sse("error", bytes(error_response(503, "redis_unavailable", str(exc)).body).decode())
                 return
             if record is None:
                 yield _sse("error", '{"error": "the job expired", "error_type": "job_not_found"}')
@@ -334,11 +305,10 @@ async def job_events(request: Request, job_id: str) -> StreamingResponse:
 async def list_models(request: Request) -> ModelList:
     by_name: dict[str, ModelInfo] = {}
     for w in await store_of(request).live_workers():
-        info = w.get("info") or {}
-        name = str(info.get("name") or w.get("model") or "unknown")
-        entry = by_name.setdefault(name, ModelInfo(name=name, **{
-            k: info.get(k) for k in ("preset", "category", "resolution", "has_encoder", "default_steps")},
-            samplers=list(info.get("samplers") or [])))
+        card = w.get("card")
+        if card is None:  # still loading its model
+            continue
+        entry = by_name.setdefault(card.name, ModelInfo(**card.model_dump()))
         if w.get("state") == "ready":
             entry.workers += 1
         device = w.get("device")

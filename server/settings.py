@@ -8,8 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from worker.queue import DEFAULT_REDIS_URL
-from worker.settings import env_value
+from wavediff.worker.protocol import DEFAULT_REDIS_URL, env_value
 
 
 @dataclass

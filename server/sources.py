@@ -13,7 +13,7 @@ import binascii
 import hashlib
 import time
 
-from client.contract import (
+from wavediff.client.contract import (
     HandleSource,
     JobStatus,
     ManipulationRequest,
@@ -22,7 +22,7 @@ from client.contract import (
     UploadRef,
     parse_handle,
 )
-from client.errors import (
+from wavediff.client.errors import (
     BadRequest,
     HandleExpired,
     HandleNotFound,
@@ -31,9 +31,9 @@ from client.errors import (
     UnsupportedMediaType,
     ValidationFailed,
 )
-from client.formats import UPLOAD_FORMATS, sniff_format
-from server.limits import BodyTooLarge
-from worker.queue import AsyncJobStore
+from wavediff.client.formats import UPLOAD_FORMATS, sniff_format
+from wavediff.server.limits import BodyTooLarge
+from wavediff.server.store import AsyncJobStore
 
 MAX_MESH_SOURCES = 2  # sources per job (a, b)
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from client.contract import ErrorBody, JobInfo, Progress, ResultInfo
-from worker.queue import JobRecord
+from wavediff.client.contract import ErrorBody, JobInfo, Progress, ResultInfo
+from wavediff.worker.protocol import JobRecord
 
 
 def job_path(job_id: str) -> str:
@@ -12,7 +12,7 @@ def job_path(job_id: str) -> str:
 
 def job_info(record: JobRecord, queue_position: int | None = None) -> JobInfo:
     base = job_path(record.id)
-    results = []
+    results: list[ResultInfo] = []
     for meta in record.results:
         k = int(meta.get("index", len(results)))
         url = f"{base}/results/{k}"

@@ -10,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -17,7 +18,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from server.embedded import RedisServer, free_port, ready_workers, worker_command
+from wavediff.server.embedded import RedisServer, free_port, ready_workers, worker_command
 
 REPO = Path(__file__).resolve().parents[1]
 # Short timings so reclaim/heartbeat tests take seconds, and one torch thread per worker on 2 cores.
@@ -37,22 +38,23 @@ def wait_until(predicate: Callable[[], object], timeout: float, what: str, inter
 
 
 def _env(extra: dict[str, str] | None = None) -> dict[str, str]:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     env.update(extra or {})
     return env
 
 
 class ApiProcess:
-    """``python -m server --redis-url URL`` (the `wavediff serve --redis-url` code path)."""
+    """``python -m wavediff.server --redis-url URL`` (the `wavediff serve --redis-url` code path)."""
 
     def __init__(self, redis_url: str, log_dir: Path, env: dict[str, str] | None = None) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log = log_dir / f"api-{self.port}.log"
-        cmd = [sys.executable, "-m", "server", "--redis-url", redis_url, "--host", "127.0.0.1",
+        cmd = [sys.executable, "-m", "wavediff.server", "--redis-url", redis_url, "--host", "127.0.0.1",
                "--port", str(self.port), "--log-level", "warning"]
         with self.log.open("wb") as out:
-            self.proc = subprocess.Popen(cmd, cwd=REPO, env=_env(env), stdout=out, stderr=subprocess.STDOUT)
+            self.proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), env=_env(env), stdout=out,
+                                         stderr=subprocess.STDOUT)
         wait_until(self._healthy, 30, "the API to answer /healthz")
 
     def _healthy(self) -> bool:
@@ -73,13 +75,14 @@ class ApiProcess:
 
 
 class WorkerProcess:
-    """``python -m worker`` on the tiny model; ``log_text()`` for assertions and failure messages."""
+    """``python -m wavediff.worker`` on the tiny model; ``log_text()`` for assertions and failure messages."""
 
     def __init__(self, redis_url: str, model: Path, log_dir: Path, args: list[str] | None = None) -> None:
         self.log = log_dir / f"worker-{time.monotonic_ns()}.log"
         cmd = worker_command(redis_url, str(model), extra=args if args is not None else FAST_WORKER_ARGS)
         with self.log.open("wb") as out:
-            self.proc = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=out, stderr=subprocess.STDOUT)
+            self.proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), env=_env(), stdout=out,
+                                         stderr=subprocess.STDOUT)
 
     @property
     def pid(self) -> int:
@@ -167,7 +170,7 @@ def redis_server(redis_binary: str) -> Iterator[RedisServer]:
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The tiny random model saved as a checkpoint folder, as a worker loads it with --model."""
-    pipeline = pytest.importorskip("models.pipeline")
+    pipeline = pytest.importorskip("wavediff.models.inference.pipeline")
     path = tmp_path_factory.mktemp("model") / "tiny"
     pipeline.Pipeline.random("tiny", seed=0).save(path)
     return path

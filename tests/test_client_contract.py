@@ -8,9 +8,24 @@ import sys
 import pytest
 from pydantic import ValidationError
 
-from client import errors
-from client.contract import JOB_TYPES, MAX_SHAPES, SEED_MAX, GenerateRequest, InvertRequest, JobStatus
-from client.sdk import _SSE, Client
+from wavediff.client import errors
+from wavediff.client.contract import (
+    JOB_TYPES,
+    MAX_SHAPES,
+    SEED_MAX,
+    GenerateRequest,
+    InterpolateRequest,
+    InvertRequest,
+    JobInfo,
+    JobStatus,
+    ModelCard,
+    Progress,
+)
+from wavediff.client.sdk import _SSE, Client, _ProgressBar
+
+CARD = ModelCard(name="chair", version="3", preset="cpu", category="chair", resolution=64, levels=2, coarse_size=28,
+                 detail_size=40, has_encoder=True, has_detail=True, samplers=["ddpm", "ddim", "dpmsolver"],
+                 default_sampler="dpmsolver", sampler_steps={"ddpm": 100, "ddim": 50, "dpmsolver": 20})
 
 
 def test_generate_bounds() -> None:
@@ -52,7 +67,7 @@ def test_error_classes_by_type() -> None:
 
 
 def test_model_error_types_all_have_a_client_class() -> None:
-    model_errors = pytest.importorskip("models.errors")
+    model_errors = pytest.importorskip("wavediff.models.errors")
     types = {cls.error_type for cls in vars(model_errors).values()
              if isinstance(cls, type) and issubclass(cls, model_errors.WavediffError)}
     assert types - {"wavediff_error"} <= set(errors.ERROR_CLASSES)
@@ -86,3 +101,25 @@ def test_client_imports_neither_torch_nor_fastapi() -> None:
             "print(bad); sys.exit(1 if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_the_card_decides_unset_sampling_once() -> None:
+    assert CARD.default_steps == 20
+    assert CARD.sampling(GenerateRequest()) == ("dpmsolver", 20)  # the model's default sampler and steps
+    assert CARD.sampling(GenerateRequest(sampler="ddpm")) == ("ddpm", 100)  # that sampler's default steps
+    assert CARD.sampling(GenerateRequest(sampler="ddim", steps=7)) == ("ddim", 7)
+    assert CARD.sampling(InvertRequest()) == ("ddim", 50)  # inverted noise needs deterministic DDIM
+    assert CARD.sampling(InvertRequest(noise="seed")) == ("ddpm", 100)  # the paper's setting
+    assert CARD.sampling(InterpolateRequest(a={"seed": 1}, b={"seed": 2}, alphas=[0.5], steps=9)) == ("ddim", 9)
+    assert ModelCard.model_validate_json(CARD.model_dump_json()) == CARD
+
+
+def test_the_progress_bar_is_silent_when_output_is_not_a_terminal(capsys: pytest.CaptureFixture[str]) -> None:
+    info = JobInfo(id="j" * 22, type="generate", status=JobStatus.running, created_at=0.0, events_url="/e",
+                   progress=Progress(stage="sampling", step=3, total=20))
+    bar = _ProgressBar(True, info.id)
+    for step in range(20):
+        bar.update(info.model_copy(update={"progress": Progress(stage="sampling", step=step, total=20)}))
+    bar.close()
+    assert bar.bar is not None and bar.bar.disable  # captured stderr is not a TTY
+    assert capsys.readouterr().err == ""

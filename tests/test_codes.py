@@ -7,7 +7,7 @@ import io
 import numpy as np
 import pytest
 
-from models.codes import ShapeCode, interpolate, lerp, slerp
+from wavediff.models.inference.codes import ShapeCode, interpolate, lerp, slerp
 
 
 def test_round_trip_with_and_without_offset() -> None:

@@ -13,12 +13,11 @@ from pathlib import Path
 import pytest
 import redis
 
-from client import Client, JobStatus
-from server.embedded import free_port
+from wavediff.client import Client, JobStatus
+from wavediff.server.embedded import free_port
 
 pytest_plugins = ["service_fixtures"]
 pytestmark = pytest.mark.slow
-REPO = Path(__file__).resolve().parents[1]
 
 
 def test_embedded_serve_runs_jobs_and_cleans_up(redis_binary: str, tiny_model: Path, tmp_path: Path) -> None:
@@ -26,8 +25,9 @@ def test_embedded_serve_runs_jobs_and_cleans_up(redis_binary: str, tiny_model: P
     env = {k: v for k, v in os.environ.items() if not k.startswith("WAVEDIFF_")}
     env.update(PYTHONUNBUFFERED="1", WAVEDIFF_THREADS="1")
     with log.open("wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "server", "--port", str(port), "--model", str(tiny_model)],
-                                cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--port", str(port),
+                                 "--model", str(tiny_model)],
+                                cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT)
     try:
         with Client(f"http://127.0.0.1:{port}") as c:
             deadline = time.monotonic() + 120

@@ -14,8 +14,8 @@ from typing import Any
 import httpx
 import pytest
 
-from client import Client, JobStatus
-from client.errors import JobNotFound, NotReady, RedisUnavailable
+from wavediff.client import Client, JobStatus
+from wavediff.client.errors import JobNotFound, NotReady, RedisUnavailable
 
 pytest_plugins = ["service_fixtures"]
 pytestmark = pytest.mark.slow

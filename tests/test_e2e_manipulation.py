@@ -14,9 +14,9 @@ import httpx
 import pytest
 import redis
 
-from client import Client, Job, JobInfo, JobStatus, mesh_source
-from client.errors import HandleExpired, HandleNotFound, InvalidRegion, JobCanceled
-from worker.queue import Keys
+from wavediff.client import Client, Job, JobInfo, JobStatus, mesh_source
+from wavediff.client.errors import HandleExpired, HandleNotFound, InvalidRegion, JobCanceled
+from wavediff.worker.protocol import Keys
 
 pytest_plugins = ["service_fixtures"]
 pytestmark = pytest.mark.slow

@@ -15,9 +15,9 @@ import httpx
 import numpy as np
 import pytest
 
-from client import AsyncClient, Client, JobStatus
-from client.errors import InvalidMesh, JobCanceled, JobNotFound, ResultNotFound
-from client.formats import sniff_format
+from wavediff.client import AsyncClient, Client, JobStatus
+from wavediff.client.errors import InvalidMesh, JobCanceled, JobNotFound, ResultNotFound
+from wavediff.client.formats import sniff_format
 
 pytest_plugins = ["service_fixtures"]
 pytestmark = pytest.mark.slow

@@ -16,7 +16,7 @@ import pytest
 import trimesh
 from scipy.optimize import linear_sum_assignment
 
-from models.evaluation import (
+from wavediff.models.evaluation import (
     chamfer_distance,
     emd,
     generation_metrics,
@@ -30,7 +30,7 @@ from models.evaluation import (
     percentile_picks,
     sample_surface,
 )
-from models.evaluation.io import file_seed, ply_face_count
+from wavediff.models.evaluation.io import file_seed, ply_face_count
 
 # ---------------------------------------------------------------- independent references
 
@@ -84,8 +84,8 @@ def separated_grids(n_shapes: int, side: int = 3) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def small_meshes() -> list[trimesh.Trimesh]:
-    from models.meshing import volume_to_mesh
-    from models.shapes.families import make_shape
+    from wavediff.models.data.shapes.families import make_shape
+    from wavediff.models.representation.meshing import volume_to_mesh
 
     return [volume_to_mesh(make_shape(fam, s).tsdf(24)) for fam in ("chair", "table") for s in (1, 2, 3)]
 
@@ -367,7 +367,7 @@ FURNITURE = ("armchair", "bed_double_a", "cactus_large", "chair_desk_a", "lamp_s
 def test_real_furniture_resampled_copies_are_memorisation(furniture_dir: Path) -> None:
     """Real GLBs: two independent samplings of one mesh are closer than any two different meshes, so a
     'generated' set of resampled references has COV 100% and 1-NNA 0%."""
-    from models.mesh_io import load_mesh
+    from wavediff.models.representation.mesh_io import load_mesh
 
     files = [furniture_dir / f"kaykit_{n}.glb" for n in FURNITURE]
     if not all(f.is_file() for f in files):

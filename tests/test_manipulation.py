@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from models import manipulation as M
-from models.codes import ShapeCode
-from models.errors import InvalidRegion, InvalidRequest
-from models.pipeline import Pipeline
-from models.regions import coarse_positions, parse_region, region_mask
+from wavediff.models.errors import InvalidRegion, InvalidRequest
+from wavediff.models.inference import manipulation as mix
+from wavediff.models.inference.codes import ShapeCode
+from wavediff.models.inference.pipeline import Pipeline
+from wavediff.models.representation.regions import coarse_positions, parse_region, region_mask
 
 
 @pytest.fixture(scope="module")
@@ -56,35 +56,35 @@ def test_mixing_is_local_modes_differ_and_the_donor_is_never_resampled(pipe: Pip
     z_a, z_b = _codes(0, offset=True)
     p = pipe.preset
     mask = region_mask(parse_region([{"min": [-1, -1, -1], "max": [1, 0, 1]}]), p.coarse_size, p.resolution, p.levels)
-    out = {mode: M.mixed_sample(pipe, [0], [5], [z_a], [z_b], mask, "ddpm", 20, delta_t=5, harmonize=2, mode=mode,
-                                with_donors=True) for mode in M.MODES}
+    out = {mode: mix.mixed_sample(pipe, [0], [5], [z_a], [z_b], mask, "ddpm", 20, delta_t=5, harmonize=2, mode=mode,
+                                with_donors=True) for mode in mix.MODES}
     alone_a = pipe.sample_coarse([0], "ddpm", 20, eta=1.0, codes=[z_a])
     alone_b = pipe.sample_coarse([5], "ddpm", 20, eta=1.0, codes=[z_b])
     m = torch.as_tensor(mask)
     direct = out["direct"][0, 0]
     torch.testing.assert_close(direct, m * alone_b[0, 0] + (1 - m) * alone_a[0, 0], rtol=1e-4, atol=1e-4)
-    for mode in M.MODES:  # the donor is the known region: harmonisation re-samples only the main process
+    for mode in mix.MODES:  # the donor is the known region: harmonisation re-samples only the main process
         torch.testing.assert_close(out[mode][1], alone_b[0], rtol=1e-4, atol=1e-4)
     assert not torch.allclose(out["full"][0], out["no_harmonize"][0])
-    again = M.mixed_sample(pipe, [0], [5], [z_a], [z_b], mask, "ddpm", 20, delta_t=5, harmonize=2)
+    again = mix.mixed_sample(pipe, [0], [5], [z_a], [z_b], mask, "ddpm", 20, delta_t=5, harmonize=2)
     torch.testing.assert_close(again, out["full"][:1])
 
 
 def test_job_functions(pipe: Pipeline) -> None:
     z_a, z_b = _codes(1)
     boxes = parse_region([{"min": [-1, -1, -1], "max": [1, -0.2, 1]}])
-    shapes = M.interpolate(pipe, z_a, z_b, [0.0, 0.5, 1.0], steps=4, method="slerp")
+    shapes = mix.interpolate(pipe, z_a, z_b, [0.0, 0.5, 1.0], steps=4, method="slerp")
     assert len(shapes) == 3 and all(len(s.mesh.faces) for s in shapes)
-    rep = M.part_replace(pipe, z_a, z_b, boxes, steps=10, delta_t=5, harmonize=1)
+    rep = mix.part_replace(pipe, z_a, z_b, boxes, steps=10, delta_t=5, harmonize=1)
     assert len(rep.mesh.faces) > 0
-    inter = M.part_interpolate(pipe, z_a, z_b, boxes, [0.25, 0.75], steps=10, delta_t=5, harmonize=1)
-    regen = M.part_regenerate(pipe, z_a, boxes, n=2, seed=3, steps=10, delta_t=5, harmonize=1)
+    inter = mix.part_interpolate(pipe, z_a, z_b, boxes, [0.25, 0.75], steps=10, delta_t=5, harmonize=1)
+    regen = mix.part_regenerate(pipe, z_a, boxes, n=2, seed=3, steps=10, delta_t=5, harmonize=1)
     assert len(inter) == 2 and [s.seed for s in regen] == [3, 4]
     assert not np.allclose(regen[0].coarse, regen[1].coarse)
-    z_seed = M.code_of_seed(pipe, 7, "ddim", 3)
+    z_seed = mix.code_of_seed(pipe, 7, "ddim", 3)
     assert z_seed.z.shape == (16,) and z_seed.offset is None
     with pytest.raises(InvalidRequest):
-        M.part_replace(pipe, z_a, z_b, boxes, sampler="dpmsolver", steps=4)
+        mix.part_replace(pipe, z_a, z_b, boxes, sampler="dpmsolver", steps=4)
 
 
 def _noisy(pipe: Pipeline, seeds: tuple[int, int]) -> tuple[ShapeCode, ShapeCode]:
@@ -98,23 +98,23 @@ def test_inverted_noise_gives_the_endpoints_back(pipe: Pipeline) -> None:
     part-replace donor is B's own sample."""
     z_a, z_b = _noisy(pipe, (2, 3))
     own = [pipe.sample_coarse([0], "ddim", 6, codes=[z], use_noise=True) for z in (z_a, z_b)]
-    path = M.interpolate(pipe, z_a, z_b, [0.0, 0.5, 1.0], seed=11, sampler="ddim", steps=6, use_noise=True)
+    path = mix.interpolate(pipe, z_a, z_b, [0.0, 0.5, 1.0], seed=11, sampler="ddim", steps=6, use_noise=True)
     np.testing.assert_allclose(path[0].coarse, own[0][0, 0].numpy(), atol=1e-4)
     np.testing.assert_allclose(path[2].coarse, own[1][0, 0].numpy(), atol=1e-4)
     assert not np.allclose(path[1].coarse, path[0].coarse, atol=1e-3)
-    seeded = M.interpolate(pipe, z_a, z_b, [0.0], seed=11, sampler="ddim", steps=6)
+    seeded = mix.interpolate(pipe, z_a, z_b, [0.0], seed=11, sampler="ddim", steps=6)
     assert not np.allclose(seeded[0].coarse, path[0].coarse, atol=1e-3)  # the paper's setting: the seed's noise
     p = pipe.preset
     mask = region_mask(parse_region([{"min": [-1, -1, -1], "max": [1, 0, 1]}]), p.coarse_size, p.resolution, p.levels)
-    mixed = M.mixed_sample(pipe, [0], [1], [z_a], [z_b], mask, "ddim", 6, delta_t=2, harmonize=1,
+    mixed = mix.mixed_sample(pipe, [0], [1], [z_a], [z_b], mask, "ddim", 6, delta_t=2, harmonize=1,
                            with_donors=True, use_noise=True)
     torch.testing.assert_close(mixed[1], own[1][0], rtol=1e-4, atol=1e-4)
     # harmonisation backs up by DDIM's inverse step, not fresh noise: the seeds no longer matter
-    reseeded = M.mixed_sample(pipe, [7], [8], [z_a], [z_b], mask, "ddim", 6, delta_t=2, harmonize=1, use_noise=True)
+    reseeded = mix.mixed_sample(pipe, [7], [8], [z_a], [z_b], mask, "ddim", 6, delta_t=2, harmonize=1, use_noise=True)
     torch.testing.assert_close(reseeded, mixed[:1], rtol=1e-4, atol=1e-4)
-    unharmonised = M.mixed_sample(pipe, [0], [1], [z_a], [z_b], mask, "ddim", 6, delta_t=2, mode="no_harmonize",
+    unharmonised = mix.mixed_sample(pipe, [0], [1], [z_a], [z_b], mask, "ddim", 6, delta_t=2, mode="no_harmonize",
                                   use_noise=True)
     assert not torch.allclose(unharmonised, mixed[:1], atol=1e-4)
     with pytest.raises(InvalidRequest, match="deterministic"):
-        M.interpolate(pipe, z_a, z_b, [0.5], sampler="ddpm", steps=4, use_noise=True)
-    assert M.code_of_seed(pipe, 7, "ddim", 3, use_noise=True).noise is not None
+        mix.interpolate(pipe, z_a, z_b, [0.5], sampler="ddpm", steps=4, use_noise=True)
+    assert mix.code_of_seed(pipe, 7, "ddim", 3, use_noise=True).noise is not None

@@ -13,9 +13,10 @@ from typing import Any
 import pytest
 import redis
 
-from server.app import create_app
-from server.settings import ServerSettings
-from worker.queue import JobQueue, Keys, StoredShape
+from wavediff.server.app import create_app
+from wavediff.server.settings import ServerSettings
+from wavediff.worker.protocol import Keys
+from wavediff.worker.queue import JobQueue, StoredShape
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -77,7 +78,7 @@ def test_handles_are_checked_at_submission(api: tuple[TestClient, JobQueue]) -> 
     assert_error(_replace(c, {"handle": f"{queued}.0"}), 409, "handle_not_ready")
     c.delete(f"/v1/jobs/{queued}")
     assert_error(_replace(c, {"handle": f"{queued}.0"}), 404, "handle_not_found")
-    q.r.delete(q.keys.result(job_id, 1))  # what the result TTL does
+    q.redis.delete(q.keys.result(job_id, 1))  # what the result TTL does
     assert_error(_replace(c, {"handle": f"{job_id}.1"}), 410, "handle_expired")
     assert_error(c.post("/v1/interpolate", json={"a": {"seed": 1}, "b": {"handle": f"{job_id}.1"},
                                                  "alphas": [0.5]}), 410, "handle_expired")

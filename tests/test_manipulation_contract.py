@@ -10,8 +10,8 @@ from typing import Any
 import pytest
 from pydantic import ValidationError
 
-from client import errors
-from client.contract import (
+from wavediff.client import errors
+from wavediff.client.contract import (
     JOB_TYPES,
     MANIPULATION_JOB_TYPES,
     HandleSource,
@@ -26,8 +26,8 @@ from client.contract import (
     check_region,
     parse_handle,
 )
-from client.sdk import AsyncClient, Client, Job, _manipulation, mesh_source, source
-from server.errors import validation_error_type
+from wavediff.client.sdk import AsyncClient, Client, Job, _manipulation, mesh_source, source
+from wavediff.server.errors import validation_error_type
 
 HANDLE = "A" * 22 + ".1"
 BOX = {"min": [-1, -1, -1], "max": [1, 0, 1]}

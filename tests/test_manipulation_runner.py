@@ -8,13 +8,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from client.contract import JOB_TYPES, StoredMeshSource, UploadRef
-from worker.manipulate import source_code
-from worker.runner import RUNNERS, JobInput, RunOptions, describe_error, run_manipulation
+from wavediff.client.contract import JOB_TYPES, StoredMeshSource, UploadRef
+from wavediff.worker.manipulate import source_code
+from wavediff.worker.runner import RUNNERS, JobInput, RunOptions, describe_error, run_manipulation
 
-pipeline = pytest.importorskip("models.pipeline")
+pipeline = pytest.importorskip("wavediff.models.inference.pipeline")
+inversion = pytest.importorskip("wavediff.models.inference.inversion")
 trimesh = pytest.importorskip("trimesh")
-model_errors = pytest.importorskip("models.errors")
+model_errors = pytest.importorskip("wavediff.models.errors")
 
 BOX = [{"min": [-1, -1, -1], "max": [1, 0, 1]}]
 FAST = {"steps": 4, "delta_t": 2, "harmonize": 1, "seed": 3}
@@ -92,7 +93,7 @@ def test_an_inline_mesh_is_encoded_as_invert_encodes_it(pipe: Any) -> None:
                                                                             "file_type": "obj"}, "refine_steps": 2},
                                                            "region": BOX, **FAST})
     code = source_code(pipe, "a", request.a, request, 4, {}, b"xyz" + data, lambda *s: None)
-    expected = pipe.invert(data, file_type="obj", seed=3, steps=1, refine_steps=2).code
+    expected = inversion.invert(pipe, data, file_type="obj", seed=3, steps=1, refine_steps=2).code
     np.testing.assert_allclose(code.z, expected.z, rtol=0, atol=1e-6)
     np.testing.assert_allclose(code.offset, expected.offset, rtol=0, atol=1e-6)
     missing = StoredMeshSource(upload=UploadRef(offset=0, size=len(data), file_type="obj"))

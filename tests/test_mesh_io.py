@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from client.formats import sniff_format
-from models.errors import InvalidMesh, MeshTooLarge
-from models.mesh_io import export_mesh, load_mesh, load_normalized, normalize_mesh
+from wavediff.client.formats import sniff_format
+from wavediff.models.errors import InvalidMesh, MeshTooLarge
+from wavediff.models.representation.mesh_io import export_mesh, load_mesh, load_normalized, normalize_mesh
 
 
 def test_normalisation_convention() -> None:

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from models.mesh_io import load_normalized
-from models.narrowband import band_unsigned, component_samples
-from models.tsdf import compute_tsdf, grid_points, unsigned_distance, winding_number
+from wavediff.models.representation.mesh_io import load_normalized
+from wavediff.models.representation.narrowband import band_unsigned, component_samples
+from wavediff.models.representation.tsdf import compute_tsdf, grid_points, unsigned_distance, winding_number
 
 
 def reference_tsdf(mesh: trimesh.Trimesh, n: int, clip: float = 0.1) -> np.ndarray:

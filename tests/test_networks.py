@@ -8,10 +8,10 @@ from dataclasses import replace
 import pytest
 import torch
 
-from models.checkpoint import build_networks
-from models.codes import spread
-from models.config import ENCODER_HEADS, PRESETS, Preset, UNetConfig
-from models.networks import Encoder, UNet3D, count_parameters
+from wavediff.models.config import ENCODER_HEADS, PRESETS, Preset, UNetConfig
+from wavediff.models.inference.codes import spread
+from wavediff.models.nn.checkpoint import build_networks
+from wavediff.models.nn.networks import Encoder, UNet3D, count_parameters
 
 
 def test_paper_preset_builds_and_runs_one_forward() -> None:

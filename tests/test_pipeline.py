@@ -9,10 +9,11 @@ import pytest
 import torch
 import trimesh
 
-from models.codes import ShapeCode
-from models.errors import Canceled, InvalidRequest
-from models.mesh_io import export_mesh
-from models.pipeline import Pipeline
+from wavediff.models.errors import Canceled, InvalidRequest
+from wavediff.models.inference.codes import ShapeCode
+from wavediff.models.inference.inversion import invert
+from wavediff.models.inference.pipeline import Pipeline
+from wavediff.models.representation.mesh_io import export_mesh
 
 
 @pytest.fixture(scope="module")
@@ -54,17 +55,17 @@ def test_onnx_detail_parity(pipe: Pipeline, tmp_path: Path, furniture_dir) -> No
 
 def test_invert_encoder_only_and_refined(pipe: Pipeline) -> None:
     data = export_mesh(trimesh.creation.box(extents=(1.0, 0.6, 0.4)), "glb")
-    res = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=0)
+    res = invert(pipe, data, seed=0, sampler="ddim", steps=3, refine_steps=0)
     assert res.code.z.shape == (pipe.preset.encoder.latent_dim,) and res.code.offset is None
     assert np.isfinite(res.chamfer)
-    refined = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=5)  # default: the projections
+    refined = invert(pipe, data, seed=0, sampler="ddim", steps=3, refine_steps=5)  # default: the projections
     assert len(refined.refine_losses) == 5 and np.array_equal(refined.code.z, res.code.z)
     assert refined.code.offset.shape == (sum(pipe.offset_sizes),) and np.abs(refined.code.offset).max() > 0
-    by_z = pipe.invert(data, seed=0, sampler="ddim", steps=3, refine_steps=5, refine_target="latent")
+    by_z = invert(pipe, data, seed=0, sampler="ddim", steps=3, refine_steps=5, refine_target="latent")
     assert by_z.code.offset is None and not np.allclose(by_z.code.z, res.code.z)
     assert refined.refine_losses[0] == by_z.refine_losses[0]  # same start, same noise and t
     with pytest.raises(InvalidRequest):
-        pipe.invert(data, steps=1, refine_steps=1, refine_target="weights")
+        invert(pipe, data, steps=1, refine_steps=1, refine_target="weights")
 
 
 def test_a_code_conditions_through_its_projections(pipe: Pipeline) -> None:
@@ -97,9 +98,9 @@ def test_own_noise_makes_sampling_seed_free_and_generated_codes_keep_theirs(pipe
 
 def test_invert_with_inverted_noise_comes_back_from_it(pipe: Pipeline) -> None:
     data = trimesh.creation.box(extents=(1.0, 0.5, 0.7)).export(file_type="obj").encode()
-    res = pipe.invert(data, file_type="obj", seed=0, sampler="ddim", steps=3, refine_steps=0)
+    res = invert(pipe, data, file_type="obj", seed=0, sampler="ddim", steps=3, refine_steps=0)
     assert res.code.noise is not None and {"encoding", "noise"} <= set(res.timings)
-    seed_mode = pipe.invert(data, file_type="obj", seed=0, sampler="ddpm", steps=3, refine_steps=0, noise="seed")
+    seed_mode = invert(pipe, data, file_type="obj", seed=0, sampler="ddpm", steps=3, refine_steps=0, noise="seed")
     np.testing.assert_allclose(seed_mode.code.z, res.code.z, atol=1e-6)
     with pytest.raises(InvalidRequest, match="deterministic"):
-        pipe.invert(data, file_type="obj", sampler="ddpm", steps=3, refine_steps=0)
+        invert(pipe, data, file_type="obj", sampler="ddpm", steps=3, refine_steps=0)

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from models.dataset import CoefficientDataset
-from models.prepare import prepare
+from wavediff.models.data.dataset import CoefficientDataset
+from wavediff.models.data.prepare import prepare
 
 
 def test_prepare_folder_with_bad_mesh_and_resume(tmp_path: Path) -> None:

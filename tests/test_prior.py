@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from models.diffusion import Schedule
-from models.prior import GaussianPrior
-from models.samplers import make_sampler, sample
+from wavediff.models.diffusion.prior import GaussianPrior
+from wavediff.models.diffusion.samplers import make_sampler, sample
+from wavediff.models.diffusion.schedule import Schedule
 
 
 class _Chunks:

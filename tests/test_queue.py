@@ -13,9 +13,11 @@ import pytest
 import redis
 import redis.asyncio as aioredis
 
-from client.contract import JobStatus
-from client.errors import IdempotencyConflict, QueueFull, ResultTooLarge
-from worker.queue import GROUP, AsyncJobStore, JobQueue, Keys, StoredShape, fit_results
+from wavediff.client.contract import JobStatus
+from wavediff.client.errors import IdempotencyConflict, QueueFull, ResultTooLarge
+from wavediff.server.store import AsyncJobStore
+from wavediff.worker.protocol import GROUP, Keys
+from wavediff.worker.queue import JobQueue, StoredShape, fit_results
 
 pytest_plugins = ["service_fixtures"]
 

@@ -11,7 +11,7 @@ import trimesh
 from PIL import Image
 from scipy.spatial import ConvexHull
 
-from models.render import BACKGROUND, project, render_grid, render_mesh, render_points, save_png
+from wavediff.models.evaluation.render import BACKGROUND, project, render_grid, render_mesh, render_points, save_png
 
 
 def _foreground(img: np.ndarray) -> np.ndarray:

@@ -6,9 +6,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from models.diffusion import Schedule
-from models.errors import Canceled
-from models.samplers import invert_ddim, make_sampler, sample, space_timesteps
+from wavediff.models.diffusion.samplers import invert_ddim, make_sampler, sample, space_timesteps
+from wavediff.models.diffusion.schedule import Schedule
+from wavediff.models.errors import Canceled
 
 MU, SD = 0.7, 0.4
 

@@ -12,10 +12,11 @@ from typing import Any
 import pytest
 import redis
 
-from server.app import create_app
-from server.embedded import free_port
-from server.settings import ServerSettings
-from worker.queue import JobQueue, Keys, StoredShape
+from wavediff.server.app import create_app
+from wavediff.server.embedded import free_port
+from wavediff.server.settings import ServerSettings
+from wavediff.worker.protocol import Keys
+from wavediff.worker.queue import JobQueue, StoredShape
 
 with warnings.catch_warnings():  # starlette's note about httpx versions is not ours to fix
     warnings.simplefilter("ignore")
@@ -87,7 +88,7 @@ def test_results_download_then_expire_as_410(make_client: Any, redis_server: Any
     assert c.get(f"/v1/jobs/{job_id}/results/0/latent").content == b"npy"
     assert_error(c.get(f"/v1/jobs/{job_id}/results/0?format=obj"), 404, "result_not_found")
     assert_error(c.get(f"/v1/jobs/{job_id}/results/1"), 404, "result_not_found")
-    q.r.delete(keys.result(job_id, 0))  # what the result TTL does
+    q.redis.delete(keys.result(job_id, 0))  # what the result TTL does
     assert_error(c.get(f"/v1/jobs/{job_id}/result"), 410, "result_expired")
     assert_error(c.get(f"/v1/jobs/{job_id}/results/0/latent"), 410, "result_expired")
 

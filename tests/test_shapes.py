@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.meshing import volume_to_mesh
-from models.shapes import make_shape
-from models.tsdf import compute_tsdf
+from wavediff.models.data.shapes import make_shape
+from wavediff.models.representation.meshing import volume_to_mesh
+from wavediff.models.representation.tsdf import compute_tsdf
 
 
 @pytest.mark.parametrize("family", ["chair", "table"])

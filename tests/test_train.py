@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from models.checkpoint import build_networks, load_checkpoint, save_checkpoint
-from models.config import get_preset
-from models.prepare import prepare
-from models.train import TrainConfig, Trainer, export_model
+from wavediff.models.config import get_preset
+from wavediff.models.data.prepare import prepare
+from wavediff.models.nn.checkpoint import build_networks, load_checkpoint, save_checkpoint
+from wavediff.models.training.export import export_model
+from wavediff.models.training.trainer import TrainConfig, Trainer
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +51,7 @@ def test_generator_training_reduces_loss(tiny_data: Path, tmp_path: Path) -> Non
 
 
 def test_high_t_weight_moves_the_loss_to_where_the_shape_is_lost() -> None:
-    from models.diffusion import Schedule
+    from wavediff.models.diffusion.schedule import Schedule
 
     sched = Schedule()
     np.testing.assert_array_equal(sched.loss_weights(1.0), np.ones(sched.T))  # the paper's uniform loss

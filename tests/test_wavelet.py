@@ -7,7 +7,7 @@ import pytest
 import pywt
 import torch
 
-from models import wavelet
+from wavediff.models.representation import wavelet
 
 
 @pytest.mark.parametrize("n,levels,expected", [(256, 3, [256, 136, 76, 46]), (128, 3, [128, 72, 44, 30]),

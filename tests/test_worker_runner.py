@@ -12,10 +12,10 @@ import io
 import numpy as np
 import pytest
 
-from client.contract import JOB_TYPES, GenerateRequest
-from worker.runner import RUNNERS, JobInput, RunOptions, describe_error, run_generate
+from wavediff.client.contract import JOB_TYPES, GenerateRequest
+from wavediff.worker.runner import RUNNERS, JobInput, RunOptions, describe_error, run_generate
 
-pipeline = pytest.importorskip("models.pipeline")
+pipeline = pytest.importorskip("wavediff.models.inference.pipeline")
 trimesh = pytest.importorskip("trimesh")
 
 
@@ -46,7 +46,7 @@ def test_every_job_type_has_a_runner() -> None:
 
 
 def test_describe_error_keeps_the_models_error_type() -> None:
-    errors = pytest.importorskip("models.errors")
+    errors = pytest.importorskip("wavediff.models.errors")
     assert describe_error(errors.MeshTooLarge("3M faces")) == ("mesh_too_large", "3M faces")
     assert describe_error(errors.Canceled("stop"))[0] == "canceled"
     assert describe_error(ValueError("boom")) == ("internal_error", "ValueError: boom")
@@ -71,6 +71,6 @@ def test_a_seed_gives_the_same_shape_alone_or_in_a_batch(pipe: object) -> None:
 
 
 def test_progress_returning_false_cancels(pipe: object) -> None:
-    errors = pytest.importorskip("models.errors")
+    errors = pytest.importorskip("wavediff.models.errors")
     with pytest.raises(errors.Canceled):
         run_generate(pipe, [_job("x", seed=1)], lambda *s: False, RunOptions())  # type: ignore[arg-type]

@@ -1,8 +1,8 @@
-"""``python -m worker ...``: the ``wavediff worker`` command without the rest of the CLI."""
+"""``python -m wavediff.worker ...``: the ``wavediff worker`` command without the rest of the CLI."""
 
 import typer
 
-from worker.cli import worker_cmd
+from wavediff.worker.cli import worker_cmd
 
 if __name__ == "__main__":
     typer.run(worker_cmd)

@@ -37,8 +37,8 @@ def worker_cmd(
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
     """Consume jobs: generate and invert shapes, with dynamic batching of compatible jobs."""
-    from worker.service import Worker
-    from worker.settings import WorkerSettings
+    from wavediff.worker.service import Worker
+    from wavediff.worker.settings import WorkerSettings
 
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:

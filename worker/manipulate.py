@@ -11,9 +11,9 @@ import base64
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypedDict, TypeVar
 
-from client.contract import (
+from wavediff.client.contract import (
     HandleSource,
     InterpolateRequest,
     ManipulationRequest,
@@ -25,15 +25,33 @@ from client.contract import (
     SeedSource,
     StoredMeshSource,
 )
-from client.errors import HandleExpired
-from client.formats import sniff_format
+from wavediff.client.errors import HandleExpired
+from wavediff.client.formats import sniff_format
 
 if TYPE_CHECKING:  # pragma: no cover
-    from models.codes import ShapeCode
-    from models.pipeline import GeneratedShape, Pipeline
+    from wavediff.models.inference.codes import ShapeCode
+    from wavediff.models.inference.pipeline import GeneratedShape, Pipeline
 
 ProgressFn = Callable[[str, int, int], "bool | None"]
 T = TypeVar("T")
+
+
+class _Sampling(TypedDict):
+    """Keyword arguments every ``models.inference.manipulation`` job function takes."""
+
+    sampler: str
+    steps: int
+    progress: ProgressFn
+    use_noise: bool
+
+
+class _Mixing(_Sampling):
+    """Those of the region-aware functions (part replace, interpolate, regenerate)."""
+
+    margin: float
+    mode: str
+    delta_t: int
+    harmonize: int
 
 
 @dataclass
@@ -76,15 +94,8 @@ class StageClock:
         self._stage, self._since = stage, now
 
 
-def noise_steps(steps: int) -> int:
-    """DDIM inversion steps for a job sampling with ``steps``: never more than the job's own."""
-    from models.pipeline import NOISE_STEPS
-
-    return min(NOISE_STEPS, steps)
-
-
 def _check(progress: ProgressFn, stage: str, step: int, total: int) -> None:
-    from models.pipeline import check_progress  # models stays a lazy import of the worker
+    from wavediff.models.progress import check_progress  # the numerical core stays a lazy import here
 
     check_progress(progress, stage, step, total)
 
@@ -97,7 +108,7 @@ def _chunks(items: Sequence[T], size: int) -> list[Sequence[T]]:
 
 
 def _mesh_bytes(name: str, source: StoredMeshSource | MeshSource, payload: bytes | None) -> tuple[bytes, str | None]:
-    from models.errors import InvalidMesh
+    from wavediff.models.errors import InvalidMesh
 
     if isinstance(source, MeshSource):  # not through the API (a job written by hand, a test): decode here
         data = base64.b64decode(source.mesh)
@@ -109,8 +120,8 @@ def _mesh_bytes(name: str, source: StoredMeshSource | MeshSource, payload: bytes
 
 
 def _handle_code(pipe: Pipeline, name: str, handle: str, codes: dict[str, bytes | None]) -> ShapeCode:
-    from models.codes import ShapeCode
-    from models.errors import InvalidRequest
+    from wavediff.models.errors import InvalidRequest
+    from wavediff.models.inference.codes import ShapeCode
 
     data = codes.get(handle)
     if data is None:
@@ -128,19 +139,20 @@ def _handle_code(pipe: Pipeline, name: str, handle: str, codes: dict[str, bytes 
 def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationRequest, steps: int,
                 codes: dict[str, bytes | None], payload: bytes | None, progress: ProgressFn) -> ShapeCode:
     """The shape code of one source: a stored handle, a generated sample, or an inline mesh encoded as
-    ``Pipeline.invert`` encodes it (``Pipeline.code_of_mesh``)."""
-    from models import manipulation as M
-    from models.mesh_io import load_normalized
+    invert encodes it (:func:`wavediff.models.inference.inversion.code_of_mesh`)."""
+    from wavediff.models.inference import manipulation
+    from wavediff.models.inference.inversion import code_of_mesh
+    from wavediff.models.representation.mesh_io import load_normalized
 
     if isinstance(source, HandleSource):
         return _handle_code(pipe, name, source.handle, codes)
     if isinstance(source, SeedSource):
-        return M.code_of_seed(pipe, source.seed, request.run_sampler(), steps, progress=progress,
+        return manipulation.code_of_seed(pipe, source.seed, request.run_sampler(), steps, progress=progress,
                               use_noise=request.noise == "inverted")
     data, file_type = _mesh_bytes(name, source, payload)
-    code, _, _ = pipe.code_of_mesh(load_normalized(data, file_type=file_type), source.refine_steps,
-                                   source.refine_target, seed=request.seed or 0, progress=progress,
-                                   with_noise=request.noise == "inverted", noise_steps=noise_steps(steps))
+    code, _, _ = code_of_mesh(pipe, load_normalized(data, file_type=file_type), source.refine_steps,
+                              source.refine_target, seed=request.seed or 0, progress=progress,
+                              with_noise=request.noise == "inverted", sampling_steps=steps)
     return code
 
 
@@ -164,8 +176,8 @@ def resolve_sources(pipe: Pipeline, request: ManipulationRequest, steps: int, co
 
 
 def _region(pipe: Pipeline, request: RegionRequest, steps: int) -> list[Any]:
-    from models.errors import InvalidRequest
-    from models.regions import parse_region
+    from wavediff.models.errors import InvalidRequest
+    from wavediff.models.representation.regions import parse_region
 
     if request.mode != "direct" and request.delta_t >= steps:
         raise InvalidRequest(f"delta_t ({request.delta_t}) must be smaller than steps ({steps}), or the region "
@@ -177,33 +189,35 @@ def _generated(pipe: Pipeline, request: ManipulationRequest, z: dict[str, ShapeC
                progress: ProgressFn, max_batch: int) -> list[tuple[GeneratedShape, dict[str, Any]]]:
     """Shapes with their result metadata, in chunks of at most ``max_batch`` processes (region-aware jobs
     run two per output); per-sample noise makes a chunked job the same as an unchunked one."""
-    from models import manipulation as M
+    from wavediff.models.inference import manipulation
 
     seed = request.seed or 0
-    common = {"sampler": request.run_sampler(), "steps": steps, "progress": progress,
-              "use_noise": request.noise == "inverted"}
+    common: _Sampling = {"sampler": request.run_sampler(), "steps": steps, "progress": progress,
+                         "use_noise": request.noise == "inverted"}
     out: list[tuple[GeneratedShape, dict[str, Any]]] = []
     if isinstance(request, InterpolateRequest):
         for chunk in _chunks(request.alphas, max_batch):
-            shapes = M.interpolate(pipe, z["a"], z["b"], chunk, seed=seed, method=request.method, **common)
+            shapes = manipulation.interpolate(pipe, z["a"], z["b"], chunk, seed=seed, method=request.method, **common)
             out += [(s, {"seed": s.seed, "alpha": a}) for s, a in zip(shapes, chunk, strict=True)]
         return out
     assert isinstance(request, RegionRequest)
     boxes = _region(pipe, request, steps)
-    mix = {"margin": request.margin, "mode": request.mode, "delta_t": request.delta_t,
-           "harmonize": request.harmonize, **common}
+    mix: _Mixing = {"margin": request.margin, "mode": request.mode, "delta_t": request.delta_t,
+                    "harmonize": request.harmonize, **common}
     per_call = max(1, max_batch // 2)
     if isinstance(request, PartReplaceRequest):
-        s = M.part_replace(pipe, z["a"], z["b"], boxes, seed=seed, donor_seed=request.donor_seed, **mix)
-        return [(s, {"seed": s.seed})]
+        shape = manipulation.part_replace(pipe, z["a"], z["b"], boxes, seed=seed, donor_seed=request.donor_seed,
+                                          **mix)
+        return [(shape, {"seed": shape.seed})]
     if isinstance(request, PartInterpolateRequest):
         for chunk in _chunks(request.alphas, per_call):
-            shapes = M.part_interpolate(pipe, z["a"], z["b"], boxes, chunk, seed=seed, method=request.method, **mix)
+            shapes = manipulation.part_interpolate(pipe, z["a"], z["b"], boxes, chunk, seed=seed,
+                                                   method=request.method, **mix)
             out += [(s, {"seed": s.seed, "alpha": a}) for s, a in zip(shapes, chunk, strict=True)]
         return out
     assert isinstance(request, PartRegenerateRequest)
     for chunk in _chunks(range(request.n), per_call):
-        shapes = M.part_regenerate(pipe, z["a"], boxes, n=len(chunk), seed=seed + chunk[0],
+        shapes = manipulation.part_regenerate(pipe, z["a"], boxes, n=len(chunk), seed=seed + chunk[0],
                                    source_seed=request.source_seed, **mix)
         out += [(s, {"seed": s.seed}) for s in shapes]
     return out
@@ -220,15 +234,19 @@ def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool, s
 
     if "encoder" not in pipe.nets:
         return [None] * len(shapes)
-    coarse = torch.as_tensor(np.stack([s.coarse for s in shapes]))[:, None]
+    volumes = []
+    for s in shapes:
+        assert s.coarse is not None  # the manipulation functions return each shape with its coarse volume
+        volumes.append(s.coarse)
+    coarse = torch.as_tensor(np.stack(volumes))[:, None]
     codes: list[ShapeCode | None] = list(pipe.codes_of_coarse(coarse))
-    return pipe.invert_noise(coarse, codes, progress, noise_steps(steps)) if with_noise else codes
+    return pipe.invert_noise(coarse, codes, progress, steps) if with_noise else codes
 
 
-def manipulate(pipe: Pipeline, request: ManipulationRequest, codes: dict[str, bytes | None],
+def manipulate(pipe: Pipeline, request: ManipulationRequest, steps: int, codes: dict[str, bytes | None],
                payload: bytes | None, progress: ProgressFn, max_batch: int = 8) -> tuple[list[Made], dict[str, float]]:
-    """Run one manipulation job: its output shapes and the seconds per stage."""
-    steps = int(request.steps if request.steps is not None else pipe.sampler_steps[request.run_sampler()])
+    """Run one manipulation job sampling with ``steps`` (decided from the model's card): its output shapes
+    and the seconds per stage."""
     clock = StageClock(progress)
     z = resolve_sources(pipe, request, steps, codes, payload, clock)
     generated = _generated(pipe, request, z, steps, clock, max_batch)

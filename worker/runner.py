@@ -13,26 +13,23 @@ from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from client.contract import (
+from wavediff.client.contract import (
     MANIPULATION_JOB_TYPES,
     GenerateRequest,
     InvertRequest,
     JobRequest,
     ManipulationRequest,
-    NoiseChoice,
+    ModelCard,
 )
-from client.formats import EXPORT_FORMATS
-from worker.manipulate import manipulate, noise_steps
-from worker.queue import StoredShape
+from wavediff.client.formats import EXPORT_FORMATS
+from wavediff.worker.manipulate import ProgressFn, manipulate
+from wavediff.worker.queue import StoredShape
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
 
-    from models.codes import ShapeCode
-    from models.pipeline import Pipeline
-
-ProgressFn = Callable[[str, int, int], "bool | None"]
-
+    from wavediff.models.inference.codes import ShapeCode
+    from wavediff.models.inference.pipeline import Pipeline
 
 @dataclass
 class JobInput:
@@ -62,7 +59,7 @@ class RunOptions:
 RunFn = Callable[["Pipeline", list[JobInput], ProgressFn, RunOptions], list[JobOutput]]
 
 
-def _not_batchable(request: JobRequest, info: dict[str, Any]) -> Hashable | None:
+def _not_batchable(request: JobRequest, card: ModelCard) -> Hashable | None:
     return None
 
 
@@ -72,7 +69,7 @@ class JobRunner:
     returns equal keys for jobs that may be sampled together, ``None`` for a job that runs alone."""
 
     run: RunFn
-    batch_key: Callable[[JobRequest, dict[str, Any]], Hashable | None] = _not_batchable
+    batch_key: Callable[[JobRequest, ModelCard], Hashable | None] = _not_batchable
     uses_upload: bool = False  # the job's input bytes are fetched from Redis for it
 
 
@@ -86,9 +83,10 @@ def load_pipeline(model: str | None, device: str = "cpu", detail_backend: str = 
         torch.set_num_threads(threads)
         import numba
 
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    from models.pipeline import Pipeline
-    from models.tsdf import warm_up
+        most = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # numba.config sets it via globals()
+        numba.set_num_threads(min(threads, most))
+    from wavediff.models.inference.pipeline import Pipeline
+    from wavediff.models.representation.tsdf import warm_up
 
     pipe = Pipeline.load(model, device=device, detail_backend=detail_backend)
     warm_up()  # compile (or load from numba's cache) the TSDF kernels now, not in the first invert job
@@ -104,27 +102,11 @@ def describe_error(exc: BaseException) -> tuple[str, str]:
     return "internal_error", f"{type(exc).__name__}: {exc}"
 
 
-def sampler_of(request: JobRequest, info: dict[str, Any]) -> str:
-    """The request's sampler, or the default when the request leaves it open: its noise mode's (invert,
-    manipulation), else the model's."""
-    if isinstance(request, NoiseChoice):
-        return request.run_sampler()
-    return getattr(request, "sampler", None) or info.get("default_sampler", "ddpm")
-
-
-def steps_of(request: JobRequest, info: dict[str, Any]) -> int:
-    """The request's steps, or the default of its sampler (the model's own for its default sampler)."""
-    steps = getattr(request, "steps", None)
-    if steps is not None:
-        return int(steps)
-    return int(info.get("sampler_steps", {}).get(sampler_of(request, info), info.get("default_steps", 100)))
-
-
 def export_shape(mesh: trimesh.Trimesh, primary: str, code: ShapeCode | None, meta: dict[str, Any],
                  formats: tuple[str, ...] = EXPORT_FORMATS) -> StoredShape:
     """The stored formats, the requested one first (it is kept first under the size cap), and the shape
     code that makes the result a shape handle."""
-    from models.mesh_io import export_mesh
+    from wavediff.models.representation.mesh_io import export_mesh
 
     order = [primary, *[f for f in formats if f != primary]]
     files = {fmt: export_mesh(mesh, fmt) for fmt in order}
@@ -135,25 +117,25 @@ def export_shape(mesh: trimesh.Trimesh, primary: str, code: ShapeCode | None, me
 # --- generate ----------------------------------------------------------------------------------------
 
 
-def _generate_key(request: JobRequest, info: dict[str, Any]) -> Hashable:
+def _generate_key(request: JobRequest, card: ModelCard) -> Hashable:
     assert isinstance(request, GenerateRequest)
-    return ("generate", info.get("name"), sampler_of(request, info), steps_of(request, info), request.eta)
+    return ("generate", card.name, *card.sampling(request), request.eta)
 
 
 def run_generate(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
                  options: RunOptions) -> list[JobOutput]:
     """All jobs' seeds in one sampling call per ``max_batch`` shapes; shape k depends only on its seed,
     so each job gets exactly what it would get alone."""
-    requests = [j.request for j in jobs]
-    assert all(isinstance(r, GenerateRequest) for r in requests)
-    first: GenerateRequest = requests[0]  # type: ignore[assignment]
-    steps = steps_of(first, pipe.info)
-    seeds = [s for r in requests for s in r.seeds()]  # type: ignore[attr-defined]
+    requests = [j.request for j in jobs if isinstance(j.request, GenerateRequest)]
+    assert len(requests) == len(jobs), "a generate batch holds only generate jobs"
+    first = requests[0]
+    sampler, steps = pipe.card.sampling(first)  # the batch key makes it the same for every job here
+    seeds = [s for r in requests for s in r.seeds()]
     generated = []
     per_call = max(1, options.max_batch)
     for start in range(0, len(seeds), per_call):
-        generated += pipe.generate(seeds[start:start + per_call], sampler=sampler_of(first, pipe.info), steps=steps,
-                                   eta=first.eta, progress=progress)
+        generated += pipe.generate(seeds[start:start + per_call], sampler=sampler, steps=steps, eta=first.eta,
+                                   progress=progress)
     outputs, pos = [], 0
     for request in requests:
         mine = generated[pos:pos + request.shapes()]
@@ -176,14 +158,15 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     request = job.request
     assert isinstance(request, InvertRequest)
     if not job.payload:
-        from models.errors import InvalidMesh
+        from wavediff.models.errors import InvalidMesh
 
         raise InvalidMesh("the uploaded mesh is missing (it expired before the job ran)")
-    steps = steps_of(request, pipe.info)
-    res = pipe.invert(job.payload, file_type=job.params.get("file_type"), seed=request.seed,
-                      sampler=sampler_of(request, pipe.info), steps=steps,
-                      refine_steps=request.refine_steps, refine_target=request.refine_target, progress=progress,
-                      noise=request.noise, noise_steps=noise_steps(steps))
+    from wavediff.models.inference.inversion import invert
+
+    sampler, steps = pipe.card.sampling(request)
+    res = invert(pipe, job.payload, file_type=job.params.get("file_type"), seed=request.seed, sampler=sampler,
+                 steps=steps, refine_steps=request.refine_steps, refine_target=request.refine_target,
+                 progress=progress, noise=request.noise)
     t0 = time.perf_counter()
     meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise}
     shape = export_shape(res.mesh, request.format, res.code, meta, options.formats)
@@ -200,7 +183,8 @@ def run_manipulation(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     (job,) = jobs
     request = job.request
     assert isinstance(request, ManipulationRequest)
-    made, timings = manipulate(pipe, request, job.latents, job.payload, progress, options.max_batch)
+    _, steps = pipe.card.sampling(request)
+    made, timings = manipulate(pipe, request, steps, job.latents, job.payload, progress, options.max_batch)
     t0 = time.perf_counter()
     shapes = [export_shape(m.mesh, request.format, m.code, m.meta, options.formats) for m in made]
     return [JobOutput(shapes, {**timings, "export": time.perf_counter() - t0})]

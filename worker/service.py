@@ -7,7 +7,7 @@ Never speaks HTTP: everything goes through :class:`worker.queue.JobQueue`.
 from __future__ import annotations
 
 import contextlib
-import json
+import functools
 import logging
 import os
 import secrets
@@ -24,11 +24,12 @@ from typing import Any, TypeVar
 import redis
 from pydantic import ValidationError
 
-from client.contract import JOB_TYPES, JobRequest
-from client.errors import ResultTooLarge
-from worker.queue import Delivery, JobQueue, JobRecord, Keys, fit_results
-from worker.runner import RUNNERS, JobInput, JobOutput, JobRunner, RunOptions, describe_error, load_pipeline
-from worker.settings import WorkerSettings
+from wavediff.client.contract import JOB_TYPES, JobRequest, ModelCard
+from wavediff.client.errors import ResultTooLarge
+from wavediff.worker.protocol import JobRecord, Keys
+from wavediff.worker.queue import Delivery, JobQueue, fit_results
+from wavediff.worker.runner import RUNNERS, JobInput, JobOutput, JobRunner, RunOptions, describe_error, load_pipeline
+from wavediff.worker.settings import WorkerSettings
 
 log = logging.getLogger("wavediff.worker")
 T = TypeVar("T")
@@ -55,13 +56,13 @@ class Pending:
 
 class Worker:
     def __init__(self, settings: WorkerSettings, pipeline: Any | None = None) -> None:
-        self.s = settings
+        self.settings = settings
         self.id = f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
-        self.r = redis.Redis.from_url(settings.redis_url, socket_connect_timeout=2,
+        self.redis = redis.Redis.from_url(settings.redis_url, socket_connect_timeout=2,
                                       socket_timeout=max(10.0, settings.poll_ms / 1000 + 5))
-        self.q = JobQueue(self.r, Keys(settings.namespace))
+        self.queue = JobQueue(self.redis, Keys(settings.namespace))
         self.pipe = pipeline
-        self.info: dict[str, Any] = dict(pipeline.info) if pipeline is not None else {}
+        self.card: ModelCard | None = pipeline.card if pipeline is not None else None
         self.options = RunOptions(settings.max_batch, tuple(settings.format_list))
         self.state = "loading"
         self.jobs_done = 0
@@ -82,18 +83,20 @@ class Worker:
         hb.start()
         try:
             if self.pipe is None:
-                log.info("loading model %s on %s", self.s.model or "(bundled)", self.s.device)
-                self.pipe = load_pipeline(self.s.model, self.s.device, self.s.detail_backend, self.s.threads)
-                self.info = dict(self.pipe.info)
+                log.info("loading model %s on %s", self.settings.model or "(bundled)", self.settings.device)
+                settings = self.settings
+                self.pipe = load_pipeline(settings.model, settings.device, settings.detail_backend, settings.threads)
+                self.card = self.pipe.card
         except Exception as exc:  # no model, no worker: say why and exit non-zero
             error_type, message = describe_error(exc)
             log.error("cannot load the model (%s): %s", error_type, message)
             self._hb_stop.set()
-            self._safely(lambda: self.q.deregister(self.id))
+            self._safely(lambda: self.queue.deregister(self.id))
             return 2
         self.state = "ready"
         self._beat()
-        log.info("worker %s ready: model %s, max batch %d", self.id, self.info.get("name"), self.s.max_batch)
+        log.info("worker %s ready: model %s, max batch %d", self.id, self.card.name if self.card else "?",
+                 self.settings.max_batch)
         backoff = 0.2
         while not self._stop.is_set():
             try:
@@ -121,8 +124,8 @@ class Worker:
         self._stop.set()
         if abort:
             self._abort.set()
-        elif self.s.drain_timeout_s >= 0:
-            timer = threading.Timer(self.s.drain_timeout_s, self._abort.set)
+        elif self.settings.drain_timeout_s >= 0:
+            timer = threading.Timer(self.settings.drain_timeout_s, self._abort.set)
             timer.daemon = True
             timer.start()
 
@@ -141,40 +144,40 @@ class Worker:
         """Hand back every job taken but not finished, then leave the fleet."""
         while self._buffer:
             p = self._buffer.popleft()
-            self._retry(lambda p=p: self.q.hand_back(p.d, self.id), "hand back")
+            self._retry(functools.partial(self.queue.hand_back, p.d, self.id), "hand back")
             self._release(p.d)
-        self._safely(lambda: self.q.deregister(self.id))
+        self._safely(lambda: self.queue.deregister(self.id))
         log.info("worker %s stopped after %d jobs", self.id, self.jobs_done)
 
     # -- heartbeat -----------------------------------------------------------------------------------
     def _heartbeat_loop(self) -> None:
         while True:
             self._beat()
-            if self._hb_stop.wait(self.s.heartbeat_ms / 1000):
+            if self._hb_stop.wait(self.settings.heartbeat_ms / 1000):
                 return
 
     def _beat(self) -> None:
         with self._lock:
             held = list(self._held)
-        info = {"state": self.state, "model": str(self.info.get("name", "")), "device": self.s.device,
-                "host": socket.gethostname(), "pid": str(os.getpid()), "max_batch": str(self.s.max_batch),
-                "jobs_done": str(self.jobs_done), "info": _dumps(self.info)}
+        info = {"state": self.state, "model": self.card.name if self.card else "", "device": self.settings.device,
+                "host": socket.gethostname(), "pid": str(os.getpid()), "max_batch": str(self.settings.max_batch),
+                "jobs_done": str(self.jobs_done), "card": self.card.model_dump_json() if self.card else ""}
         try:
-            self.q.heartbeat(self.id, info, held, self.s.worker_ttl_ms)
+            self.queue.heartbeat(self.id, info, held, self.settings.worker_ttl_ms)
         except redis.RedisError:
             return
-        if self.s.heartbeat_file:
-            Path(self.s.heartbeat_file).touch()
+        if self.settings.heartbeat_file:
+            Path(self.settings.heartbeat_file).touch()
 
     # -- taking jobs ---------------------------------------------------------------------------------
     def _tick(self) -> None:
         now = time.monotonic()
         if now >= self._next_reclaim:
-            self._next_reclaim = now + max(0.5, self.s.reclaim_idle_ms / 2000)
-            self._take(self.q.reclaim(self.id, self.s.reclaim_idle_ms), front=True)
+            self._next_reclaim = now + max(0.5, self.settings.reclaim_idle_ms / 2000)
+            self._take(self.queue.reclaim(self.id, self.settings.reclaim_idle_ms), front=True)
         if now >= self._next_prune:
             self._next_prune = now + 60
-            self.q.prune_consumers(idle_ms=max(600_000, 10 * self.s.reclaim_idle_ms))
+            self.queue.prune_consumers(idle_ms=max(600_000, 10 * self.settings.reclaim_idle_ms))
         batch = self._next_batch()
         if batch and self._stop.is_set():  # stopped while waiting for jobs: hand these back unstarted
             self._buffer.extendleft(reversed(batch))
@@ -185,9 +188,9 @@ class Worker:
         for d in deliveries:
             with self._lock:
                 self._held[d.msg_id] = d
-            record = self.q.get(d.job_id)
+            record = self.queue.get(d.job_id)
             if record is None or record.status.finished:
-                self.q.ack(d.msg_id)
+                self.queue.ack(d.msg_id)
                 self._release(d)
                 continue
             p = self._prepare(d, record)
@@ -206,29 +209,30 @@ class Worker:
             request = model.model_validate(known)
         except ValidationError as exc:
             return Pending(d, record, None, runner, None, 1, ("validation_error", str(exc)))
-        return Pending(d, record, request, runner, runner.batch_key(request, self.info), request.shapes())
+        assert self.card is not None  # jobs are taken only once the model is loaded
+        return Pending(d, record, request, runner, runner.batch_key(request, self.card), request.shapes())
 
     def _next_batch(self) -> list[Pending]:
         """The oldest held job plus compatible ones, waiting up to ``max_wait_ms`` for more."""
         if not self._buffer:
-            self._take(self.q.read(self.id, self.s.max_batch, self.s.poll_ms))
+            self._take(self.queue.read(self.id, self.settings.max_batch, self.settings.poll_ms))
         if not self._buffer:
             return []
         first = self._buffer.popleft()
         batch, size = [first], first.size
         if first.key is None:
             return batch
-        deadline = time.monotonic() + self.s.max_wait_ms / 1000
-        while size < self.s.max_batch:
+        deadline = time.monotonic() + self.settings.max_wait_ms / 1000
+        while size < self.settings.max_batch:
             for p in list(self._buffer):
-                if p.key == first.key and size + p.size <= self.s.max_batch:
+                if p.key == first.key and size + p.size <= self.settings.max_batch:
                     self._buffer.remove(p)
                     batch.append(p)
                     size += p.size
             left_ms = int((deadline - time.monotonic()) * 1000)
-            if size >= self.s.max_batch or left_ms <= 0 or len(self._buffer) >= self.s.max_batch:
+            if size >= self.settings.max_batch or left_ms <= 0 or len(self._buffer) >= self.settings.max_batch:
                 break
-            fresh = self.q.read(self.id, self.s.max_batch - size, left_ms)
+            fresh = self.queue.read(self.id, self.settings.max_batch - size, left_ms)
             if not fresh:
                 break
             self._take(fresh)
@@ -238,29 +242,31 @@ class Worker:
     def _run_batch(self, batch: list[Pending]) -> None:
         started: list[Pending] = []
         for p in batch:
-            outcome = self.q.start(p.d, self.id, self.s.max_deliveries)
+            outcome = self.queue.start(p.d, self.id, self.settings.max_deliveries)
             if isinstance(outcome, int):
                 started.append(p)
                 p.started_at = time.time()
                 wait = max(0.0, p.started_at - p.record.created_at)
-                self._safely(lambda p=p, wait=wait: self.q.observe("queue_wait_seconds", p.record.type, wait))
+                self._safely(functools.partial(self.queue.observe, "queue_wait_seconds", p.record.type, wait))
             else:
                 if outcome == "dead":
                     log.error("job %s dead-lettered after %d attempts", p.job_id, p.record.attempts)
                 self._release(p.d)
-        for p in [p for p in started if p.problem]:
+        for p, (error_type, message) in [(p, p.problem) for p in started if p.problem]:
             started.remove(p)
-            self._end(p, lambda p=p: self.q.fail(p.d, self.id, *p.problem))  # type: ignore[misc]
+            self._end(p, functools.partial(self.queue.fail, p.d, self.id, error_type, message))
         if started:
             self._execute(started)
 
     def _execute(self, jobs: list[Pending]) -> None:
         runner = jobs[0].runner
         assert runner is not None and self.pipe is not None
-        inputs = [JobInput(p.job_id, p.request, p.record.params,  # type: ignore[arg-type]
-                           self.q.payload(p.job_id) if runner.uses_upload else None,
-                           {h: self.q.handle_latent(h) for h in p.request.handles()})  # type: ignore[union-attr]
-                  for p in jobs]
+        inputs = []
+        for p in jobs:
+            assert p.request is not None  # a job without a request has a problem and never runs
+            inputs.append(JobInput(p.job_id, p.request, p.record.params,
+                                   self.queue.payload(p.job_id) if runner.uses_upload else None,
+                                   {h: self.queue.handle_latent(h) for h in p.request.handles()}))
         size = sum(p.size for p in jobs)
         t0 = time.perf_counter()
         try:
@@ -281,12 +287,12 @@ class Worker:
             else:
                 if error_type == "internal_error":
                     log.exception("job %s failed", jobs[0].job_id)
-                self._end(jobs[0], lambda: self.q.fail(jobs[0].d, self.id, error_type, message,
+                self._end(jobs[0], lambda: self.queue.fail(jobs[0].d, self.id, error_type, message,
                                                        {"total": time.perf_counter() - t0}))
             return
-        self._safely(lambda: self.q.observe("batch_size", jobs[0].record.type, size))
+        self._safely(lambda: self.queue.observe("batch_size", jobs[0].record.type, size))
         for stage, seconds in outputs[0].timings.items():
-            self._safely(lambda stage=stage, seconds=seconds: self.q.observe("stage_seconds", stage, seconds))
+            self._safely(functools.partial(self.queue.observe, "stage_seconds", stage, seconds))
         for p, out in zip(jobs, outputs, strict=True):
             if not p.done:
                 self._store(p, out, size, time.perf_counter() - t0)
@@ -294,15 +300,15 @@ class Worker:
     def _store(self, p: Pending, out: JobOutput, batch_size: int, seconds: float) -> None:
         assert p.request is not None
         try:
-            shapes = fit_results(out.shapes, int(self.s.max_result_mb * 2**20), p.request.format)
+            shapes = fit_results(out.shapes, int(self.settings.max_result_mb * 2**20), p.request.format)
         except ResultTooLarge as exc:
             error_type, message = exc.error_type, exc.message
-            self._end(p, lambda: self.q.fail(p.d, self.id, error_type, message, out.timings))
+            self._end(p, lambda: self.queue.fail(p.d, self.id, error_type, message, out.timings))
             return
         wait = max(0.0, p.started_at - p.record.created_at)
         timings = {**out.timings, "queue_wait": wait, "total": seconds}
-        self._end(p, lambda: self.q.finish(p.d, self.id, shapes, timings=timings, batch_size=batch_size,
-                                           result_ttl=self.s.result_ttl, job_ttl=self.s.job_ttl))
+        self._end(p, lambda: self.queue.finish(p.d, self.id, shapes, timings=timings, batch_size=batch_size,
+                                           result_ttl=self.settings.result_ttl, job_ttl=self.settings.job_ttl))
         self.jobs_done += 1
 
     def _progress_fn(self, jobs: list[Pending]) -> Callable[[str, int, int], bool]:
@@ -314,17 +320,17 @@ class Worker:
                 return False
             live = [p for p in jobs if not p.done]
             try:
-                flags = self.q.report_progress([p.job_id for p in live],
+                flags = self.queue.report_progress([p.job_id for p in live],
                                                {"stage": stage, "step": int(step), "total": int(total)})
             except redis.RedisError:
                 return True  # progress is best effort; the result is written with retries
             for p in live:
                 flag = flags.get(p.job_id, "0")
                 if flag == "1":
-                    self._end(p, lambda p=p: self.q.cancel_running(p.d, self.id))
+                    self._end(p, functools.partial(self.queue.cancel_running, p.d, self.id))
                     log.info("job %s canceled at %s step %d/%d", p.job_id, stage, step, total)
                 elif flag == "gone":
-                    self._end(p, lambda p=p: self.q.ack(p.d.msg_id))
+                    self._end(p, functools.partial(self.queue.ack, p.d.msg_id))
             return any(not p.done for p in jobs)
 
         return progress
@@ -332,13 +338,13 @@ class Worker:
     def _settle_canceled(self, jobs: list[Pending]) -> None:
         for p in jobs:
             if not p.done:
-                self._end(p, lambda p=p: self.q.cancel_running(p.d, self.id))
+                self._end(p, functools.partial(self.queue.cancel_running, p.d, self.id))
 
     def _hand_back(self, jobs: list[Pending]) -> None:
         for p in jobs:
             if not p.done:
                 log.info("handing back job %s", p.job_id)
-                self._end(p, lambda p=p: self.q.hand_back(p.d, self.id))
+                self._end(p, functools.partial(self.queue.hand_back, p.d, self.id))
 
     def _end(self, p: Pending, write: Callable[[], object]) -> None:
         """A terminal write for one job (retried through Redis outages), then forget its delivery."""
@@ -375,7 +381,3 @@ class Worker:
     def _safely(self, fn: Callable[[], object]) -> None:
         with contextlib.suppress(redis.RedisError):
             fn()
-
-
-def _dumps(value: Any) -> str:
-    return json.dumps(value, default=str)

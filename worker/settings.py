@@ -2,26 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, fields
 from typing import Any
 
-from client.formats import EXPORT_FORMATS
-from worker.queue import DEFAULT_REDIS_URL
-
-
-def env_value(name: str, default: Any) -> Any:
-    """``WAVEDIFF_<NAME>`` parsed to the type of ``default`` (bools accept 1/true/yes)."""
-    raw = os.environ.get(f"WAVEDIFF_{name.upper()}")
-    if raw is None:
-        return default
-    if isinstance(default, bool):
-        return raw.strip().lower() in ("1", "true", "yes", "on")
-    if isinstance(default, int):
-        return int(raw)
-    if isinstance(default, float):
-        return float(raw)
-    return raw or None if default is None else raw
+from wavediff.client.formats import EXPORT_FORMATS
+from wavediff.worker.protocol import DEFAULT_REDIS_URL, env_value
 
 
 @dataclass

@@ -23,23 +23,23 @@ _EXPORTS = {
 }
 
 if TYPE_CHECKING:
-    from models.evaluation.distances import (
+    from wavediff.models.evaluation.distances import (
         chamfer_distance,
         emd,
         paired_distances,
         pairwise_chamfer,
         pairwise_emd,
     )
-    from models.evaluation.io import ShapeSet, load_shape_folder
-    from models.evaluation.metrics import (
+    from wavediff.models.evaluation.io import ShapeSet, load_shape_folder
+    from wavediff.models.evaluation.metrics import (
         generation_metrics,
         inversion_metrics,
         metrics_from_distances,
         mmd_cov,
         one_nna,
     )
-    from models.evaluation.novelty import Novelty, nearest_training, percentile_picks
-    from models.evaluation.sampling import DEFAULT_POINTS, NORMALIZE_MODES, normalize_points, sample_surface
+    from wavediff.models.evaluation.novelty import Novelty, nearest_training, percentile_picks
+    from wavediff.models.evaluation.sampling import DEFAULT_POINTS, NORMALIZE_MODES, normalize_points, sample_surface
 
 __all__ = [
     "DEFAULT_POINTS",

@@ -23,7 +23,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-from models.evaluation.parallel import Clouds, PairKernel, fill_matrix, pair_indices, run_paired, run_pairs
+from wavediff.models.evaluation.parallel import Clouds, PairKernel, fill_matrix, pair_indices, run_paired, run_pairs
 
 CD_BACKENDS = ("auto", "kdtree", "torch")
 _EMD_MAX_ITER = 100_000_000  # network-simplex pivots; 2048-point problems need ~1e6

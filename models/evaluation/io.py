@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.evaluation.sampling import DEFAULT_POINTS, sample_surface
+from wavediff.models.evaluation.sampling import DEFAULT_POINTS, sample_surface
 
 MESH_SUFFIXES = (".obj", ".off", ".stl", ".glb", ".gltf", ".ply")
 POINT_SUFFIXES = (".npy",)
@@ -82,7 +82,7 @@ def load_shape(path: Path, n_points: int, seed: np.random.SeedSequence) -> tuple
     """(points, sampled): a point file as stored, or ``n_points`` sampled on a mesh's surface."""
     if is_point_file(path):
         return load_points_file(path), False
-    from models.mesh_io import load_mesh
+    from wavediff.models.representation.mesh_io import load_mesh
 
     return sample_surface(load_mesh(path), n_points, seed=np.random.default_rng(seed)), True
 

@@ -19,8 +19,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from models.evaluation.distances import pairwise_chamfer, pairwise_emd
-from models.evaluation.sampling import NormalizeMode, normalize_points
+from wavediff.models.evaluation.distances import pairwise_chamfer, pairwise_emd
+from wavediff.models.evaluation.sampling import NormalizeMode, normalize_points
 
 METRICS = ("cd", "emd")
 
@@ -94,7 +94,7 @@ def inversion_metrics(inputs: object, outputs: object, metrics: Iterable[str] = 
                       normalize: NormalizeMode | str = "bbox", *, workers: int = 1,
                       progress: bool = False) -> dict[str, np.ndarray]:
     """Per-pair CD/EMD between inputs[k] and outputs[k] (each normalised on its own); keys 'CD', 'EMD'."""
-    from models.evaluation.distances import paired_distances
+    from wavediff.models.evaluation.distances import paired_distances
 
     chosen = _check_metrics(metrics)
     a = normalize_points(_stack(inputs), normalize)

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from models.evaluation.distances import pairwise_chamfer
-from models.evaluation.io import ShapeSet
-from models.evaluation.sampling import NormalizeMode, normalize_points
+from wavediff.models.evaluation.distances import pairwise_chamfer
+from wavediff.models.evaluation.io import ShapeSet
+from wavediff.models.evaluation.sampling import NormalizeMode, normalize_points
 
 PERCENTILES = (10, 50, 90)
 CD_SCALE = 1e3  # tables and plots show CD × 10³, JSON keeps raw units
@@ -51,7 +51,7 @@ def nearest_training(gen_points: np.ndarray, train_points: np.ndarray,
 def _displayable(shapes: ShapeSet, k: int) -> object:
     """A mesh (normalised into the render frame) when the shape came from one, else its points."""
     if shapes.sampled[k]:
-        from models.mesh_io import load_mesh, normalize_mesh
+        from wavediff.models.representation.mesh_io import load_mesh, normalize_mesh
 
         return normalize_mesh(load_mesh(shapes.paths[k]))
     return normalize_points(shapes.points[k], "bbox") * 0.9
@@ -60,8 +60,8 @@ def _displayable(shapes: ShapeSet, k: int) -> object:
 def write_report(out_dir: str | Path, gen: ShapeSet, train: ShapeSet, result: Novelty,
                  settings: dict[str, object], *, tile: int = 224) -> dict[str, object]:
     """Write ``novelty.json``, ``histogram.png`` and ``percentile_pairs.png`` into ``out_dir``."""
-    from models.evaluation.plots import histogram_image
-    from models.render import render_grid, save_png
+    from wavediff.models.evaluation.plots import histogram_image
+    from wavediff.models.evaluation.render import render_grid, save_png
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

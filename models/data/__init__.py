@@ -1,0 +1,1 @@
+"""Training data: procedural shape families, their meshes, and wavelet-coefficient datasets on disk."""

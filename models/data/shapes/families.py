@@ -1,0 +1,209 @@
+"""Procedural ``chair`` and ``table`` families with real structural variety.
+
+Frame: y up, front toward +z, floor at y = 0 before normalisation. Every shape is deterministic per
+(family, seed) and records its part layout (part name → bounding box in the normalised frame), which
+the part-manipulation benchmarks use as ground-truth regions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wavediff.models.data.shapes.primitives import Cylinder, Primitive, box_from_bounds
+
+HALF_EXTENT = 0.9
+
+
+@dataclass
+class ProceduralShape:
+    family: str
+    seed: int
+    parts: list[tuple[str, Primitive]]
+    attributes: dict[str, object] = field(default_factory=dict)
+
+    def raw_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        los, his = zip(*(p.bounds() for _, p in self.parts), strict=True)
+        return np.min(los, axis=0), np.max(his, axis=0)
+
+    def normalisation(self) -> tuple[np.ndarray, float]:
+        """(centre, scale) mapping raw → normalised: x_n = (x − centre)·scale (authors' convention)."""
+        lo, hi = self.raw_bounds()
+        return (lo + hi) / 2.0, 2.0 * HALF_EXTENT / float((hi - lo).max())
+
+    def sdf(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance in the normalised frame at (M, 3) points."""
+        centre, scale = self.normalisation()
+        q = points / scale + centre
+        d = np.full(len(points), np.inf)
+        for _, prim in self.parts:
+            d = np.minimum(d, prim.sdf(q))
+        return d * scale
+
+    def tsdf(self, resolution: int, clip: float = 0.1) -> np.ndarray:
+        """(N,N,N) float32 TSDF on linspace(-1,1,N)³ 'ij', computed in slabs to bound memory."""
+        g = np.linspace(-1.0, 1.0, resolution)
+        out = np.empty((resolution,) * 3, dtype=np.float32)
+        yz = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+        for i, x in enumerate(g):
+            pts = np.concatenate([np.full((len(yz), 1), x), yz], axis=1)
+            out[i] = np.clip(self.sdf(pts), -clip, clip).reshape(resolution, resolution)
+        return out
+
+    def part_boxes(self) -> dict[str, list[list[float]]]:
+        """Part name → [min, max] of the union of its primitives, in the normalised frame."""
+        centre, scale = self.normalisation()
+        boxes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for name, prim in self.parts:
+            lo, hi = prim.bounds()
+            if name in boxes:
+                lo, hi = np.minimum(lo, boxes[name][0]), np.maximum(hi, boxes[name][1])
+            boxes[name] = (lo, hi)
+        return {k: [((lo - centre) * scale).round(5).tolist(), ((hi - centre) * scale).round(5).tolist()]
+                for k, (lo, hi) in boxes.items()}
+
+
+def _leg(style: str, x: float, z: float, y0: float, y1: float, t: float) -> Primitive:
+    if style == "round":
+        return Cylinder((x, (y0 + y1) / 2, z), t / 2, (y1 - y0) / 2, axis=1)
+    return box_from_bounds((x - t / 2, y0, z - t / 2), (x + t / 2, y1, z + t / 2))
+
+
+def _four_legs(parts: list, r: np.random.Generator, w: float, d: float, top: float, t: float,
+               style: str, stretchers: bool, name: str = "legs") -> None:
+    inset = r.uniform(0.0, 0.06)
+    xs = (-w / 2 + inset + t / 2, w / 2 - inset - t / 2)
+    zs = (-d / 2 + inset + t / 2, d / 2 - inset - t / 2)
+    for x in xs:
+        for z in zs:
+            parts.append((name, _leg(style, x, z, 0.0, top, t)))
+    if stretchers:
+        y = r.uniform(0.12, 0.3) * top
+        s = t * 0.6
+        for x in xs:  # side stretchers (front-back)
+            parts.append((name, box_from_bounds((x - s / 2, y - s / 2, zs[0]), (x + s / 2, y + s / 2, zs[1]))))
+        if r.random() < 0.5:
+            for z in zs:
+                parts.append((name, box_from_bounds((xs[0], y - s / 2, z - s / 2), (xs[1], y + s / 2, z + s / 2))))
+
+
+def _pedestal(parts: list, r: np.random.Generator, top: float, radius: float, name: str = "base") -> None:
+    col = r.uniform(0.035, 0.07)
+    parts.append((name, Cylinder((0.0, top / 2, 0.0), col, top / 2, axis=1)))
+    if r.random() < 0.5:  # disc foot
+        parts.append((name, Cylinder((0.0, 0.02, 0.0), radius, 0.02, axis=1)))
+    else:  # cross foot
+        t = r.uniform(0.05, 0.08)
+        parts.append((name, box_from_bounds((-radius, 0.0, -t / 2), (radius, t, t / 2))))
+        parts.append((name, box_from_bounds((-t / 2, 0.0, -radius), (t / 2, t, radius))))
+
+
+def make_chair(seed: int) -> ProceduralShape:
+    r = np.random.default_rng([seed, 1])
+    w, d = r.uniform(0.42, 0.62), r.uniform(0.40, 0.58)
+    seat_h, seat_t = r.uniform(0.38, 0.5), r.uniform(0.05, 0.09)
+    leg_t = r.uniform(0.05, 0.085)
+    round_seat = r.random() < 0.2
+    base = r.choice(["four", "four", "four", "pedestal", "sled"])
+    back = r.choice(["solid", "slatted", "barred", "solid"])
+    arms = bool(r.random() < 0.3)
+    leg_style = r.choice(["square", "round"])
+    parts: list[tuple[str, Primitive]] = []
+    y0 = seat_h - seat_t
+    if round_seat:
+        parts.append(("seat", Cylinder((0.0, seat_h - seat_t / 2, 0.0), max(w, d) / 2, seat_t / 2, axis=1)))
+        w = d = max(w, d) / np.sqrt(2) * 1.35
+    else:
+        parts.append(("seat", box_from_bounds((-w / 2, y0, -d / 2), (w / 2, seat_h, d / 2))))
+    if base == "four":
+        _four_legs(parts, r, w, d, y0, leg_t, leg_style, bool(r.random() < 0.5))
+    elif base == "pedestal":
+        _pedestal(parts, r, y0, r.uniform(0.22, 0.3), name="legs")
+    else:  # sled: a closed runner loop on each side
+        t = leg_t * 0.8
+        for x in (-w / 2 + t / 2, w / 2 - t / 2):
+            for z in (-d / 2 + t / 2, d / 2 - t / 2):
+                parts.append(("legs", _leg("square", x, z, 0.0, y0, t)))
+            parts.append(("legs", box_from_bounds((x - t / 2, 0.0, -d / 2), (x + t / 2, t, d / 2))))
+    back_h = r.uniform(0.3, 0.5)
+    back_t = r.uniform(0.045, 0.08)
+    z0 = -d / 2
+    bz = (z0, z0 + back_t)
+    top = seat_h + back_h
+    if back == "solid":
+        parts.append(("back", box_from_bounds((-w / 2, seat_h, bz[0]), (w / 2, top, bz[1]))))
+    else:
+        post = r.uniform(0.045, 0.07)
+        for x in (-w / 2 + post / 2, w / 2 - post / 2):
+            parts.append(("back", box_from_bounds((x - post / 2, seat_h, bz[0]), (x + post / 2, top, bz[1]))))
+        rail = r.uniform(0.05, 0.1)
+        parts.append(("back", box_from_bounds((-w / 2, top - rail, bz[0]), (w / 2, top, bz[1]))))
+        k = int(r.integers(2, 5))
+        if back == "slatted":
+            xs = np.linspace(-w / 2 + post, w / 2 - post, k + 2)[1:-1]
+            st = r.uniform(0.04, 0.06)
+            for x in xs:
+                parts.append(("back", box_from_bounds((x - st / 2, seat_h, bz[0]), (x + st / 2, top, bz[1]))))
+        else:
+            ys = np.linspace(seat_h, top - rail, k + 1)[1:]
+            bt = r.uniform(0.04, 0.06)
+            for y in ys[:-1]:
+                parts.append(("back", box_from_bounds((-w / 2, y - bt / 2, bz[0]), (w / 2, y + bt / 2, bz[1]))))
+    if arms:
+        ah = seat_h + r.uniform(0.18, 0.26)
+        at = r.uniform(0.05, 0.08)
+        for x in (-w / 2 + at / 2, w / 2 - at / 2):
+            parts.append(("arms", box_from_bounds((x - at / 2, ah - at, z0), (x + at / 2, ah, d / 2))))
+            parts.append(("arms", box_from_bounds((x - at / 2, seat_h, d / 2 - at), (x + at / 2, ah, d / 2))))
+    attrs = {"base": str(base), "back": str(back), "arms": arms, "round_seat": round_seat,
+             "leg_style": str(leg_style)}
+    return ProceduralShape("chair", seed, parts, attrs)
+
+
+def make_table(seed: int) -> ProceduralShape:
+    r = np.random.default_rng([seed, 2])
+    round_top = r.random() < 0.3
+    w = r.uniform(0.8, 1.5)
+    d = w if round_top else r.uniform(0.5, min(0.95, w))
+    h, top_t = r.uniform(0.65, 0.8), r.uniform(0.04, 0.07)
+    leg_t = r.uniform(0.07, 0.11)
+    base = r.choice(["four", "four", "pedestal", "trestle"])
+    parts: list[tuple[str, Primitive]] = []
+    y0 = h - top_t
+    if round_top:
+        parts.append(("top", Cylinder((0.0, h - top_t / 2, 0.0), w / 2, top_t / 2, axis=1)))
+        w = d = w / np.sqrt(2)
+    else:
+        parts.append(("top", box_from_bounds((-w / 2, y0, -d / 2), (w / 2, h, d / 2))))
+    shelf = drawers = False
+    if base == "four":
+        _four_legs(parts, r, w, d, y0, leg_t, str(r.choice(["square", "round"])), bool(r.random() < 0.4))
+        shelf = bool(r.random() < 0.3)
+        if shelf:
+            parts.append(("shelf", box_from_bounds((-w / 2 + leg_t, 0.15, -d / 2 + leg_t),
+                                                   (w / 2 - leg_t, 0.15 + top_t, d / 2 - leg_t))))
+        drawers = bool(not round_top and r.random() < 0.3)
+        if drawers:
+            dh = r.uniform(0.1, 0.16)
+            parts.append(("drawers", box_from_bounds((-w / 2 + leg_t, y0 - dh, -d / 2 + leg_t),
+                                                     (w / 2 - leg_t, y0, d / 2 - leg_t))))
+    elif base == "pedestal":
+        _pedestal(parts, r, y0, r.uniform(0.25, 0.4) * max(w, 1.0), name="legs")
+    else:  # trestle: two end slabs joined by a beam
+        st = r.uniform(0.06, 0.1)
+        for x in (-w / 2 + 0.1, w / 2 - 0.1):
+            parts.append(("legs", box_from_bounds((x - st / 2, 0.0, -d / 2 + 0.05), (x + st / 2, y0, d / 2 - 0.05))))
+        parts.append(("legs", box_from_bounds((-w / 2 + 0.1, 0.25, -st / 2), (w / 2 - 0.1, 0.25 + st, st / 2))))
+    attrs = {"base": str(base), "round_top": round_top, "shelf": shelf, "drawers": drawers}
+    return ProceduralShape("table", seed, parts, attrs)
+
+
+FAMILIES: dict[str, Callable[[int], ProceduralShape]] = {"chair": make_chair, "table": make_table}
+
+
+def make_shape(family: str, seed: int) -> ProceduralShape:
+    if family not in FAMILIES:
+        raise ValueError(f"unknown family {family!r}; choose one of {sorted(FAMILIES)}")
+    return FAMILIES[family](seed)

@@ -1,0 +1,197 @@
+"""Reverse-process samplers: respaced DDPM (the paper), DDIM (η), DPM-Solver++ 2M.
+
+Written here rather than taken from diffusers: each is a few lines of the same ᾱ algebra, they must
+draw noise per sample (batch-invariant seeds) and expose single steps for RePaint-style
+harmonisation, and the worker then needs no extra dependency. ``tests/test_samplers.py`` checks
+each one on the closed-form Gaussian case.
+
+A sampler is a small object: ``timesteps`` (descending model timesteps) and ``step(i, x, eps,
+gens) -> x_prev``; :func:`sample` runs the loop with a progress/cancel callback.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+
+from wavediff.models.diffusion.schedule import Schedule, make_generators, per_sample_noise
+from wavediff.models.errors import Canceled
+from wavediff.models.progress import ProgressFn
+
+EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+SAMPLERS = ("ddpm", "ddim", "dpmsolver")
+# Steps used when a request names a sampler but no step count (ddpm: the paper's 100 of 1000).
+DEFAULT_STEPS = {"ddpm": 100, "ddim": 50, "dpmsolver": 20}
+
+
+def space_timesteps(T: int, steps: int) -> list[int]:
+    """Evenly spaced subset of 0..T−1 including 0 (improved-diffusion respacing): 100 → 0, 10, … 990."""
+    if not 1 <= steps <= T:
+        raise ValueError(f"steps must be in [1, {T}], got {steps}")
+    stride = T / steps
+    return sorted({int(round(i * stride)) for i in range(steps)})
+
+
+class Sampler:
+    name = "base"
+    stochastic = False
+    # Optional (lo, hi) range of the data: x̂₀ is clamped to it and ε re-derived from the clamped x̂₀
+    # (improved-diffusion's clip_denoised). It keeps an imperfect ε-model from leaving the data range.
+    clip: tuple[float, float] | None = None
+
+    def __init__(self, schedule: Schedule, steps: int):
+        self.schedule = schedule
+        self.timesteps = list(reversed(space_timesteps(schedule.T, steps)))
+
+    def x0_eps(self, x: torch.Tensor, t: int, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x̂₀ and the ε consistent with it, after the optional clamp."""
+        x0 = self.schedule.predict_x0(x, t, eps)
+        if self.clip is None:
+            return x0, eps
+        x0 = x0.clamp(*self.clip)
+        a = self.schedule.abar(t, x)
+        return x0, (x - a.sqrt() * x0) / (1 - a).sqrt()
+
+    def prev_t(self, i: int) -> int:
+        return self.timesteps[i + 1] if i + 1 < len(self.timesteps) else -1
+
+    def step(self, i: int, x: torch.Tensor, eps: torch.Tensor, gens: Sequence[torch.Generator]) -> torch.Tensor:
+        raise NotImplementedError
+
+
+class DDPMSampler(Sampler):
+    """Ancestral sampling on the respaced chain with the fixed posterior variance β̃."""
+
+    name = "ddpm"
+    stochastic = True
+
+    def step(self, i, x, eps, gens):
+        s = self.schedule
+        t, tp = self.timesteps[i], self.prev_t(i)
+        a_t, a_p = s.abar(t, x), s.abar(tp, x)
+        beta = 1 - a_t / a_p
+        x0, _ = self.x0_eps(x, t, eps)
+        mean = (a_p.sqrt() * beta / (1 - a_t)) * x0 + ((1 - beta).sqrt() * (1 - a_p) / (1 - a_t)) * x
+        if tp < 0:
+            return mean
+        var = beta * (1 - a_p) / (1 - a_t)
+        return mean + var.sqrt() * per_sample_noise(gens, x.shape[1:], x.device, x.dtype)
+
+
+class DDIMSampler(Sampler):
+    name = "ddim"
+
+    def __init__(self, schedule: Schedule, steps: int, eta: float = 0.0):
+        super().__init__(schedule, steps)
+        self.eta = eta
+        self.stochastic = eta > 0
+
+    def step(self, i, x, eps, gens):
+        s = self.schedule
+        t, tp = self.timesteps[i], self.prev_t(i)
+        a_t, a_p = s.abar(t, x), s.abar(tp, x)
+        x0, eps = self.x0_eps(x, t, eps)
+        sigma = self.eta * ((1 - a_p) / (1 - a_t) * (1 - a_t / a_p)).sqrt()
+        out = a_p.sqrt() * x0 + (1 - a_p - sigma**2).clamp(min=0).sqrt() * eps
+        if self.eta > 0 and tp >= 0:
+            out = out + sigma * per_sample_noise(gens, x.shape[1:], x.device, x.dtype)
+        return out
+
+
+class DPMSolverPP2M(Sampler):
+    """DPM-Solver++ (2M), data prediction, multistep, first order on the last step."""
+
+    name = "dpmsolver"
+
+    def __init__(self, schedule: Schedule, steps: int):
+        super().__init__(schedule, steps)
+        # Steps uniform in log-SNR λ (DPM-Solver's recommendation), mapped to the nearest discrete t;
+        # the last model evaluation is at t = 0, so the final "jump to the data" is exact.
+        lam = 0.5 * (np.log(schedule.alphas_cumprod) - np.log1p(-schedule.alphas_cumprod))
+        targets = np.linspace(lam[-1], lam[0], steps) if steps > 1 else np.array([lam[-1]])
+        ts = [int(np.abs(lam - v).argmin()) for v in targets]
+        self.timesteps = sorted(set(ts), reverse=True)
+        self._prev_x0: torch.Tensor | None = None
+        self._prev_h: float | None = None
+
+    def _lambda(self, t: int) -> float:
+        a = self.schedule.alphas_cumprod[t]
+        return 0.5 * float(np.log(a) - np.log1p(-a))
+
+    def step(self, i, x, eps, gens):
+        s = self.schedule
+        t, tp = self.timesteps[i], self.prev_t(i)
+        x0, _ = self.x0_eps(x, t, eps)
+        if i == 0:
+            self._prev_x0, self._prev_h = None, None
+        if tp < 0:  # final step lands on the data: x = x0 (first order)
+            return x0
+        a_t, a_p = float(s.alphas_cumprod[t]), float(s.alphas_cumprod[tp])
+        h = self._lambda(tp) - self._lambda(t)
+        d = x0
+        # Second order except into the last node (lower_order_final: the λ jump to t=0 is large).
+        if self._prev_x0 is not None and self._prev_h is not None and i + 2 < len(self.timesteps):
+            r = self._prev_h / h
+            d = (1 + 1 / (2 * r)) * x0 - (1 / (2 * r)) * self._prev_x0
+        self._prev_x0, self._prev_h = x0, h
+        sig_ratio = np.sqrt((1 - a_p) / (1 - a_t))
+        return sig_ratio * x - np.sqrt(a_p) * np.expm1(-h) * d
+
+
+def make_sampler(name: str, schedule: Schedule, steps: int, eta: float = 0.0,
+                 clip: tuple[float, float] | None = None) -> Sampler:
+    if name == "ddpm":
+        sampler: Sampler = DDPMSampler(schedule, steps)
+    elif name == "ddim":
+        sampler = DDIMSampler(schedule, steps, eta)
+    elif name in ("dpmsolver", "dpm++2m", "dpmsolver++"):
+        sampler = DPMSolverPP2M(schedule, steps)
+    else:
+        raise ValueError(f"unknown sampler {name!r}; choose one of {SAMPLERS}")
+    sampler.clip = clip
+    return sampler
+
+
+def sample(eps_fn: EpsFn, shape: Sequence[int], seeds: Sequence[int], sampler: Sampler,
+           device: str | torch.device = "cpu", progress: ProgressFn | None = None,
+           stage: str = "sampling", x_T: torch.Tensor | None = None) -> torch.Tensor:
+    """Run the reverse process for len(seeds) samples of ``shape``; x_T is drawn per sample unless given.
+
+    ``progress(stage, step, total)`` is called after every step; returning ``False`` cancels
+    (raises :class:`Canceled`), checked between steps.
+    """
+    gens = make_generators(seeds, device)
+    noise = per_sample_noise(gens, shape, device)  # drawn even when x_T is given: later draws stay the same
+    x = noise if x_T is None else x_T.to(device=device, dtype=noise.dtype)
+    total = len(sampler.timesteps)
+    for i, t in enumerate(sampler.timesteps):
+        if progress is not None and progress(stage, i, total) is False:
+            raise Canceled(f"canceled at step {i}/{total}")
+        t_batch = torch.full((x.shape[0],), t, device=device, dtype=torch.long)
+        with torch.no_grad():
+            eps = eps_fn(x, t_batch)
+        x = sampler.step(i, x, eps, gens)
+    if progress is not None:
+        progress(stage, total, total)
+    return x
+
+
+def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
+                progress: ProgressFn | None = None, stage: str = "noise") -> torch.Tensor:
+    """x_T whose deterministic DDIM (η = 0) reverse process returns to ``x0``: DDIM's update run upward
+    on the respaced chain, with ε̂ taken at the current step (Song et al. 2021 §4.3). No clamp of x̂₀:
+    it would break the symmetry with the reverse process."""
+    ts = space_timesteps(schedule.T, steps)
+    x, cur = x0, -1
+    for i, t_next in enumerate(ts):
+        if progress is not None and progress(stage, i, len(ts)) is False:
+            raise Canceled(f"canceled at step {i}/{len(ts)}")
+        t_batch = torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long)
+        with torch.no_grad():
+            eps = eps_fn(x, t_batch)
+        x, cur = schedule.ddim_move(x, cur, t_next, eps), t_next
+    if progress is not None:
+        progress(stage, len(ts), len(ts))
+    return x

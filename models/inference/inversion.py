@@ -1,0 +1,128 @@
+"""Inversion: a mesh → its shape code (z = Enc(C), then shape-guided refinement, then its x_T by DDIM
+inversion) → conditional sampling → a mesh, with the Chamfer distance to the input.
+
+Functions on a :class:`Pipeline` (networks frozen): refinement minimises the training loss of
+:func:`wavediff.models.diffusion.schedule.training_loss` with x₀ = C.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+import trimesh
+
+from wavediff.models.diffusion.schedule import training_loss
+from wavediff.models.errors import InvalidRequest
+from wavediff.models.evaluation import chamfer_distance, sample_surface
+from wavediff.models.inference.codes import ShapeCode
+from wavediff.models.inference.pipeline import Pipeline, check_noise_mode
+from wavediff.models.progress import ProgressFn, check_progress
+from wavediff.models.representation.mesh_io import load_normalized, normalize_mesh
+
+REFINE_TARGETS = ("projections", "latent")
+
+
+@dataclass
+class InversionResult:
+    mesh: trimesh.Trimesh
+    code: ShapeCode
+    chamfer: float
+    timings: dict[str, float] = field(default_factory=dict)
+    refine_losses: list[float] = field(default_factory=list)
+
+
+def refine_latent(pipe: Pipeline, coarse: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 5e-2,
+                  seed: int = 0, progress: ProgressFn | None = None) -> tuple[ShapeCode, list[float]]:
+    """Shape-guided refinement (the paper): Adam on z of the training loss with x₀ = C, networks frozen."""
+    z = z0.detach().clone().to(pipe.device).requires_grad_(True)
+    losses = _refine(pipe, [z], lambda x, t: pipe.eps(x, t, z), coarse, steps, lr, seed, progress)
+    return ShapeCode(z.detach()[0].cpu().numpy()), losses
+
+
+def refine_projections(pipe: Pipeline, coarse: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 5e-2,
+                       seed: int = 0, progress: ProgressFn | None = None) -> tuple[ShapeCode, list[float]]:
+    """The authors' later variant, and the default: z stays the encoder's, and Adam refines an offset
+    to every block's projection of z (more freedom than z alone; see :mod:`.codes`)."""
+    base = ShapeCode(z0.detach()[0].cpu().numpy())
+    offset = torch.zeros(1, sum(pipe.offset_sizes), device=pipe.device, requires_grad=True)
+    proj0, _ = pipe.conditioning([base])
+
+    def eps(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        parts = offset.split(pipe.offset_sizes, dim=1)
+        return pipe.eps(x, t, z_proj=[p + o for p, o in zip(proj0, parts, strict=True)])
+
+    losses = _refine(pipe, [offset], eps, coarse, steps, lr, seed, progress)
+    return ShapeCode(base.z, offset.detach()[0].cpu().numpy()), losses
+
+
+def code_of_mesh(pipe: Pipeline, mesh: trimesh.Trimesh, refine_steps: int = 400,
+                 refine_target: str = "projections", seed: int = 0, progress: ProgressFn | None = None,
+                 with_noise: bool = True, sampling_steps: int | None = None) -> tuple[ShapeCode, list[float], dict]:
+    """A normalised mesh's code: z = Enc(C), then ``refine_steps`` of shape-guided refinement of
+    ``refine_target``, then (``with_noise``) its x_T by DDIM inversion under that code, in
+    :meth:`Pipeline.noise_steps` of ``sampling_steps``; also the refinement losses and the seconds of
+    each phase."""
+    if refine_target not in REFINE_TARGETS:
+        raise InvalidRequest(f"refine_target must be one of {REFINE_TARGETS}")
+    t0 = time.perf_counter()
+    check_progress(progress, "encoding", 0, 1)
+    coarse = pipe.coarse_of_mesh(mesh)
+    z = pipe.encode(coarse)
+    timings = {"encoding": time.perf_counter() - t0}
+    code, losses = ShapeCode(z[0].cpu().numpy()), []
+    if refine_steps > 0:
+        t0 = time.perf_counter()
+        refine = refine_projections if refine_target == "projections" else refine_latent
+        code, losses = refine(pipe, coarse, z, refine_steps, seed=seed, progress=progress)
+        timings["refine"] = time.perf_counter() - t0
+    if with_noise:
+        t0 = time.perf_counter()
+        noisy = pipe.invert_noise(coarse * pipe.preset.coarse_scale, [code], progress, sampling_steps)[0]
+        assert noisy is not None  # a code in gives a code out
+        code = noisy
+        timings["noise"] = time.perf_counter() - t0
+    return code, losses, timings
+
+
+def _refine(pipe: Pipeline, params: list[torch.Tensor], eps: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+            coarse: torch.Tensor, steps: int, lr: float, seed: int, progress: ProgressFn | None) -> list[float]:
+    g = torch.Generator(device=pipe.device)
+    g.manual_seed(seed)
+    opt = torch.optim.Adam(params, lr=lr)
+    x0 = coarse.to(pipe.device) * pipe.preset.coarse_scale
+    gen = pipe.nets["generator"]
+    gen.requires_grad_(False)
+    losses = []
+    try:
+        for i in range(steps):
+            check_progress(progress, "refine", i, steps)
+            loss = training_loss(eps, x0, pipe.schedule, generator=g)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+    finally:
+        gen.requires_grad_(True)
+    return losses
+
+
+def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh, file_type: str | None = None, seed: int = 0,
+           sampler: str = "ddim", steps: int = 100, refine_steps: int = 400, refine_target: str = "projections",
+           progress: ProgressFn | None = None, noise: str = "inverted") -> InversionResult:
+    """Uploaded mesh → code (:func:`code_of_mesh`) → conditional sampling → mesh, with Chamfer.
+
+    ``noise='inverted'`` samples by deterministic DDIM from the shape's own x_T (``sampler`` must
+    then be ddim): the output is the input as the model can represent it. ``'seed'`` is the paper's
+    conditional sampling from the seed's noise, where only the code carries the shape."""
+    check_noise_mode(noise, sampler)
+    mesh_in = (normalize_mesh(mesh) if isinstance(mesh, trimesh.Trimesh)
+               else load_normalized(mesh, file_type=file_type))
+    code, losses, t = code_of_mesh(pipe, mesh_in, refine_steps, refine_target, seed, progress,
+                                   sampling_steps=steps)
+    shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code], use_noise=noise == "inverted")[0]
+    t.update(shape.timings)
+    cd = chamfer_distance(sample_surface(mesh_in, 2048, seed=0), sample_surface(shape.mesh, 2048, seed=0))
+    return InversionResult(shape.mesh, code, float(cd), t, losses)

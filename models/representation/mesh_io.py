@@ -1,0 +1,112 @@
+"""Mesh loading, validation, normalisation and export.
+
+Normalisation follows the authors' convention: centre on the bounding-box centre and scale by
+0.9·2/(longest extent), so the longest side spans [-0.9, 0.9] of the [-1, 1] sampling frame.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from wavediff.client.formats import EXPORT_FORMATS, MIME_TYPES, sniff_format
+from wavediff.models.errors import InvalidMesh, MeshTooLarge
+
+DEFAULT_MAX_FACES = 2_000_000
+
+
+def _to_single_mesh(loaded: object) -> trimesh.Trimesh:
+    if isinstance(loaded, trimesh.Scene):
+        # dump() applies every node transform; the triangle geometries are then merged.
+        dumped = loaded.dump() if loaded.geometry else []
+        meshes = [g for g in dumped if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        if not meshes:
+            raise InvalidMesh("the file holds no triangle geometry (point cloud or empty scene)")
+        return trimesh.util.concatenate(meshes)
+    if isinstance(loaded, trimesh.Trimesh):
+        return loaded
+    if isinstance(loaded, trimesh.PointCloud):
+        raise InvalidMesh("the file holds a point cloud with no faces, not a triangle mesh")
+    raise InvalidMesh(f"the file holds {type(loaded).__name__} with no faces, not a triangle mesh")
+
+
+def load_mesh(
+    source: str | Path | bytes, file_type: str | None = None, max_faces: int = DEFAULT_MAX_FACES
+) -> trimesh.Trimesh:
+    """Read any format trimesh reads (scenes merged, node transforms applied) and validate it.
+
+    Raises :class:`InvalidMesh` (or :class:`MeshTooLarge`) with a message a user can act on.
+    """
+    try:
+        if isinstance(source, bytes | bytearray):
+            file_type = file_type or sniff_format(bytes(source))
+            if file_type is None:
+                raise InvalidMesh("unrecognised mesh file content (expected OBJ, OFF, PLY, STL, GLB or glTF)")
+            loaded = trimesh.load(io.BytesIO(bytes(source)), file_type=file_type, process=False, force=None)
+        else:
+            path = Path(source)
+            if not path.is_file():
+                raise InvalidMesh(f"no such file: {path}")
+            loaded = trimesh.load(str(path), file_type=file_type, process=False)
+    except InvalidMesh:
+        raise
+    except Exception as exc:  # trimesh raises many unrelated types on malformed files
+        raise InvalidMesh(f"could not parse mesh: {type(exc).__name__}: {exc}") from exc
+    mesh = _to_single_mesh(loaded)
+    validate_mesh(mesh, max_faces=max_faces)
+    return mesh
+
+
+def validate_mesh(mesh: trimesh.Trimesh, max_faces: int = DEFAULT_MAX_FACES) -> None:
+    """Reject what cannot be a solid: no faces, non-finite coordinates, zero extent, too many faces."""
+    faces = np.asarray(mesh.faces)
+    verts = np.asarray(mesh.vertices, dtype=np.float64)
+    if faces.ndim != 2 or len(faces) == 0:
+        raise InvalidMesh("mesh has no faces (a point cloud or empty file cannot be a solid)")
+    if len(faces) > max_faces:
+        raise MeshTooLarge(f"mesh has {len(faces)} faces, over the limit of {max_faces}")
+    if len(verts) == 0 or faces.max() >= len(verts) or faces.min() < 0:
+        raise InvalidMesh("mesh faces reference missing vertices")
+    if not np.isfinite(verts).all():
+        raise InvalidMesh("mesh has NaN or infinite vertex coordinates")
+    used = verts[np.unique(faces)]
+    extent = used.max(axis=0) - used.min(axis=0)
+    if not extent.max() > 1e-12:
+        raise InvalidMesh("mesh has zero extent (all vertices coincide)")
+    tri = verts[faces]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    if not area > 0:
+        raise InvalidMesh("mesh has zero surface area (all faces are degenerate)")
+
+
+def normalize_mesh(mesh: trimesh.Trimesh, half_extent: float = 0.9) -> trimesh.Trimesh:
+    """Centre on the bounding-box centre; scale so the longest side spans [-half_extent, half_extent]."""
+    verts = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces)
+    used = verts[np.unique(faces)]
+    lo, hi = used.min(axis=0), used.max(axis=0)
+    centre = (lo + hi) / 2.0
+    scale = 2.0 * half_extent / float((hi - lo).max())
+    return trimesh.Trimesh((verts - centre) * scale, faces, process=False)
+
+
+def load_normalized(source: str | Path | bytes, file_type: str | None = None,
+                    max_faces: int = DEFAULT_MAX_FACES) -> trimesh.Trimesh:
+    """``load_mesh`` then ``normalize_mesh``: the first arrow of the data flow."""
+    return normalize_mesh(load_mesh(source, file_type=file_type, max_faces=max_faces))
+
+
+def mime_type(fmt: str) -> str:
+    return MIME_TYPES[fmt]
+
+
+def export_mesh(mesh: trimesh.Trimesh, fmt: str = "glb") -> bytes:
+    """Serialise to GLB (default), OBJ, PLY, STL or OFF bytes."""
+    fmt = fmt.lower()
+    if fmt not in EXPORT_FORMATS:
+        raise ValueError(f"unsupported export format {fmt!r}; choose one of {EXPORT_FORMATS}")
+    out = mesh.export(file_type=fmt)
+    return out.encode() if isinstance(out, str) else bytes(out)

@@ -1,0 +1,1 @@
+"""Training runs (generator with its encoder, detail predictor) and their export to a model folder."""

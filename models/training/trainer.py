@@ -1,0 +1,303 @@
+"""Training of the generator (optionally with the jointly trained encoder) and the detail predictor.
+
+A run folder holds ``train.json`` (the run's settings), ``log.csv`` (losses, it/s, validation loss of
+the raw and the EMA weights — the measurement that decides which weights ship), ``latest/`` (a
+checkpoint folder plus ``train_state.pt`` for ``--resume``) and ``samples/step_XXXXXX.glb``.
+
+Determinism: batch order comes from (seed, epoch) permutations and the noise/timesteps of step k
+from a generator seeded with (seed, k), so a resumed run sees the same batches and noise as an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from wavediff.models.config import Preset, get_preset
+from wavediff.models.data.dataset import CoefficientDataset
+from wavediff.models.diffusion.schedule import Schedule, training_loss
+from wavediff.models.nn.checkpoint import build_networks, load_state, save_state
+from wavediff.models.nn.networks import detail_input
+
+ROLES = ("generator", "detail")
+
+
+@dataclass
+class TrainConfig:
+    role: str
+    data: str
+    out: str
+    preset: str = "cpu"
+    encoder: bool = False
+    steps: int = 10_000
+    batch_size: int = 8
+    lr: float = 1e-4
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    ckpt_every: int = 500
+    sample_every: int = 0
+    val_data: str | None = None
+    val_size: int = 16
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 0
+    # Warm start: a checkpoint folder (e.g. an exported model) whose weights initialise the networks of a
+    # new run; the optimiser starts fresh. Ignored when resuming (the run's own state wins).
+    init_from: str | None = None
+    # γ of Schedule.loss_weights: 1 = the paper's uniform ε-MSE; > 1 moves weight to t where x_t has lost
+    # the shape, the only steps where the jointly trained code can lower the loss. Validation stays uniform.
+    high_t_weight: float = 1.0
+    # float16 autocast + GradScaler on CUDA. Not used on CPU: bfloat16 autocast was measured slower there
+    # (GroupNorm's bf16 backward dominates the step).
+    amp: bool = True
+
+
+def _step_generator(seed: int, step: int, device: str) -> torch.Generator:
+    g = torch.Generator(device=device)
+    g.manual_seed(seed * 1_000_003 + step)
+    return g
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, resume: bool = False):
+        if cfg.role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}")
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self.device = cfg.device
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.preset: Preset = get_preset(cfg.preset)
+        if cfg.role == "generator" and cfg.encoder and self.preset.encoder is None:
+            raise ValueError(f"preset {cfg.preset} has no encoder")
+        nets = build_networks(self.preset)
+        names = ["generator"] + (["encoder"] if cfg.encoder else []) if cfg.role == "generator" else ["detail"]
+        # channels-last 3-D layout: oneDNN's conv3d is ~1.5x faster with it on CPU.
+        self.nets: dict[str, nn.Module] = {n: nets[n].to(self.device, memory_format=torch.channels_last_3d)
+                                           for n in names}
+        resuming = resume and (self.out / "latest" / "train_state.pt").exists()
+        if cfg.init_from and not resuming:
+            self._init_from(Path(cfg.init_from))
+        self.ema = {n: copy.deepcopy(m).eval().requires_grad_(False) for n, m in self.nets.items()}
+        params = [p for m in self.nets.values() for p in m.parameters()]
+        self.opt = torch.optim.Adam(params, lr=cfg.lr)
+        self.amp = cfg.amp and self.device.startswith("cuda")
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        self.schedule = Schedule(self.preset.timesteps, self.preset.beta_start, self.preset.beta_end)
+        self.t_weights = torch.as_tensor(self.schedule.loss_weights(cfg.high_t_weight), dtype=torch.float32,
+                                         device=self.device)
+        self.data = CoefficientDataset(cfg.data)
+        self._check_data(self.data)
+        self.prior = None
+        if cfg.role == "generator" and self.preset.gaussian_prior:
+            from wavediff.models.diffusion.prior import GaussianPrior
+
+            self.prior = GaussianPrior.from_dataset(self.data, self.preset.coarse_scale).to(self.device)
+        self.step = 0
+        if resuming:
+            self._load_state()
+        elif self.out.exists() and (self.out / "log.csv").exists() and not resume:
+            raise FileExistsError(f"{self.out} already holds a run; pass --resume or another --out")
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "train.json").write_text(json.dumps(asdict(cfg), indent=1))
+        (self.out / "config.json").write_text(self.preset.to_json())
+        self.val = self._val_batch()
+
+    def _check_data(self, ds: CoefficientDataset) -> None:
+        c = ds.config
+        if (c["coarse_size"], c["detail_size"]) != (self.preset.coarse_size, self.preset.detail_size):
+            raise ValueError(f"dataset sizes {c['coarse_size']}/{c['detail_size']} do not match preset "
+                             f"{self.preset.name} ({self.preset.coarse_size}/{self.preset.detail_size})")
+
+    # -- losses -------------------------------------------------------------------------------
+    def loss(self, nets: dict[str, nn.Module], coarse: torch.Tensor, detail: torch.Tensor | None,
+             g: torch.Generator, latent_drop: float | None = None, weighted: bool = True) -> torch.Tensor:
+        """``latent_drop`` overrides the preset's (1 = every z dropped, 0 = none) for validation;
+        ``weighted=False`` gives the uniform ε-MSE whatever ``high_t_weight`` is (comparable validation)."""
+        p = self.preset
+        drop = p.latent_drop if latent_drop is None else latent_drop
+        x0 = coarse * p.coarse_scale
+        if self.cfg.role == "detail":
+            pred = nets["detail"](detail_input(x0, p.detail_size))
+            return torch.mean((pred - detail * p.detail_scale) ** 2)
+        z = nets["encoder"](x0) if "encoder" in nets else None
+
+        def eps_model(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            # latent dropout comes from g after t and ε, so a run's draws match its resumed twin's
+            z_mask = None if z is None else (torch.rand(x0.shape[0], generator=g, device=x0.device) >= drop).float()
+            eps = nets["generator"](x_t, t, z, z_mask)
+            if self.prior is not None:
+                eps = eps + self.prior.eps(x_t, t, self.schedule)
+            return eps
+
+        return training_loss(eps_model, x0, self.schedule, generator=g,
+                             t_weights=self.t_weights if weighted else None)
+
+    def _val_batch(self) -> tuple[torch.Tensor, torch.Tensor]:
+        ds = CoefficientDataset(self.cfg.val_data) if self.cfg.val_data else self.data
+        n = min(self.cfg.val_size, len(ds))
+        items = [ds[i] for i in range(n)]
+        c = torch.from_numpy(np.stack([i[0] for i in items]))[:, None].to(self.device)
+        d = torch.from_numpy(np.stack([i[1] for i in items]))[:, None].to(self.device)
+        return c, d
+
+    @torch.no_grad()
+    def validate(self, nets: dict[str, nn.Module], latent_drop: float | None = None) -> float:
+        """Loss on a fixed held-out batch with fixed noise and t (comparable across steps and weights)."""
+        for m in nets.values():
+            m.eval()
+        g = _step_generator(self.cfg.seed + 7777, 0, self.device)
+        value = float(self.loss(nets, *self.val, g, latent_drop, weighted=False))
+        for m in self.nets.values():
+            m.train()
+        return value
+
+    def code_gain_cells(self) -> list[str]:
+        """Log cells: EMA validation loss with every z dropped and with none (blank without an encoder).
+
+        The gap is what the code carries; a collapsed encoder shows up as a gap near zero.
+        """
+        if "encoder" not in self.nets:
+            return ["", ""]
+        return [f"{self.validate(self.ema, drop):.6f}" for drop in (1.0, 0.0)]
+
+    # -- state --------------------------------------------------------------------------------
+    def save(self) -> Path:
+        ck = self.out / "latest"
+        tmp = self.out / "latest.tmp"
+        tmp.mkdir(parents=True, exist_ok=True)
+        (tmp / "config.json").write_text(self.preset.to_json())
+        for n in self.nets:
+            save_state(self.nets[n], tmp / f"{n}.safetensors")
+            save_state(self.ema[n], tmp / f"{n}_ema.safetensors")
+        if self.prior is not None:  # fixed statistics: the same file serves raw and EMA weights
+            save_state(self.prior, tmp / "prior.safetensors")
+        torch.save({"step": self.step, "opt": self.opt.state_dict(), "scaler": self.scaler.state_dict()},
+                   tmp / "train_state.pt")
+        if ck.exists():
+            old = self.out / "latest.old"
+            ck.rename(old)
+            tmp.rename(ck)
+            for f in old.iterdir():
+                f.unlink()
+            old.rmdir()
+        else:
+            tmp.rename(ck)
+        return ck
+
+    def _init_from(self, folder: Path) -> None:
+        other = Preset.load(folder / "config.json")
+        for n in self.nets:
+            spec = getattr(other, n)
+            if spec != getattr(self.preset, n):
+                hint = ""
+                if n == "encoder" and spec is not None and spec.head != self.preset.encoder.head:
+                    # Measured before chair v2: a generator trained with a collapsed code pulls a fresh
+                    # encoder back to one code within 200 steps, even with its latent weights zeroed.
+                    hint = (f" (its encoder has the {spec.head!r} head; train from scratch: a generator "
+                            f"warm-started from a collapsed code keeps the new encoder collapsed)")
+                raise ValueError(f"{folder}: {n} architecture differs from preset {self.preset.name}{hint}")
+            f = folder / f"{n}.safetensors"
+            if not f.is_file():
+                raise FileNotFoundError(f"{folder} has no {n}.safetensors to start from")
+            load_state(self.nets[n], f)
+
+    def _load_state(self) -> None:
+        ck = self.out / "latest"
+        for n in self.nets:
+            load_state(self.nets[n], ck / f"{n}.safetensors")
+            load_state(self.ema[n], ck / f"{n}_ema.safetensors")
+        state = torch.load(ck / "train_state.pt", map_location=self.device, weights_only=True)
+        self.opt.load_state_dict(state["opt"])
+        self.scaler.load_state_dict(state["scaler"])
+        self.step = int(state["step"])
+
+    # -- loop ---------------------------------------------------------------------------------
+    def _update_ema(self) -> None:
+        d = self.cfg.ema_decay
+        with torch.no_grad():
+            for n, m in self.nets.items():
+                for pe, pm in zip(self.ema[n].parameters(), m.parameters(), strict=True):
+                    pe.lerp_(pm, 1 - d)
+
+    def _dump_sample(self) -> None:
+        from wavediff.models.inference.pipeline import Pipeline
+
+        if self.cfg.role != "generator":
+            return
+        nets = {"generator": self.ema["generator"], **({"prior": self.prior} if self.prior is not None else {})}
+        pipe = Pipeline(self.preset, nets, device=self.device)
+        try:
+            shape = pipe.generate([0], sampler="ddim", steps=20)[0]
+        except Exception as exc:  # an untrained model may have no surface yet
+            tqdm.write(f"sample at step {self.step}: {exc}")
+            return
+        (self.out / "samples").mkdir(exist_ok=True)
+        shape.mesh.export(self.out / "samples" / f"step_{self.step:06d}.glb")
+
+    def train(self, steps: int | None = None) -> dict:
+        cfg = self.cfg
+        total = steps if steps is not None else cfg.steps
+        log_path = self.out / "log.csv"
+        new_log = not log_path.exists()
+        log = open(log_path, "a", newline="")  # noqa: SIM115 - kept open for the whole loop
+        writer = csv.writer(log)
+        if new_log:
+            writer.writerow(["step", "loss", "it_per_s", "val_loss", "val_loss_ema", "wall_s",
+                             "val_uncond_ema", "val_cond_ema"])
+        batches = self.data.batches(cfg.batch_size, cfg.seed, start_step=self.step,
+                                    with_detail=cfg.role == "detail")
+        for m in self.nets.values():
+            m.train()
+        bar = tqdm(total=total, initial=self.step, desc=f"train {cfg.role}", unit="it")
+        t_start = time.perf_counter()
+        losses: list[float] = []
+        last = {"loss": float("nan")}
+        try:
+            while self.step < total:
+                coarse, detail = next(batches)
+                coarse = coarse.to(self.device, memory_format=torch.channels_last_3d)
+                detail = detail.to(self.device) if detail is not None else None
+                g = _step_generator(cfg.seed, self.step, self.device)
+                with torch.autocast("cuda", dtype=torch.float16, enabled=self.amp):
+                    loss = self.loss(self.nets, coarse, detail, g).float()
+                self.opt.zero_grad(set_to_none=True)
+                self.scaler.scale(loss).backward()
+                self.scaler.unscale_(self.opt)
+                if cfg.grad_clip > 0:
+                    nn.utils.clip_grad_norm_([p for m in self.nets.values() for p in m.parameters()], cfg.grad_clip)
+                self.scaler.step(self.opt)
+                self.scaler.update()
+                self._update_ema()
+                self.step += 1
+                losses.append(float(loss.detach()))
+                bar.update(1)
+                rate = bar.format_dict.get("rate") or 0.0
+                bar.set_postfix(loss=f"{losses[-1]:.4f}")
+                if self.step % cfg.ckpt_every == 0 or self.step == total:
+                    v, ve = self.validate(self.nets), self.validate(self.ema)
+                    mean_loss = sum(losses) / len(losses)
+                    writer.writerow([self.step, f"{mean_loss:.6f}", f"{rate:.3f}", f"{v:.6f}", f"{ve:.6f}",
+                                     f"{time.perf_counter() - t_start:.1f}",
+                                     *self.code_gain_cells()])
+                    log.flush()
+                    losses.clear()
+                    last = {"loss": mean_loss, "val_loss": v, "val_loss_ema": ve}
+                    self.save()
+                if cfg.sample_every and self.step % cfg.sample_every == 0:
+                    self._dump_sample()
+        finally:
+            bar.close()
+            log.close()
+        return {"step": self.step, **last, "out": str(self.out)}

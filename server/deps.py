@@ -1,0 +1,46 @@
+"""The API's shared request dependencies: settings, the job store, the API key, the job lookup.
+
+Route modules import these and never each other.
+"""
+
+from __future__ import annotations
+
+import re
+import secrets
+
+from fastapi import Header, Request
+
+from wavediff.client.errors import JobNotFound, Unauthorized
+from wavediff.server.settings import ServerSettings
+from wavediff.server.store import AsyncJobStore
+from wavediff.worker.protocol import JobRecord
+
+_JOB_ID = re.compile(r"[A-Za-z0-9_-]{8,64}")
+
+
+def settings_of(request: Request) -> ServerSettings:
+    return request.app.state.settings
+
+
+def store_of(request: Request) -> AsyncJobStore:
+    return request.app.state.store
+
+
+def require_api_key(request: Request,
+                    authorization: str | None = Header(None, include_in_schema=False)) -> None:
+    """Bearer auth on every /v1 route when an API key is configured (constant-time comparison)."""
+    expected = settings_of(request).api_key
+    if not expected:
+        return
+    scheme, _, token = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not secrets.compare_digest(token.strip().encode(), expected.encode()):
+        raise Unauthorized("missing or wrong API key: send 'Authorization: Bearer <key>'",
+                           headers={"WWW-Authenticate": "Bearer"})
+
+
+async def load_job(request: Request, job_id: str) -> JobRecord:
+    record = await store_of(request).get(job_id) if _JOB_ID.fullmatch(job_id) else None
+    if record is None:
+        ttl = settings_of(request).job_ttl
+        raise JobNotFound(f"no job {job_id!r}: unknown id, or it expired (jobs are kept {ttl} s)")
+    return record

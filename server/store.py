@@ -1,0 +1,162 @@
+"""The API's side of the Redis protocol (:mod:`wavediff.worker.protocol`): submit, read, cancel, fetch
+results, observe the fleet. redis.asyncio, so the event loop never blocks on Redis."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import redis
+import redis.asyncio as aioredis
+from pydantic import ValidationError
+
+from wavediff.client.contract import ModelCard
+from wavediff.client.errors import IdempotencyConflict, QueueFull
+from wavediff.worker.protocol import (
+    CANCEL_SCRIPT,
+    GROUP,
+    SUBMIT_SCRIPT,
+    JobRecord,
+    Keys,
+    decoded,
+    error_json,
+)
+
+
+@dataclass
+class MetricsSnapshot:
+    counters: dict[str, float]
+    hist: dict[str, float]
+    queue_depth: int
+    in_flight: int
+    workers: list[dict[str, Any]]
+
+
+def _card(raw: str | None) -> ModelCard | None:
+    """A worker's published card; ``None`` while it loads (or for a card this API cannot read)."""
+    try:
+        return ModelCard.model_validate_json(raw) if raw else None
+    except ValidationError:
+        return None
+
+
+class AsyncJobStore:
+    """What the API does with Redis: submit, read, cancel, fetch results, observe the fleet."""
+
+    def __init__(self, client: aioredis.Redis, keys: Keys | None = None) -> None:
+        self.redis = client
+        self.keys = keys or Keys()
+        self._submit = client.register_script(SUBMIT_SCRIPT)
+        self._cancel = client.register_script(CANCEL_SCRIPT)
+
+    async def ping(self) -> bool:
+        return bool(await self.redis.ping())
+
+    async def submit(
+        self,
+        job_id: str,
+        job_type: str,
+        params: Mapping[str, Any],
+        *,
+        job_ttl: int,
+        max_queue: int,
+        payload: bytes | None = None,
+        idempotency_key: str | None = None,
+        fingerprint: str = "",
+    ) -> tuple[str, bool]:
+        """Store and enqueue a job atomically; returns ``(job_id, created)``.
+
+        Raises QueueFull when ``max_queue`` jobs wait, IdempotencyConflict when the key was used
+        for a different request.
+        """
+        k = self.keys
+        reply = await self._submit(
+            keys=[k.job(job_id), k.input(job_id), k.queued, k.stream,
+                  k.idem(idempotency_key or ""), k.metrics],
+            args=[job_id, job_type, json.dumps(dict(params)), repr(time.time()), job_ttl, max_queue,
+                  payload or b"", "1" if idempotency_key else "0", fingerprint],
+        )
+        kind = decoded(reply[0])
+        if kind == "full":
+            raise QueueFull(f"the queue is full ({max_queue} jobs waiting); retry later")
+        if kind == "existing":
+            prior_id, _, prior_fp = (decoded(reply[1]) or "").partition("|")
+            if prior_fp != fingerprint:
+                raise IdempotencyConflict("this Idempotency-Key was already used for a different request")
+            return prior_id, False
+        return decoded(reply[1]) or job_id, True
+
+    async def get(self, job_id: str) -> JobRecord | None:
+        return JobRecord.from_hash(await self.redis.hgetall(self.keys.job(job_id)))
+
+    async def queue_position(self, job_id: str) -> int | None:
+        rank = await self.redis.zrank(self.keys.queued, job_id)  # without withscore: the rank or None
+        return rank if isinstance(rank, int) else None
+
+    async def cancel(self, job_id: str) -> str:
+        """``'canceled'`` (was queued), ``'canceling'`` (running: stops at its next step),
+        ``'missing'``, or ``'finished:<status>'`` (nothing to cancel)."""
+        k = self.keys
+        reply = await self._cancel(
+            keys=[k.job(job_id), k.queued, k.metrics, k.input(job_id)],
+            args=[repr(time.time()), error_json("canceled", "canceled before it ran")],
+        )
+        return decoded(reply) or "missing"
+
+    async def result_file(self, job_id: str, k: int, field_name: str) -> tuple[bool, bytes | None]:
+        """``(result_exists, bytes_of_field)``: tells an expired result from a missing format."""
+        key = self.keys.result(job_id, k)
+        async with self.redis.pipeline(transaction=False) as pipe:
+            pipe.exists(key)
+            pipe.hget(key, field_name)
+            exists, data = await pipe.execute()
+        return bool(exists), data
+
+    async def has_latent(self, job_id: str, k: int) -> bool:
+        """Whether result ``k`` still holds its latent (a shape handle is usable)."""
+        return bool(await self.redis.hexists(self.keys.result(job_id, k), "latent"))
+
+    async def live_workers(self) -> list[dict[str, Any]]:
+        """Workers whose heartbeat key has not expired (dead ones are pruned from the set)."""
+        ids = [decoded(i) or "" for i in await self.redis.smembers(self.keys.workers)]
+        if not ids:
+            return []
+        async with self.redis.pipeline(transaction=False) as pipe:
+            for wid in ids:
+                pipe.hgetall(self.keys.worker(wid))
+            hashes = await pipe.execute()
+        live: list[dict[str, Any]] = []
+        dead: list[str] = []
+        for wid, h in zip(ids, hashes, strict=True):
+            if h:
+                info: dict[str, Any] = {decoded(a) or "": decoded(b) for a, b in h.items()}
+                info["card"] = _card(info.get("card"))
+                live.append(info)
+            else:
+                dead.append(wid)
+        if dead:
+            await self.redis.srem(self.keys.workers, *dead)
+        return live
+
+    async def metrics(self) -> MetricsSnapshot:
+        k = self.keys
+        async with self.redis.pipeline(transaction=False) as pipe:
+            pipe.hgetall(k.metrics)
+            pipe.hgetall(k.hist)
+            pipe.zcard(k.queued)
+            counters, hist, depth = await pipe.execute()
+        try:
+            pending = await self.redis.xpending(k.stream, GROUP)
+            in_flight = int(pending.get("pending", 0))
+        except redis.ResponseError:  # no group yet: no worker ever started
+            in_flight = 0
+        return MetricsSnapshot(
+            counters={decoded(a) or "": float(b) for a, b in counters.items()},
+            hist={decoded(a) or "": float(b) for a, b in hist.items()},
+            queue_depth=int(depth),
+            in_flight=in_flight,
+            workers=await self.live_workers(),
+        )

@@ -1,0 +1,90 @@
+"""``wavediff tsdf | roundtrip | synth | prepare``: the representation and the training data.
+
+Every command imports its heavy modules inside the function body, so building the CLI is cheap.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("tsdf")(tsdf_cmd)
+    app.command("roundtrip")(roundtrip_cmd)
+    app.command("synth")(synth_cmd)
+    app.command("prepare")(prepare_cmd)
+
+
+def tsdf_cmd(
+    mesh: Path = typer.Argument(..., exists=True, dir_okay=False, help="Any mesh trimesh reads."),
+    resolution: int = typer.Option(256, "--resolution", "-r", min=8, max=512),
+    out: Path = typer.Option(..., "--out", "-o", help="Output .npy (float32, N³, negative inside)."),
+    clip: float = typer.Option(0.1, help="Truncation distance in the normalised frame."),
+) -> None:
+    """Normalise MESH and write its truncated signed distance field."""
+    import numpy as np
+
+    from wavediff.models.representation.mesh_io import load_normalized
+    from wavediff.models.representation.tsdf import compute_tsdf
+
+    volume = compute_tsdf(load_normalized(mesh), resolution, clip)
+    np.save(out, volume)
+    typer.echo(f"wrote {out} {volume.shape} inside={float((volume < 0).mean()):.4f}")
+
+
+def roundtrip_cmd(
+    mesh: Path = typer.Argument(..., exists=True, dir_okay=False),
+    resolution: int = typer.Option(256, "--resolution", "-r", min=16, max=512),
+    levels: int = typer.Option(3, "--levels", "-J", min=1, max=6),
+    detail_levels: int = typer.Option(1, "--detail-levels", "-K", min=0, help="Coarsest details kept."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Write the reconstructed mesh (.glb/.obj/...)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+) -> None:
+    """Mesh → TSDF → wavelet pyramid → keep coarse + K details → mesh (the compactness experiment)."""
+    from wavediff.models.evaluation.roundtrip import roundtrip
+
+    report, rec_mesh = roundtrip(mesh, resolution, levels, detail_levels)
+    if out is not None and rec_mesh is not None:
+        from wavediff.models.representation.mesh_io import export_mesh
+
+        out.write_bytes(export_mesh(rec_mesh, out.suffix.lstrip(".") or "glb"))
+        report["out"] = str(out)
+    if as_json:
+        typer.echo(json.dumps(report))
+    else:
+        for k, v in report.items():
+            typer.echo(f"{k:>16}: {v}")
+
+
+def synth_cmd(
+    family: str = typer.Argument(..., help="chair or table"),
+    out_dir: Path = typer.Argument(...),
+    n: int = typer.Option(16, "-n", min=1),
+    seed: int = typer.Option(0, "--seed"),
+    resolution: int = typer.Option(128, "--resolution", "-r", min=16, max=512, help="Meshing grid."),
+    tsdf: bool = typer.Option(False, "--tsdf", help="Also write <id>.npy TSDFs at --resolution."),
+    mesh: bool = typer.Option(True, "--mesh/--no-mesh", help="Write <id>.glb meshes."),
+) -> None:
+    """Write N procedural shapes (seeds S..S+N-1) as GLB meshes and/or TSDFs, plus part layouts."""
+    from wavediff.models.data.synth import write_family
+
+    written = write_family(family, out_dir, n=n, seed=seed, resolution=resolution, mesh=mesh, tsdf=tsdf)
+    typer.echo(f"wrote {written} {family} shapes to {out_dir}")
+
+
+def prepare_cmd(
+    src: str = typer.Argument(..., help="A folder of meshes, or synth:FAMILY:N[:SEED] for a procedural set."),
+    out: Path = typer.Argument(..., help="Output dataset folder (resumable)."),
+    resolution: int = typer.Option(256, "--resolution", "-r", min=16, max=512),
+    levels: int = typer.Option(3, "--levels", "-J", min=1, max=6),
+    workers: int = typer.Option(1, "--workers", "-w", min=1),
+    chunk_size: int = typer.Option(64, "--chunk-size", min=1),
+) -> None:
+    """Build a chunked coarse/detail coefficient dataset for training."""
+    from wavediff.models.data.prepare import prepare
+
+    summary = prepare(src, out, resolution=resolution, levels=levels, workers=workers, chunk_size=chunk_size)
+    typer.echo(json.dumps(summary))

@@ -1,0 +1,82 @@
+"""``wavediff train generator|detail|export``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+app = typer.Typer(help="Train the generator (+ encoder) and the detail predictor.", no_args_is_help=True)
+
+
+def _run(role: str, data: Path, preset: str, out: Path, encoder: bool, steps: int, batch_size: int, lr: float,
+         grad_clip: float, ema_decay: float, ckpt_every: int, sample_every: int, val_data: Path | None,
+         seed: int, device: str, threads: int, resume: bool, amp: bool = True,
+         init_from: Path | None = None, high_t_weight: float = 1.0) -> None:
+    from wavediff.models.training.trainer import TrainConfig, Trainer
+
+    cfg = TrainConfig(role=role, data=str(data), out=str(out), preset=preset, encoder=encoder, steps=steps,
+                      batch_size=batch_size, lr=lr, grad_clip=grad_clip, ema_decay=ema_decay,
+                      ckpt_every=ckpt_every, sample_every=sample_every,
+                      val_data=str(val_data) if val_data else None, seed=seed, device=device, threads=threads,
+                      amp=amp, init_from=str(init_from) if init_from else None,
+                      high_t_weight=high_t_weight)
+    typer.echo(json.dumps(Trainer(cfg, resume=resume).train()))
+
+
+_DATA = typer.Option(..., "--data", exists=True, file_okay=False, help="A folder made by `wavediff prepare`.")
+_PRESET = typer.Option("cpu", "--preset", help="paper, cpu or tiny.")
+_STEPS = typer.Option(10_000, "--steps", min=1)
+_BATCH = typer.Option(8, "--batch-size", min=1)
+_CLIP = typer.Option(1.0, "--grad-clip", help="0 disables.")
+_EMA = typer.Option(0.999, "--ema-decay")
+_CKPT = typer.Option(500, "--ckpt-every", min=1)
+_VAL = typer.Option(None, "--val-data", help="Held-out prepared set for the raw-vs-EMA validation loss.")
+_DEVICE = typer.Option("cpu", "--device")
+_THREADS = typer.Option(0, "--threads", help="torch CPU threads (0 = torch default).")
+_RESUME = typer.Option(False, "--resume", help="Continue from OUT/latest.")
+_INIT = typer.Option(None, "--init-from", exists=True, file_okay=False,
+                     help="Start a new run from the weights of a checkpoint folder (e.g. the bundled model).")
+_AMP = typer.Option(True, "--amp/--no-amp", help="float16 mixed precision on CUDA (ignored on CPU).")
+
+
+@app.command("generator")
+def generator_cmd(data: Path = _DATA, preset: str = _PRESET,
+                  out: Path = typer.Option(Path("runs/generator"), "--out"),
+                  encoder: bool = typer.Option(False, "--encoder", help="Train the encoder jointly."),
+                  steps: int = _STEPS, batch_size: int = _BATCH, lr: float = typer.Option(1e-4, "--lr"),
+                  grad_clip: float = _CLIP, ema_decay: float = _EMA, ckpt_every: int = _CKPT,
+                  sample_every: int = typer.Option(0, "--sample-every", help="Dump a sample GLB every K steps."),
+                  val_data: Path | None = _VAL, seed: int = 0, device: str = _DEVICE, threads: int = _THREADS,
+                  resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT,
+                  high_t_weight: float = typer.Option(
+                      1.0, "--high-t-weight", min=1.0,
+                      help="γ: weigh each t's ε-MSE by clip(1/SNR, 1, γ) (1 = the paper's uniform loss).")) -> None:
+    """Train the coarse-volume diffusion generator (ε-prediction MSE)."""
+    _run("generator", data, preset, out, encoder, steps, batch_size, lr, grad_clip, ema_decay, ckpt_every,
+         sample_every, val_data, seed, device, threads, resume, amp, init_from, high_t_weight)
+
+
+@app.command("detail")
+def detail_cmd(data: Path = _DATA, preset: str = _PRESET, out: Path = typer.Option(Path("runs/detail"), "--out"),
+               steps: int = _STEPS, batch_size: int = _BATCH, lr: float = typer.Option(5e-5, "--lr"),
+               grad_clip: float = _CLIP, ema_decay: float = _EMA, ckpt_every: int = _CKPT,
+               val_data: Path | None = _VAL, seed: int = 0, device: str = _DEVICE, threads: int = _THREADS,
+               resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT) -> None:
+    """Train the detail predictor (MSE regression coarse → detail)."""
+    _run("detail", data, preset, out, False, steps, batch_size, lr, grad_clip, ema_decay, ckpt_every, 0,
+         val_data, seed, device, threads, resume, amp, init_from)
+
+
+@app.command("export")
+def export_cmd(generator: Path = typer.Option(..., "--generator", exists=True, file_okay=False),
+               detail: Path = typer.Option(..., "--detail", exists=True, file_okay=False,
+                                help="A detail training run, or a model folder whose detail predictor is kept."),
+               out: Path = typer.Option(..., "--out"),
+               weights: str = typer.Option("auto", "--weights", help="auto (lower val loss), ema or raw."),
+               half: bool = typer.Option(True, "--half/--full", help="Store float16 weights.")) -> None:
+    """Assemble a servable model folder from a generator run and a detail run."""
+    from wavediff.models.training.export import export_model
+
+    typer.echo(json.dumps(export_model(generator, detail, out, weights=weights, half=half)))

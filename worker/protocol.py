@@ -1,0 +1,249 @@
+"""The Redis job-queue protocol shared by the API and the workers: key layout, job record, fingerprints and
+the Lua scripts of every state change. No consumer logic; imports only the contract.
+
+Everything a job is lives in Redis, so the API and the workers may run on different hosts:
+
+==================================  ===================================================================
+``{ns}:jobs``                       stream of ``{job: id}`` entries, consumer group ``workers``
+``{ns}:job:{id}``                   hash: the job's state (status, params, progress, ...), TTL job_ttl
+``{ns}:job:{id}:input``             uploaded mesh bytes (invert), deleted when the job ends
+``{ns}:job:{id}:result:{k}``        hash: format -> file bytes, ``latent`` -> shape code .npz bytes, TTL result_ttl
+``{ns}:queued``                     zset id -> created_at of jobs not started: positions and the bound
+``{ns}:idem:{sha256}``              Idempotency-Key -> ``id|fingerprint``, TTL job_ttl
+``{ns}:workers``                    set of worker ids; ``{ns}:worker:{id}`` hash with a short TTL
+``{ns}:metrics`` / ``:metrics:hist`` counters and histogram buckets written by API and workers
+``{ns}:dead``                       capped stream of dead-lettered jobs, for inspection
+==================================  ===================================================================
+
+A job's stream entry is acknowledged only after its result (or failure) is stored, in the same
+MULTI/EXEC as the state change. A worker heartbeats the entries it holds (XCLAIM JUSTID resets their
+idle time); entries of a dead worker go idle and another worker takes them with XAUTOCLAIM. Each
+start counts an attempt; past ``max_deliveries`` the job fails as ``worker_lost`` instead of looping.
+
+The API's side is :class:`wavediff.server.store.AsyncJobStore` (redis.asyncio); the workers' is
+:class:`wavediff.worker.queue.JobQueue` (blocking redis).
+"""
+
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from wavediff.client.contract import JobStatus
+
+GROUP = "workers"
+DEFAULT_REDIS_URL = "redis://127.0.0.1:6379/0"
+DEFAULT_NAMESPACE = "wavediff"
+DEAD_LETTER_MAXLEN = 1000
+
+# Histograms are kept as bucket counters in Redis so that every worker on every host contributes and
+# the API renders them for Prometheus. Bounds are shared here by the writers and the reader.
+HISTOGRAMS: dict[str, tuple[str, tuple[float, ...]]] = {
+    "queue_wait_seconds": ("type", (0.01, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600)),
+    "stage_seconds": ("stage", (0.005, 0.01, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120)),
+    "batch_size": ("type", (1, 2, 3, 4, 6, 8, 12, 16, 24, 32)),
+}
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key layout under one namespace (several deployments may share a Redis)."""
+
+    ns: str = DEFAULT_NAMESPACE
+
+    @property
+    def stream(self) -> str:
+        return f"{self.ns}:jobs"
+
+    @property
+    def queued(self) -> str:
+        return f"{self.ns}:queued"
+
+    @property
+    def workers(self) -> str:
+        return f"{self.ns}:workers"
+
+    @property
+    def metrics(self) -> str:
+        return f"{self.ns}:metrics"
+
+    @property
+    def hist(self) -> str:
+        return f"{self.ns}:metrics:hist"
+
+    @property
+    def dead(self) -> str:
+        return f"{self.ns}:dead"
+
+    def job(self, job_id: str) -> str:
+        return f"{self.ns}:job:{job_id}"
+
+    def input(self, job_id: str) -> str:
+        return f"{self.ns}:job:{job_id}:input"
+
+    def result(self, job_id: str, k: int) -> str:
+        return f"{self.ns}:job:{job_id}:result:{k}"
+
+    def worker(self, worker_id: str) -> str:
+        return f"{self.ns}:worker:{worker_id}"
+
+    def idem(self, key: str) -> str:
+        return f"{self.ns}:idem:{hashlib.sha256(key.encode()).hexdigest()}"
+
+
+def decoded(value: bytes | str | None) -> str | None:
+    return value.decode() if isinstance(value, bytes) else value
+
+
+def encoded(value: bytes | str | None) -> bytes | None:
+    """A value as bytes (the clients here never decode replies, so it is bytes or None already)."""
+    return value.encode() if isinstance(value, str) else value
+
+
+def json_field(value: bytes | str | None, default: Any) -> Any:
+    text = decoded(value)
+    if not text:
+        return default
+    try:
+        return json.loads(text)
+    except ValueError:
+        return default
+
+
+def float_field(value: bytes | str | None) -> float | None:
+    text = decoded(value)
+    return float(text) if text else None
+
+
+def counter_field(job_type: str, status: str) -> str:
+    return f"jobs_total|{job_type}|{status}"
+
+
+@dataclass
+class JobRecord:
+    """A job hash, decoded. ``version`` grows on every change (the SSE stream watches it)."""
+
+    id: str
+    type: str
+    status: JobStatus
+    created_at: float
+    params: dict[str, Any]
+    started_at: float | None = None
+    finished_at: float | None = None
+    attempts: int = 0
+    worker: str | None = None
+    progress: dict[str, Any] | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    error: dict[str, str] | None = None
+    results: list[dict[str, Any]] = field(default_factory=list)
+    batch_size: int | None = None
+    cancel_requested: bool = False
+    results_expire_at: float | None = None
+    version: int = 0
+
+    @classmethod
+    def from_hash(cls, h: Mapping[bytes | str, bytes | str]) -> JobRecord | None:
+        d = {decoded(k): v for k, v in h.items()}
+        if not d.get("id") or not d.get("status"):
+            return None
+        return cls(
+            id=decoded(d["id"]) or "",
+            type=decoded(d.get("type")) or "",
+            status=JobStatus(decoded(d["status"])),
+            created_at=float_field(d.get("created_at")) or 0.0,
+            params=json_field(d.get("params"), {}),
+            started_at=float_field(d.get("started_at")),
+            finished_at=float_field(d.get("finished_at")),
+            attempts=int(decoded(d.get("attempts")) or 0),
+            worker=decoded(d.get("worker")) or None,
+            progress=json_field(d.get("progress"), None),
+            timings=json_field(d.get("timings"), {}),
+            error=json_field(d.get("error"), None),
+            results=json_field(d.get("results"), []),
+            batch_size=int(batch_size) if (batch_size := decoded(d.get("batch_size"))) else None,
+            cancel_requested=decoded(d.get("cancel_requested")) == "1",
+            results_expire_at=float_field(d.get("results_expire_at")),
+            version=int(decoded(d.get("version")) or 0),
+        )
+
+
+def request_fingerprint(job_type: str, params: Mapping[str, Any], payload: bytes | None) -> str:
+    """What an Idempotency-Key is bound to: the job type, its options and the upload's digest."""
+    digest = hashlib.sha256(json.dumps([job_type, params], sort_keys=True).encode())
+    digest.update(hashlib.sha256(payload or b"").digest())
+    return digest.hexdigest()
+
+
+# KEYS: job, input, queued, stream, idem, metrics
+# ARGV: id, type, params, now, job_ttl, max_queue, payload, use_idem, fingerprint
+SUBMIT_SCRIPT = """
+if ARGV[8] == '1' then
+  local prior = redis.call('GET', KEYS[5])
+  if prior then return {'existing', prior} end
+end
+local now = tonumber(ARGV[4])
+redis.call('ZREMRANGEBYSCORE', KEYS[3], '-inf', now - tonumber(ARGV[5]))
+if redis.call('ZCARD', KEYS[3]) >= tonumber(ARGV[6]) then return {'full'} end
+redis.call('HSET', KEYS[1], 'id', ARGV[1], 'type', ARGV[2], 'status', 'queued', 'params', ARGV[3],
+           'created_at', ARGV[4], 'attempts', '0', 'version', '1')
+redis.call('EXPIRE', KEYS[1], ARGV[5])
+if ARGV[7] ~= '' then redis.call('SET', KEYS[2], ARGV[7], 'EX', ARGV[5]) end
+redis.call('ZADD', KEYS[3], now, ARGV[1])
+redis.call('XADD', KEYS[4], '*', 'job', ARGV[1])
+if ARGV[8] == '1' then redis.call('SET', KEYS[5], ARGV[1] .. '|' .. ARGV[9], 'EX', ARGV[5]) end
+redis.call('HINCRBY', KEYS[6], 'jobs_total|' .. ARGV[2] .. '|submitted', 1)
+return {'created', ARGV[1]}
+"""
+
+# KEYS: job, queued, metrics, input   ARGV: now, error json
+CANCEL_SCRIPT = """
+local st = redis.call('HGET', KEYS[1], 'status')
+if not st then return 'missing' end
+if st == 'queued' then
+  redis.call('HSET', KEYS[1], 'status', 'canceled', 'finished_at', ARGV[1], 'error', ARGV[2])
+  redis.call('HINCRBY', KEYS[1], 'version', 1)
+  redis.call('ZREM', KEYS[2], redis.call('HGET', KEYS[1], 'id'))
+  redis.call('DEL', KEYS[4])
+  redis.call('HINCRBY', KEYS[3], 'jobs_total|' .. redis.call('HGET', KEYS[1], 'type') .. '|canceled', 1)
+  return 'canceled'
+end
+if st == 'running' then
+  redis.call('HSET', KEYS[1], 'cancel_requested', '1')
+  redis.call('HINCRBY', KEYS[1], 'version', 1)
+  return 'canceling'
+end
+return 'finished:' .. st
+"""
+
+# Progress must never recreate a job hash that expired or vanished with a Redis restart.
+# KEYS: job   ARGV: progress json   -> cancel_requested flag, or 'gone'
+PROGRESS_SCRIPT = """
+if redis.call('EXISTS', KEYS[1]) == 0 then return 'gone' end
+redis.call('HSET', KEYS[1], 'progress', ARGV[1])
+redis.call('HINCRBY', KEYS[1], 'version', 1)
+return redis.call('HGET', KEYS[1], 'cancel_requested') or '0'
+"""
+
+
+def error_json(error_type: str, message: str) -> str:
+    return json.dumps({"error": message, "error_type": error_type})
+
+
+def env_value(name: str, default: Any) -> Any:
+    """``WAVEDIFF_<NAME>`` parsed to the type of ``default`` (bools accept 1/true/yes): the API and the
+    workers read one deployment's environment the same way."""
+    raw = os.environ.get(f"WAVEDIFF_{name.upper()}")
+    if raw is None:
+        return default
+    if isinstance(default, bool):
+        return raw.strip().lower() in ("1", "true", "yes", "on")
+    if isinstance(default, int):
+        return int(raw)
+    if isinstance(default, float):
+        return float(raw)
+    return raw or None if default is None else raw
