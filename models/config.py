@@ -63,6 +63,10 @@ class Preset:
     default_steps: int = 100
     category: str = "chair"
     version: str | None = None  # a trained model's version (its card's changelog); None for a bare preset
+    # "wavediff": this project's networks (models.nn.networks); "nwd": the authors' released architectures
+    # (models.nn.nwd), whose generator with latent_dim > 0 is their conditional U-Net, plus an unconditional
+    # one when extra["unconditional"] is true.
+    family: str = "wavediff"
     extra: dict = field(default_factory=dict)
 
     @property
@@ -115,6 +119,22 @@ PRESETS: dict[str, Preset] = {
         encoder=EncoderConfig((8, 16, 32, 64, 64), 64),
         coarse_scale=2.8, detail_scale=10.0, gaussian_prior=True,
         default_sampler="dpmsolver", default_steps=20,  # CPU-first; --sampler ddpm --steps 100 = the paper
+    ),
+    # The authors' released models (wavediff import-nwd): TSDF 256³, J=3 → C 46³, D 76³, no coefficient
+    # scaling; 31 M-parameter generator (32.9 M conditional), 68 M detail predictor, 7 M encoder.
+    "nwd": Preset(
+        name="nwd", resolution=256, levels=3, family="nwd",
+        generator=UNetConfig(64, (1, 2, 2, 2), 3, groups=32),
+        detail=UNetConfig(64, (1, 1, 2, 4), 3, groups=32, time_embed=False),
+        encoder=None, default_sampler="dpmsolver", default_steps=20,
+    ),
+    # The same architectures at a test size: GroupNorm32 needs widths that are multiples of 32, and four
+    # levels keep the bottleneck attention small (6³ and 10³ voxels, as in the paper's).
+    "nwd-tiny": Preset(
+        name="nwd-tiny", resolution=256, levels=3, family="nwd",
+        generator=UNetConfig(32, (1, 1, 1, 1), 1, groups=32),
+        detail=UNetConfig(32, (1, 1, 1, 1), 1, groups=32, time_embed=False),
+        encoder=None, default_sampler="dpmsolver", default_steps=4,
     ),
     # Tests: seconds to build, train a step and sample.
     "tiny": Preset(

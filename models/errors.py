@@ -43,6 +43,10 @@ class ModelNotFound(WavediffError):
     error_type = "model_not_found"
 
 
+class InvalidCheckpoint(ModelNotFound):
+    """A weights file that cannot be read safely or does not match its architecture (``import-nwd``)."""
+
+
 class Canceled(WavediffError):
     """The progress callback asked to stop."""
 

@@ -21,6 +21,10 @@ BUNDLED = Path(__file__).resolve().parents[1] / "weights" / "chair"
 
 
 def build_networks(preset: Preset) -> dict[str, nn.Module]:
+    if preset.family == "nwd":
+        return build_nwd_networks(preset)
+    if preset.family != "wavediff":
+        raise ModelNotFound(f"unknown model family {preset.family!r}")
     nets: dict[str, nn.Module] = {"generator": UNet3D(preset.generator), "detail": UNet3D(preset.detail)}
     if preset.encoder is not None:
         nets["encoder"] = Encoder(preset.encoder, preset.coarse_size)
@@ -28,6 +32,22 @@ def build_networks(preset: Preset) -> dict[str, nn.Module]:
         from wavediff.models.diffusion.prior import GaussianPrior
 
         nets["prior"] = GaussianPrior(preset.coarse_size)
+    return nets
+
+
+def build_nwd_networks(preset: Preset) -> dict[str, nn.Module]:
+    """The authors' architectures (:mod:`.nwd`) as the pipeline's generator, detail predictor and encoder."""
+    from wavediff.models.nn.nwd import NWDDetailUNet, NWDEncoder, NWDGenerator, NWDUNet
+
+    g, d = preset.generator, preset.detail
+    unet = lambda latent: NWDUNet(g.base_channels, g.channel_mult, g.num_res_blocks, g.num_heads, latent)  # noqa: E731
+    conditional = unet(g.latent_dim) if g.latent_dim else None
+    unconditional = unet(0) if not g.latent_dim or preset.extra.get("unconditional") else None
+    nets: dict[str, nn.Module] = {
+        "generator": NWDGenerator(conditional, unconditional),
+        "detail": NWDDetailUNet(preset.detail_size, d.base_channels, d.channel_mult, d.num_res_blocks, d.num_heads)}
+    if preset.encoder is not None:
+        nets["encoder"] = NWDEncoder(preset.encoder.channels[0], preset.encoder.latent_dim, preset.coarse_size)
     return nets
 
 

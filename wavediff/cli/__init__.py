@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from wavediff.cli import evaluate, generate, representation, train
+from wavediff.cli import convert, evaluate, generate, representation, train
 from wavediff.server.cli import register as register_server
 from wavediff.worker.cli import register as register_worker
 
@@ -16,6 +16,7 @@ app = typer.Typer(help="Neural Wavelet-domain Diffusion: 3D shape generation, se
 representation.register(app)
 app.command("generate")(generate.generate_cmd)
 app.command("export-onnx")(generate.export_onnx_cmd)
+app.command("import-nwd")(convert.import_nwd_cmd)
 app.add_typer(train.app, name="train")
 app.add_typer(evaluate.app, name="evaluate", help="Measure generation and inversion quality.")
 register_server(app)
