@@ -31,6 +31,10 @@ MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
 MAX_VARIANTS = 8  # part-regenerate outputs
 MAX_BOXES = 8  # boxes per region
 
+# A model's name is its folder's name; it is part of Redis keys ({ns}:jobs:{model}), hence no ':' or spaces.
+MODEL_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+_MODEL_NAME = re.compile(MODEL_NAME_PATTERN)
+
 Sampler = Literal["ddpm", "ddim", "dpmsolver"]
 OutputFormat = Literal["glb", "obj", "ply", "stl", "off"]
 
@@ -53,10 +57,18 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+def is_model_name(name: str) -> bool:
+    """Whether ``name`` can name a model: 1-64 letters, digits, ``.``, ``_`` or ``-``, not starting with a
+    punctuation mark."""
+    return bool(_MODEL_NAME.fullmatch(name))
+
+
 class JobRequest(_Strict):
     """Base of every job type's options; ``finalize`` runs once in the API before the job is stored."""
 
     format: OutputFormat = Field(default="glb", description="Preferred download format (all are stored).")
+    model: str | None = Field(default=None, pattern=MODEL_NAME_PATTERN, description=(
+        "The model that runs the job (a name from GET /v1/models); unset: the deployment's default model."))
 
     def finalize(self) -> JobRequest:
         """Resolve server-chosen values (e.g. a random seed) so the stored job is reproducible."""
@@ -377,6 +389,7 @@ class ResultInfo(BaseModel):
     handle: str | None = Field(None, description="Shape handle '{job_id}.{k}': reuse this shape as a "
                                                  "manipulation source (while the result lives).")
     seed: int | None = None
+    model: str | None = Field(None, description="The model whose worker made this shape.")
     alpha: float | None = Field(None, description="Interpolation weight (interpolate, part-interpolate).")
     vertices: int | None = None
     faces: int | None = None
@@ -389,10 +402,14 @@ class JobInfo(BaseModel):
     id: str
     type: str
     status: JobStatus
+    model: str | None = Field(None, description="The model the job runs on.")
     created_at: float
     started_at: float | None = None
     finished_at: float | None = None
-    queue_position: int | None = Field(None, description="Jobs ahead of this one while queued (0 = next).")
+    queue_position: int | None = Field(None, description="Jobs of the same model ahead of this one while "
+                                                          "queued (0 = next).")
+    waiting_for_worker: bool = Field(False, description="Queued, and no live worker has the job's model "
+                                                        "loaded: it runs once one does.")
     progress: Progress | None = None
     timings: dict[str, float] = Field(default_factory=dict, description="Seconds per stage.")
     error: ErrorBody | None = None
@@ -426,6 +443,7 @@ class ModelCard(BaseModel):
     sampler_steps: dict[str, int] = Field(description="Default steps per sampler (the model's own for its "
                                                       "default sampler).")
     detail_backend: str = "torch"
+    precision: str = Field("fp32", description="fp32, or bf16 autocast of the network forwards.")
 
     @property
     def default_steps(self) -> int:
@@ -443,11 +461,15 @@ class ModelCard(BaseModel):
 
 
 class ModelInfo(ModelCard):
-    """A model served by at least one live worker (``GET /v1/models``): its card and where it runs."""
+    """A model the deployment knows (``GET /v1/models``): its card, as its workers last announced it, and
+    where it runs now. It stays listed with ``workers: 0`` while no worker serves it."""
 
     workers: int = Field(0, description="Live workers with the model loaded.")
     devices: list[str] = Field(default_factory=list)
+    default: bool = Field(False, description="Jobs that name no model run on this one.")
 
 
 class ModelList(BaseModel):
     models: list[ModelInfo]
+    default: str | None = Field(None, description="The model of jobs that name none (None: several are "
+                                                  "known and none is configured, so jobs must name one).")

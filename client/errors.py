@@ -98,6 +98,15 @@ class HandleNotFound(NotFound):
 
 
 @_register
+class ModelNotFound(NotFound):
+    """No such model: a job named a model the deployment does not know (HTTP 404), or a worker's
+    checkpoint folder is missing or incomplete (the worker exits with it)."""
+
+    error_type = "model_not_found"
+    status = 404
+
+
+@_register
 class MethodNotAllowed(WavediffAPIError):
     """The route exists but not with this method."""
 
@@ -178,6 +187,14 @@ class HandleWithoutLatent(WavediffAPIError):
 
 
 @_register
+class HandleModelMismatch(WavediffAPIError):
+    """The handle's shape was made by another model than the job's: a shape code fits only its own model."""
+
+    error_type = "handle_model_mismatch"
+    status = 422
+
+
+@_register
 class PayloadTooLarge(WavediffAPIError):
     """The upload is over the configured size limit."""
 
@@ -198,6 +215,14 @@ class ValidationFailed(WavediffAPIError):
     """A field is missing, malformed or out of bounds."""
 
     error_type = "validation_error"
+    status = 422
+
+
+@_register
+class ModelRequired(ValidationFailed):
+    """The deployment serves several models and has no default: the job must name its ``model``."""
+
+    error_type = "model_required"
     status = 422
 
 
@@ -307,14 +332,6 @@ class InvalidRegion(WavediffAPIError):
 
     error_type = "invalid_region"
     status = 422
-
-
-@_register
-class ModelNotFound(WavediffAPIError):
-    """The worker's checkpoint is missing or incomplete."""
-
-    error_type = "model_not_found"
-    status = 503
 
 
 @_register

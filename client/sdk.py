@@ -4,6 +4,9 @@ Submitting returns a :class:`Job` at once (the API answers 202); ``job.wait()`` 
 finishes (with a tqdm bar of steps), ``job.result(k)`` downloads shape ``k``. Every API error is
 raised as the :mod:`client.errors` class of its ``error_type``.
 
+Every submit method takes ``model=`` (a name from ``models()``); unset, the client's own ``model``, else the
+deployment's default model.
+
 Manipulation methods take *sources*: a shape handle (``"job_id.k"``, a :class:`Job` — its shape 0 —,
 ``job.handle(k)``, a ``ResultInfo``), a seed (``7`` or ``{"seed": 7}``), or a mesh (a path, bytes, or
 :func:`mesh_source` for refinement steps), sent base64-encoded.
@@ -19,7 +22,7 @@ import time
 import uuid
 from collections.abc import AsyncIterator, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import httpx
 from pydantic import ValidationError
@@ -62,13 +65,14 @@ MeshSource = str | Path | bytes | bytearray
 SourceLike = Any
 RegionLike = Sequence[Mapping[str, Sequence[float]]] | Mapping[str, Sequence[float]]
 _HANDLE = re.compile(HANDLE_PATTERN)
+R = TypeVar("R", bound=JobRequest)
 
 
-def _options(model: type[JobRequest], **values: Any) -> Any:
+def _options(request_type: type[JobRequest], /, **values: Any) -> Any:
     """Validate options before sending, raising the class of the API's own 422 (``validation_error``, or
     ``invalid_region`` when the region is what is wrong)."""
     try:
-        return model(**values)
+        return request_type(**values)
     except ValidationError as exc:
         region = any(e.get("type") == "invalid_region" for e in exc.errors())
         raise (InvalidRegion if region else ValidationFailed)(str(exc)) from exc
@@ -143,6 +147,11 @@ def _job_error(info: JobInfo) -> WavediffAPIError:
     exc = error_from_body(body)
     exc.job = info
     return exc
+
+
+def _with_model(options: R, model: str | None) -> R:
+    """The options with the client's default model where the call named none."""
+    return options if options.model or not model else options.model_copy(update={"model": model})
 
 
 def _idempotency(key: str | None) -> dict[str, str]:
@@ -325,11 +334,13 @@ class Job:
 
 
 class Client:
-    """Synchronous client. ``Client("http://host:8000", api_key=...)``; use as a context manager."""
+    """Synchronous client. ``Client("http://host:8000", api_key=..., model=...)``; use as a context manager.
+    ``model`` is the model of every job whose call names none (unset: the deployment's default)."""
 
     def __init__(self, base_url: str = DEFAULT_URL, api_key: str | None = None,
                  timeout: float | httpx.Timeout = DEFAULT_TIMEOUT,
-                 transport: httpx.BaseTransport | None = None) -> None:
+                 transport: httpx.BaseTransport | None = None, model: str | None = None) -> None:
+        self.model = model
         self.timeout = timeout if isinstance(timeout, httpx.Timeout) else httpx.Timeout(timeout, connect=5.0)
         self.http = httpx.Client(base_url=base_url, headers=_headers(api_key), timeout=self.timeout,
                                  transport=transport)
@@ -350,27 +361,29 @@ class Client:
 
     def submit(self, job_type: str, options: JobRequest, idempotency_key: str | None = None) -> Job:
         """Queue a JSON job of any type (``generate``; manipulation types as they are added)."""
+        options = _with_model(options, self.model)
         headers = _idempotency(idempotency_key)
         body = options.model_dump(mode="json", exclude_none=True)
         resp = self._request("POST", f"/v1/{job_type}", json=body, headers=headers)
         return Job(self, JobCreated.model_validate(resp.json()).job_id, options.format)
 
     def generate(self, n: int = 1, seed: int | None = None, sampler: str | None = None, steps: int | None = None,
-                 eta: float = 0.0, format: str = "glb", idempotency_key: str | None = None) -> Job:
+                 eta: float = 0.0, format: str = "glb", idempotency_key: str | None = None,
+                 model: str | None = None) -> Job:
         """Queue ``n`` unconditional shapes (seeds ``seed .. seed+n-1``; random if ``seed`` is None)."""
         options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,
-                           format=format)
+                           format=format, model=model)
         return self.submit("generate", options, idempotency_key)
 
     def invert(self, mesh: MeshSource, seed: int = 0, sampler: str | None = None,
                noise: str = "inverted", steps: int | None = None,
                refine_steps: int = REFINE_STEPS, refine_target: str = REFINE_TARGET, format: str = "glb",
-               filename: str | None = None, idempotency_key: str | None = None) -> Job:
+               filename: str | None = None, idempotency_key: str | None = None, model: str | None = None) -> Job:
         """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
-                           refine_target=refine_target, format=format)
-        data, files = _invert_form(mesh, options, filename)
+                           refine_target=refine_target, format=format, model=model)
+        data, files = _invert_form(mesh, _with_model(options, self.model), filename)
         headers = _idempotency(idempotency_key)
         resp = self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
         return Job(self, JobCreated.model_validate(resp.json()).job_id, format)
@@ -379,44 +392,44 @@ class Client:
     def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",
                     seed: int | None = None, sampler: str | None = None,
                     noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                    idempotency_key: str | None = None) -> Job:
+                    idempotency_key: str | None = None, model: str | None = None) -> Job:
         """One shape per α in [0, 1] along the path from ``a`` to ``b`` (see ``InterpolateRequest``)."""
         options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
-                                sampler=sampler, noise=noise, steps=steps, format=format)
+                                sampler=sampler, noise=noise, steps=steps, format=format, model=model)
         return self.submit("interpolate", options, idempotency_key)
 
     def part_replace(self, a: SourceLike, b: SourceLike, region: RegionLike, *, margin: float = 0.0,
                      mode: str = "full", delta_t: int = 10, harmonize: int = 10, seed: int | None = None,
                      donor_seed: int | None = None, sampler: str | None = None,
                      noise: str = "inverted", steps: int | None = None,
-                     format: str = "glb", idempotency_key: str | None = None) -> Job:
+                     format: str = "glb", idempotency_key: str | None = None, model: str | None = None) -> Job:
         """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
         options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
                                 harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler, noise=noise,
-                                steps=steps, format=format)
+                                steps=steps, format=format, model=model)
         return self.submit("part-replace", options, idempotency_key)
 
     def part_interpolate(self, a: SourceLike, b: SourceLike, region: RegionLike, alphas: Sequence[float], *,
                          method: str = "linear", margin: float = 0.0, mode: str = "full", delta_t: int = 10,
                          harmonize: int = 10, seed: int | None = None, sampler: str | None = None,
                          noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                         idempotency_key: str | None = None) -> Job:
+                         idempotency_key: str | None = None, model: str | None = None) -> Job:
         """One shape per α: only the region of ``a`` moves toward ``b``."""
         options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
-                                sampler=sampler, noise=noise, steps=steps, format=format)
+                                sampler=sampler, noise=noise, steps=steps, format=format, model=model)
         return self.submit("part-interpolate", options, idempotency_key)
 
     def part_regenerate(self, a: SourceLike, region: RegionLike, n: int = 1, *, seed: int | None = None,
                         source_seed: int = 0, margin: float = 0.0, mode: str = "full", delta_t: int = 10,
                         harmonize: int = 10, sampler: str | None = None,
                         noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                        idempotency_key: str | None = None) -> Job:
+                        idempotency_key: str | None = None, model: str | None = None) -> Job:
         """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
         options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
                                 noise=noise,
-                                steps=steps, format=format)
+                                steps=steps, format=format, model=model)
         return self.submit("part-regenerate", options, idempotency_key)
 
     def job(self, job_id: str) -> Job:
@@ -428,9 +441,10 @@ class Client:
     def health(self) -> bool:
         return self._request("GET", "/healthz").json().get("status") == "ok"
 
-    def ready(self) -> dict[str, Any]:
-        """The /readyz body; raises ``NotReady`` / ``RedisUnavailable`` while the service is not ready."""
-        return self._request("GET", "/readyz").json()
+    def ready(self, model: str | None = None) -> dict[str, Any]:
+        """The /readyz body (``models``: name -> ``{ready, workers}``); raises ``NotReady`` /
+        ``RedisUnavailable`` while no model (or not ``model``) has a ready worker."""
+        return self._request("GET", "/readyz", params={"model": model} if model else None).json()
 
     def close(self) -> None:
         self.http.close()
@@ -517,11 +531,12 @@ class AsyncJob:
 
 
 class AsyncClient:
-    """Asynchronous client; ``async with AsyncClient(url) as c: job = await c.generate()``."""
+    """Asynchronous client; ``async with AsyncClient(url, model=...) as c: job = await c.generate()``."""
 
     def __init__(self, base_url: str = DEFAULT_URL, api_key: str | None = None,
                  timeout: float | httpx.Timeout = DEFAULT_TIMEOUT,
-                 transport: httpx.AsyncBaseTransport | None = None) -> None:
+                 transport: httpx.AsyncBaseTransport | None = None, model: str | None = None) -> None:
+        self.model = model
         self.timeout = timeout if isinstance(timeout, httpx.Timeout) else httpx.Timeout(timeout, connect=5.0)
         self.http = httpx.AsyncClient(base_url=base_url, headers=_headers(api_key), timeout=self.timeout,
                                       transport=transport)
@@ -542,6 +557,7 @@ class AsyncClient:
 
     async def submit(self, job_type: str, options: JobRequest,
                      idempotency_key: str | None = None) -> AsyncJob:
+        options = _with_model(options, self.model)
         headers = _idempotency(idempotency_key)
         resp = await self._request("POST", f"/v1/{job_type}",
                                    json=options.model_dump(mode="json", exclude_none=True), headers=headers)
@@ -549,20 +565,20 @@ class AsyncClient:
 
     async def generate(self, n: int = 1, seed: int | None = None, sampler: str | None = None,
                        steps: int | None = None, eta: float = 0.0, format: str = "glb",
-                       idempotency_key: str | None = None) -> AsyncJob:
+                       idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
         options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,
-                           format=format)
+                           format=format, model=model)
         return await self.submit("generate", options, idempotency_key)
 
     async def invert(self, mesh: MeshSource, seed: int = 0, sampler: str | None = None,
                      noise: str = "inverted", steps: int | None = None,
                      refine_steps: int = REFINE_STEPS, refine_target: str = REFINE_TARGET,
                      format: str = "glb", filename: str | None = None,
-                     idempotency_key: str | None = None) -> AsyncJob:
+                     idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
-                           refine_target=refine_target, format=format)
-        data, files = _invert_form(mesh, options, filename)
+                           refine_target=refine_target, format=format, model=model)
+        data, files = _invert_form(mesh, _with_model(options, self.model), filename)
         headers = _idempotency(idempotency_key)
         resp = await self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
         return AsyncJob(self, JobCreated.model_validate(resp.json()).job_id, format)
@@ -571,44 +587,45 @@ class AsyncClient:
     async def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",
                           seed: int | None = None, sampler: str | None = None,
                           noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                          idempotency_key: str | None = None) -> AsyncJob:
+                          idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
         """One shape per α in [0, 1] along the path from ``a`` to ``b`` (see ``InterpolateRequest``)."""
         options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
-                                sampler=sampler, noise=noise, steps=steps, format=format)
+                                sampler=sampler, noise=noise, steps=steps, format=format, model=model)
         return await self.submit("interpolate", options, idempotency_key)
 
     async def part_replace(self, a: SourceLike, b: SourceLike, region: RegionLike, *, margin: float = 0.0,
                            mode: str = "full", delta_t: int = 10, harmonize: int = 10, seed: int | None = None,
                            donor_seed: int | None = None, sampler: str | None = None,
                            noise: str = "inverted", steps: int | None = None,
-                           format: str = "glb", idempotency_key: str | None = None) -> AsyncJob:
+                           format: str = "glb", idempotency_key: str | None = None,
+                           model: str | None = None) -> AsyncJob:
         """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
         options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
                                 harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler, noise=noise,
-                                steps=steps, format=format)
+                                steps=steps, format=format, model=model)
         return await self.submit("part-replace", options, idempotency_key)
 
     async def part_interpolate(self, a: SourceLike, b: SourceLike, region: RegionLike, alphas: Sequence[float], *,
                                method: str = "linear", margin: float = 0.0, mode: str = "full", delta_t: int = 10,
                                harmonize: int = 10, seed: int | None = None, sampler: str | None = None,
                                noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                               idempotency_key: str | None = None) -> AsyncJob:
+                               idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
         """One shape per α: only the region of ``a`` moves toward ``b``."""
         options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
-                                sampler=sampler, noise=noise, steps=steps, format=format)
+                                sampler=sampler, noise=noise, steps=steps, format=format, model=model)
         return await self.submit("part-interpolate", options, idempotency_key)
 
     async def part_regenerate(self, a: SourceLike, region: RegionLike, n: int = 1, *, seed: int | None = None,
                               source_seed: int = 0, margin: float = 0.0, mode: str = "full", delta_t: int = 10,
                               harmonize: int = 10, sampler: str | None = None,
                               noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                              idempotency_key: str | None = None) -> AsyncJob:
+                              idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
         """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
         options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
                                 noise=noise,
-                                steps=steps, format=format)
+                                steps=steps, format=format, model=model)
         return await self.submit("part-regenerate", options, idempotency_key)
 
     def job(self, job_id: str) -> AsyncJob:
@@ -620,8 +637,8 @@ class AsyncClient:
     async def health(self) -> bool:
         return (await self._request("GET", "/healthz")).json().get("status") == "ok"
 
-    async def ready(self) -> dict[str, Any]:
-        return (await self._request("GET", "/readyz")).json()
+    async def ready(self, model: str | None = None) -> dict[str, Any]:
+        return (await self._request("GET", "/readyz", params={"model": model} if model else None)).json()
 
     async def aclose(self) -> None:
         await self.http.aclose()

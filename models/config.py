@@ -67,6 +67,9 @@ class Preset:
     # (models.nn.nwd), whose generator with latent_dim > 0 is their conditional U-Net, plus an unconditional
     # one when extra["unconditional"] is true.
     family: str = "wavediff"
+    # What precision="auto" serves on hardware with fast bfloat16: "bf16" only where the drift against fp32
+    # was measured to be negligible for the family (benchmarks/bench_nwd_speed.py), else "fp32".
+    default_precision: str = "fp32"
     extra: dict = field(default_factory=dict)
 
     @property
@@ -123,7 +126,7 @@ PRESETS: dict[str, Preset] = {
     # The authors' released models (wavediff import-nwd): TSDF 256³, J=3 → C 46³, D 76³, no coefficient
     # scaling; 31 M-parameter generator (32.9 M conditional), 68 M detail predictor, 7 M encoder.
     "nwd": Preset(
-        name="nwd", resolution=256, levels=3, family="nwd",
+        name="nwd", resolution=256, levels=3, family="nwd", default_precision="bf16",
         generator=UNetConfig(64, (1, 2, 2, 2), 3, groups=32),
         detail=UNetConfig(64, (1, 1, 2, 4), 3, groups=32, time_embed=False),
         encoder=None, default_sampler="dpmsolver", default_steps=20,
@@ -131,7 +134,7 @@ PRESETS: dict[str, Preset] = {
     # The same architectures at a test size: GroupNorm32 needs widths that are multiples of 32, and four
     # levels keep the bottleneck attention small (6³ and 10³ voxels, as in the paper's).
     "nwd-tiny": Preset(
-        name="nwd-tiny", resolution=256, levels=3, family="nwd",
+        name="nwd-tiny", resolution=256, levels=3, family="nwd", default_precision="bf16",
         generator=UNetConfig(32, (1, 1, 1, 1), 1, groups=32),
         detail=UNetConfig(32, (1, 1, 1, 1), 1, groups=32, time_embed=False),
         encoder=None, default_sampler="dpmsolver", default_steps=4,

@@ -1,6 +1,7 @@
 """Real-process fixtures for the service tests: a throwaway ``redis-server`` on a free port (never the
 machine's shared Redis), the API under uvicorn in a subprocess, and worker subprocesses running the
-tiny random model saved to a temp folder. Use with ``pytest_plugins = ["tests.service_fixtures"]``.
+tiny random model saved to a temp folder (``tiny``; ``tiny-b``, other weights, for a second model). Use
+with ``pytest_plugins = ["tests.service_fixtures"]``.
 """
 
 from __future__ import annotations
@@ -122,21 +123,24 @@ class Stack:
     def url(self) -> str:
         return self.api.url
 
-    def add_worker(self, args: list[str] | None = None, wait: bool = True) -> WorkerProcess:
-        w = WorkerProcess(self.redis.url, self.model, self.log_dir, args)
+    def add_worker(self, args: list[str] | None = None, wait: bool = True, model: Path | None = None
+                   ) -> WorkerProcess:
+        """A worker of ``model`` (default: the stack's)."""
+        w = WorkerProcess(self.redis.url, model or self.model, self.log_dir, args)
         self.workers.append(w)
         if wait:
             self.wait_ready(sum(x.alive() for x in self.workers))
         return w
 
-    def wait_ready(self, n: int, timeout: float = 90) -> None:
+    def wait_ready(self, n: int, timeout: float = 90, model: str | None = None) -> None:
+        """Until ``n`` workers (of ``model``, if given) are ready."""
         def ready() -> bool:
             for w in self.workers:
                 if not w.alive() and w.proc.returncode not in (0, -9):
                     raise AssertionError(f"worker exited {w.proc.returncode}: {w.log_text()[-2000:]}")
-            return ready_workers(self.redis.url) >= n
+            return ready_workers(self.redis.url, model=model) >= n
 
-        wait_until(ready, timeout, f"{n} ready worker(s)", interval=0.2)
+        wait_until(ready, timeout, f"{n} ready worker(s){f' of {model}' if model else ''}", interval=0.2)
 
     wait_until = staticmethod(wait_until)
     fast_worker_args = FAST_WORKER_ARGS
@@ -173,6 +177,15 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     pipeline = pytest.importorskip("wavediff.models.inference.pipeline")
     path = tmp_path_factory.mktemp("model") / "tiny"
     pipeline.Pipeline.random("tiny", seed=0).save(path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def tiny_model_b(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A second model: the tiny preset with other random weights, in a folder named ``tiny-b``."""
+    pipeline = pytest.importorskip("wavediff.models.inference.pipeline")
+    path = tmp_path_factory.mktemp("model_b") / "tiny-b"
+    pipeline.Pipeline.random("tiny", seed=1).save(path)
     return path
 
 

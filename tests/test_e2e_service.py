@@ -52,6 +52,7 @@ def test_generate_poll_download(client: Client, stack: Any) -> None:
     job = client.generate(n=2, seed=11, steps=2)
     info = job.wait(timeout=120, progress=False)
     assert info.status is JobStatus.succeeded and info.attempts == 1 and info.batch_size == 2
+    assert info.model == "tiny" and info.results[0].model == "tiny"  # the only model: every job's default
     assert [r.seed for r in info.results] == [11, 12]
     assert {"sampling", "meshing", "queue_wait", "total"} <= set(info.timings)
     for k in (0, 1):
@@ -70,8 +71,8 @@ def test_generate_poll_download(client: Client, stack: Any) -> None:
     # generated shapes carry z = Enc(C) (the tiny model has an encoder): every result is a shape handle
     assert info.results[1].handle == f"{job.id}.1" and np.load(io.BytesIO(job.latent(1)))["z"].shape == (16,)
     metrics = httpx.get(f"{stack.url}/metrics").text
-    assert 'wavediff_jobs_total{status="succeeded",type="generate"}' in metrics
-    assert 'wavediff_workers{state="ready"} 1.0' in metrics and "wavediff_batch_size_bucket" in metrics
+    assert 'wavediff_jobs_total{model="tiny",status="succeeded",type="generate"}' in metrics
+    assert 'wavediff_workers{model="tiny",state="ready"} 1.0' in metrics and "wavediff_batch_size_bucket" in metrics
 
 
 def test_invert_an_uploaded_chair(client: Client, furniture_dir: Path, tmp_path: Path) -> None:

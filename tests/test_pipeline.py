@@ -104,3 +104,27 @@ def test_invert_with_inverted_noise_comes_back_from_it(pipe: Pipeline) -> None:
     np.testing.assert_allclose(seed_mode.code.z, res.code.z, atol=1e-6)
     with pytest.raises(InvalidRequest, match="deterministic"):
         invert(pipe, data, file_type="obj", sampler="ddpm", steps=3, refine_steps=0)
+
+
+def test_bf16_runs_the_networks_in_bfloat16_and_returns_fp32(pipe: Pipeline) -> None:
+    low = Pipeline(pipe.preset, pipe.nets, precision="bf16")
+    x = torch.randn(2, 1, *(pipe.preset.coarse_size,) * 3, generator=torch.Generator().manual_seed(0))
+    t = torch.tensor([10, 900])
+    ref, out = pipe.eps(x, t), low.eps(x, t)
+    assert out.dtype == torch.float32 and not torch.equal(ref, out)  # it did run in another precision
+    assert (out - ref).abs().max() <= 0.05 * ref.abs().max()
+    assert low.card.precision == "bf16" and pipe.card.precision == "fp32"
+    with pytest.raises(ValueError, match="precision"):
+        Pipeline(pipe.preset, pipe.nets, precision="fp8")
+
+
+def test_auto_precision_is_bf16_only_where_measured_and_fast(monkeypatch: pytest.MonkeyPatch) -> None:
+    from wavediff.models.config import get_preset
+    from wavediff.models.inference import pipeline as module
+
+    nwd, tiny = get_preset("nwd"), get_preset("tiny")
+    for fast, expected in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr(module, "bf16_supported", lambda device, fast=fast: fast)
+        assert module.resolve_precision("auto", nwd, "cpu") == expected
+        assert module.resolve_precision("auto", tiny, "cpu") == "fp32"  # not measured for this family: fp32
+        assert module.resolve_precision("fp32", nwd, "cpu") == "fp32"

@@ -1,5 +1,6 @@
 """The Redis queue protocol against a real, private redis-server: submission, the bound, idempotency,
-cancel, start/finish/ack, heartbeats, reclaim of a dead consumer's jobs, dead letters, hand-back."""
+cancel, start/finish/ack, heartbeats, reclaim of a dead consumer's jobs, dead letters, hand-back, and
+per-model streams (a worker's queue sees only its model's jobs)."""
 
 from __future__ import annotations
 
@@ -13,24 +14,31 @@ import pytest
 import redis
 import redis.asyncio as aioredis
 
-from wavediff.client.contract import JobStatus
+from wavediff.client.contract import JobStatus, ModelCard
 from wavediff.client.errors import IdempotencyConflict, QueueFull, ResultTooLarge
 from wavediff.server.store import AsyncJobStore
-from wavediff.worker.protocol import GROUP, Keys
+from wavediff.worker.protocol import GROUP, Keys, model_name, split_counter
 from wavediff.worker.queue import JobQueue, StoredShape, fit_results
 
 pytest_plugins = ["service_fixtures"]
 
 
+MODEL = "tiny"
+
+
 class Harness:
-    """The API side (async store) and the worker side (sync queue) on one fresh namespace."""
+    """The API side (async store) and the worker side (sync queue of model ``tiny``) on one fresh namespace."""
 
     def __init__(self, url: str) -> None:
         self.url = url
         self.keys = Keys(f"t{secrets.token_hex(4)}")
         self.r = redis.Redis.from_url(url)
-        self.q = JobQueue(self.r, self.keys)
-        self.q.ensure_group()
+        self.q = self.queue(MODEL)
+
+    def queue(self, model: str) -> JobQueue:
+        q = JobQueue(self.r, self.keys, model)
+        q.ensure_group()
+        return q
 
     def api(self, fn: Callable[[AsyncJobStore], Awaitable[Any]]) -> Any:
         async def main() -> Any:
@@ -43,14 +51,14 @@ class Harness:
         return asyncio.run(main())
 
     def submit(self, params: dict[str, Any] | None = None, max_queue: int = 100, idem: str | None = None,
-               fingerprint: str = "fp") -> tuple[str, bool]:
+               fingerprint: str = "fp", model: str = MODEL) -> tuple[str, bool]:
         job_id = secrets.token_urlsafe(16)
         params = params or {"n": 1, "seed": 1}
-        return self.api(lambda s: s.submit(job_id, "generate", params, job_ttl=60, max_queue=max_queue,
-                                           idempotency_key=idem, fingerprint=fingerprint))
+        return self.api(lambda s: s.submit(job_id, "generate", params, model=model, job_ttl=60,
+                                           max_queue=max_queue, idempotency_key=idem, fingerprint=fingerprint))
 
-    def pending(self) -> int:
-        return int(self.r.xpending(self.keys.stream, GROUP)["pending"])
+    def pending(self, model: str = MODEL) -> int:
+        return int(self.r.xpending(self.keys.stream(model), GROUP)["pending"])
 
 
 @pytest.fixture
@@ -63,11 +71,13 @@ def test_submit_read_start_finish_ack(h: Harness) -> None:
     assert created
     record = h.q.get(job_id)
     assert record is not None and record.status is JobStatus.queued and record.params["seed"] == 1
-    assert h.api(lambda s: s.queue_position(job_id)) == 0
+    assert record.model == MODEL
+    assert h.api(lambda s: s.queue_position(job_id, MODEL)) == 0
     (d,) = h.q.read("w1", 8, 100)
     assert d.job_id == job_id
     assert h.q.start(d, "w1", max_deliveries=3) == 1
-    assert h.api(lambda s: s.queue_position(job_id)) is None
+    assert h.api(lambda s: s.queue_position(job_id, MODEL)) is None
+    assert h.r.zcard(h.keys.queued) == h.r.zcard(h.keys.queued_in(MODEL)) == 0
     assert h.q.report_progress([job_id], {"stage": "sampling", "step": 1, "total": 4}) == {job_id: "0"}
     assert h.q.get(job_id).progress == {"stage": "sampling", "step": 1, "total": 4}  # type: ignore[union-attr]
     assert h.pending() == 1
@@ -76,13 +86,14 @@ def test_submit_read_start_finish_ack(h: Harness) -> None:
     done = h.q.get(job_id)
     assert done is not None and done.status is JobStatus.succeeded and done.batch_size == 3
     assert done.results[0]["formats"] == ["glb", "obj"] and done.timings == {"sampling": 0.5}
-    assert h.pending() == 0 and h.r.xlen(h.keys.stream) == 0  # acknowledged and deleted
+    assert done.results[0]["model"] == MODEL  # written by the worker: which model made the shape
+    assert h.pending() == 0 and h.r.xlen(h.keys.stream(MODEL)) == 0  # acknowledged and deleted
     assert h.api(lambda s: s.result_file(job_id, 0, "glb")) == (True, b"glTF-bytes")
     assert h.api(lambda s: s.result_file(job_id, 0, "ply")) == (True, None)
     assert 0 < h.r.ttl(h.keys.result(job_id, 0)) <= 30
     assert not h.r.exists(h.keys.input(job_id))
-    counters = h.api(lambda s: s.metrics()).counters
-    assert counters["jobs_total|generate|submitted"] == 1 and counters["jobs_total|generate|succeeded"] == 1
+    counters = h.api(lambda s: s.metrics([MODEL])).counters
+    assert counters["jobs_total|generate|submitted|tiny"] == 1 and counters["jobs_total|generate|succeeded|tiny"] == 1
 
 
 def test_bounded_queue(h: Harness) -> None:
@@ -90,7 +101,9 @@ def test_bounded_queue(h: Harness) -> None:
     h.submit(max_queue=2)
     with pytest.raises(QueueFull):
         h.submit(max_queue=2)
-    assert h.api(lambda s: s.metrics()).queue_depth == 2
+    assert h.api(lambda s: s.metrics([MODEL])).queue_depth == {MODEL: 2}
+    with pytest.raises(QueueFull):  # the bound counts every model's queued jobs
+        h.submit(max_queue=2, model="other")
 
 
 def test_idempotency_key(h: Harness) -> None:
@@ -99,27 +112,29 @@ def test_idempotency_key(h: Harness) -> None:
     assert created and not created_again and again == first
     with pytest.raises(IdempotencyConflict):
         h.submit(idem="k1", fingerprint="different")
-    assert h.r.xlen(h.keys.stream) == 1
+    assert h.r.xlen(h.keys.stream(MODEL)) == 1
 
 
 def test_cancel_queued_never_runs(h: Harness) -> None:
     job_id, _ = h.submit()
-    assert h.api(lambda s: s.cancel(job_id)) == "canceled"
-    assert h.api(lambda s: s.cancel(job_id)) == "finished:canceled"
+    assert h.api(lambda s: s.cancel(job_id, MODEL)) == "canceled"
+    assert h.r.zcard(h.keys.queued) == h.r.zcard(h.keys.queued_in(MODEL)) == 0
+    assert h.api(lambda s: s.cancel(job_id, MODEL)) == "finished:canceled"
     (d,) = h.q.read("w1", 8, 100)
     assert h.q.start(d, "w1", 3) == "skip"
     record = h.q.get(job_id)
     assert record is not None and record.status is JobStatus.canceled and record.started_at is None
     assert record.error == {"error": "canceled before it ran", "error_type": "canceled"}
     assert h.pending() == 0
-    assert h.api(lambda s: s.cancel("nope")) == "missing"
+    assert h.api(lambda s: s.cancel("nope", MODEL)) == "missing"
+    assert h.api(lambda s: s.metrics([MODEL])).counters["jobs_total|generate|canceled|tiny"] == 1
 
 
 def test_cancel_running_is_seen_by_progress(h: Harness) -> None:
     job_id, _ = h.submit()
     (d,) = h.q.read("w1", 8, 100)
     h.q.start(d, "w1", 3)
-    assert h.api(lambda s: s.cancel(job_id)) == "canceling"
+    assert h.api(lambda s: s.cancel(job_id, MODEL)) == "canceling"
     assert h.q.report_progress([job_id], {"stage": "sampling", "step": 2, "total": 4}) == {job_id: "1"}
     assert h.q.cancel_running(d, "w1")
     assert h.q.get(job_id).status is JobStatus.canceled  # type: ignore[union-attr]
@@ -181,8 +196,8 @@ def test_hand_back_requeues_without_counting_an_attempt(h: Harness) -> None:
     h.q.hand_back(d1, "w1")
     record = h.q.get(first)
     assert record is not None and record.status is JobStatus.queued and record.attempts == 0
-    assert h.api(lambda s: s.queue_position(first)) == 0  # keeps its place: ordered by submission
-    assert h.api(lambda s: s.queue_position(second)) == 1
+    assert h.api(lambda s: s.queue_position(first, MODEL)) == 0  # keeps its place: ordered by submission
+    assert h.api(lambda s: s.queue_position(second, MODEL)) == 1
     (again,) = h.q.read("w2", 8, 100)
     assert again.job_id == first and again.msg_id != d1.msg_id
 
@@ -193,3 +208,55 @@ def test_fit_results_under_the_cap() -> None:
     assert list(kept[0].files) == ["obj", "glb", "ply"]  # stl did not fit, ply did
     with pytest.raises(ResultTooLarge):
         fit_results([shape], cap_bytes=60, primary="obj")
+
+
+def test_each_model_has_its_own_stream_positions_and_depth(h: Harness) -> None:
+    other = h.queue("other")
+    mine, _ = h.submit()
+    theirs, _ = h.submit(model="other")
+    mine2, _ = h.submit()
+    assert h.api(lambda s: s.queue_position(mine2, MODEL)) == 1  # the other model's job is not ahead of it
+    assert h.api(lambda s: s.queue_position(theirs, "other")) == 0
+    assert [d.job_id for d in other.read("w-other", 8, 100)] == [theirs]  # never a job of another model
+    assert [d.job_id for d in h.q.read("w-tiny", 8, 100)] == [mine, mine2]
+    snap = h.api(lambda s: s.metrics([MODEL, "other", "idle"]))
+    assert snap.queue_depth == {MODEL: 2, "other": 1, "idle": 0} and snap.in_flight == {MODEL: 2, "other": 1, "idle": 0}
+    submitted = {split_counter(k): v for k, v in snap.counters.items()}
+    assert submitted == {("generate", "submitted", MODEL): 2, ("generate", "submitted", "other"): 1}
+
+
+def test_hand_back_returns_to_the_model_s_own_stream(h: Harness) -> None:
+    other = h.queue("other")
+    job_id, _ = h.submit(model="other")
+    (d,) = other.read("w1", 8, 100)
+    other.start(d, "w1", 3)
+    other.hand_back(d, "w1")
+    assert h.q.read("w-tiny", 8, 100) == []
+    assert [again.job_id for again in other.read("w2", 8, 100)] == [job_id]
+    assert h.api(lambda s: s.queue_position(job_id, "other")) == 0
+
+
+def test_a_heartbeat_announces_the_model_and_it_stays_listed(h: Harness) -> None:
+    h.q.heartbeat("w1", {"state": "loading"}, [], ttl_ms=1000)
+    assert h.api(lambda s: s.model_cards()) == {}  # no card while loading
+    assert [(w["model"], w["state"]) for w in h.api(lambda s: s.live_workers())] == [(MODEL, "loading")]
+    card = ModelCard(name=MODEL, preset="tiny", category="chair", resolution=32, levels=1, coarse_size=12,
+                     detail_size=20, has_encoder=True, has_detail=True, samplers=["ddim"], default_sampler="ddim",
+                     sampler_steps={"ddim": 4})
+    h.q.heartbeat("w1", {"state": "ready"}, [], ttl_ms=1000, card=card.model_dump_json())
+    assert h.api(lambda s: s.ready_workers(MODEL)) == 1 and h.api(lambda s: s.ready_workers("other")) == 0
+    h.q.deregister("w1")
+    assert h.api(lambda s: s.model_cards()) == {MODEL: card}  # gone with its worker, the model stays known
+    assert h.api(lambda s: s.ready_workers(MODEL)) == 0
+
+
+def test_a_handle_knows_its_model(h: Harness) -> None:
+    job_id, _ = h.submit(model="other")
+    assert h.q.handle_model(f"{job_id}.0") == "other"
+    assert h.q.handle_model("A" * 22 + ".0") is None
+
+
+@pytest.mark.parametrize(("value", "name"), [(None, "chair"), ("chair", "chair"), ("tiny-b", "tiny-b"),
+                                             ("/some/where/nwd-chair", "nwd-chair"), ("models/x/", "x")])
+def test_a_model_is_named_by_its_folder(value: str | None, name: str) -> None:
+    assert model_name(value) == name

@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 import redis
 
+from wavediff.client.contract import JOB_TYPES
 from wavediff.server.app import create_app
 from wavediff.server.embedded import free_port
 from wavediff.server.settings import ServerSettings
@@ -178,12 +179,31 @@ def test_not_ready_without_workers_but_alive(make_client: Any) -> None:
     c = make_client()
     assert c.get("/healthz").json() == {"status": "ok"}
     assert_error(c.get("/readyz"), 503, "not_ready")
-    assert c.get("/v1/models").json() == {"models": []}
+    assert c.get("/v1/models").json() == {"models": [], "default": "chair"}  # the bundled default, until told
     metrics = c.get("/metrics")
-    assert metrics.status_code == 200 and "wavediff_queue_depth 0.0" in metrics.text
-    assert "wavediff_workers" in metrics.text
+    assert metrics.status_code == 200 and 'wavediff_queue_depth{model="chair"} 0.0' in metrics.text
+    assert 'wavediff_workers{model="chair",state="ready"} 0.0' in metrics.text
     assert c.get("/docs").status_code == 200
     assert "/v1/invert" in c.get("/openapi.json").json()["paths"]
+
+
+def test_submit_routes_have_unversioned_aliases(make_client: Any) -> None:
+    c = make_client(max_upload_mb=0.01, api_key="k")
+    auth = {"Authorization": "Bearer k"}
+    paths = c.get("/openapi.json").json()["paths"]
+    for job_type in JOB_TYPES:
+        assert set(paths[f"/{job_type}"]) == set(paths[f"/v1/{job_type}"]) == {"post"}, job_type
+    assert "/jobs/{job_id}" not in paths  # reading a job stays /v1
+    assert_error(c.post("/generate", json={}), 401, "unauthorized")  # the aliases are guarded as /v1 is
+    made = c.post("/generate", json={"seed": 5, "steps": 2}, headers=auth)
+    assert made.status_code == 202 and made.json()["status_url"] == f"/v1/jobs/{made.json()['job_id']}"
+    info = c.get(made.json()["status_url"], headers=auth).json()
+    assert info["type"] == "generate" and info["params"]["seed"] == 5 and info["model"] == "chair"
+    up = c.post("/invert", files={"file": ("t.obj", OBJ)}, data={"steps": "2"}, headers=auth)
+    assert up.status_code == 202 and c.get(up.json()["status_url"], headers=auth).json()["type"] == "invert"
+    huge = OBJ + b"# padding\n" * 20000  # the alias has the upload limit of /v1/invert
+    assert_error(c.post("/invert", files={"file": ("huge.obj", huge)}, headers=auth), 413, "payload_too_large")
+    assert_error(c.post("/generate", json={"n": 0}, headers=auth), 422, "validation_error")
 
 
 def test_redis_down_is_503_not_500(make_client: Any) -> None:

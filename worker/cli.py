@@ -15,9 +15,14 @@ def worker_cmd(
     redis_url: str | None = typer.Option(None, "--redis-url", envvar="WAVEDIFF_REDIS_URL",
                                          help="Redis holding the queue (default redis://127.0.0.1:6379/0)."),
     model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL",
-                                     help="Checkpoint folder; the bundled model if unset."),
+                                     help="NAME (a bundled model) or PATH (a model folder); the bundled chair "
+                                          "model if unset. The worker serves only this model's jobs."),
     device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="cpu or cuda[:N]."),
     max_batch: int = typer.Option(8, "--max-batch", min=1, help="Shapes sampled together."),
+    precision: str | None = typer.Option(None, "--precision", envvar="WAVEDIFF_PRECISION",
+                                         help="auto (default: bf16 where the model's drift was measured "
+                                              "negligible and the CPU has AMX / AVX-512 BF16, else fp32), fp32 "
+                                              "or bf16."),
     threads: int | None = typer.Option(None, "--threads", min=1, envvar="WAVEDIFF_THREADS",
                                        help="Torch CPU threads (default: torch's choice)."),
     max_wait_ms: int = typer.Option(50, "--max-wait-ms", min=0, help="How long a batch waits to fill."),
@@ -43,7 +48,7 @@ def worker_cmd(
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         settings = WorkerSettings.from_env(
-            redis_url=redis_url, model=model, device=device, threads=threads, max_batch=max_batch,
+            redis_url=redis_url, model=model, device=device, threads=threads, max_batch=max_batch, precision=precision,
             max_wait_ms=max_wait_ms,
             namespace=namespace, heartbeat_ms=heartbeat_ms, reclaim_idle_ms=reclaim_idle_ms,
             max_deliveries=max_deliveries, result_ttl=result_ttl, drain_timeout_s=drain_timeout,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from wavediff.client.contract import (
@@ -73,10 +74,30 @@ class JobRunner:
     uses_upload: bool = False  # the job's input bytes are fetched from Redis for it
 
 
-def load_pipeline(model: str | None, device: str = "cpu", detail_backend: str = "torch",
-                  threads: int | None = None) -> Pipeline:
-    """Load once per worker process; ``None`` is the bundled model. ``threads`` caps torch's CPU
-    threads (several workers on one host should share the cores, not oversubscribe them)."""
+def model_folder(model: str | Path | None) -> Path:
+    """The folder ``--model`` names: a bundled model's name (a folder beside ``BUNDLED``), else a path;
+    ``None`` is the bundled default. The model's name is the folder's name. Raises ``ModelNotFound``
+    (listing the bundled names) for a bare name that is neither."""
+    from wavediff.models.errors import ModelNotFound
+    from wavediff.models.nn.checkpoint import BUNDLED
+
+    if model is None:
+        return BUNDLED
+    text = str(model)
+    bundled = BUNDLED.parent / text
+    if Path(text).name == text != ".." and (bundled / "config.json").is_file():  # a bare name, not a path
+        return bundled
+    path = Path(text).expanduser().resolve()
+    if not path.is_dir():
+        names = sorted(p.name for p in BUNDLED.parent.iterdir() if (p / "config.json").is_file())
+        raise ModelNotFound(f"no model {text!r}: not a bundled model ({', '.join(names)}) nor a folder")
+    return path
+
+
+def load_pipeline(model: str | Path | None, device: str = "cpu", detail_backend: str = "torch",
+                  threads: int | None = None, precision: str = "auto") -> Pipeline:
+    """Load once per worker process (``model`` as :func:`model_folder` reads it). ``threads`` caps torch's
+    CPU threads (several workers on one host should share the cores, not oversubscribe them)."""
     if threads:
         import torch
 
@@ -88,7 +109,7 @@ def load_pipeline(model: str | None, device: str = "cpu", detail_backend: str = 
     from wavediff.models.inference.pipeline import Pipeline
     from wavediff.models.representation.tsdf import warm_up
 
-    pipe = Pipeline.load(model, device=device, detail_backend=detail_backend)
+    pipe = Pipeline.load(model_folder(model), device=device, detail_backend=detail_backend, precision=precision)
     warm_up()  # compile (or load from numba's cache) the TSDF kernels now, not in the first invert job
     return pipe
 

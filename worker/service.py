@@ -1,5 +1,6 @@
-"""The worker loop: load the model once, take jobs from the stream, pack compatible ones into batches,
-run them, store results; heartbeat from a side thread; drain on SIGTERM.
+"""The worker loop: load the model once, take jobs from its model's stream, pack compatible ones into
+batches, run them, store results; heartbeat (and announce the model's card) from a side thread; drain on
+SIGTERM.
 
 Never speaks HTTP: everything goes through :class:`worker.queue.JobQueue`.
 """
@@ -24,9 +25,9 @@ from typing import Any, TypeVar
 import redis
 from pydantic import ValidationError
 
-from wavediff.client.contract import JOB_TYPES, JobRequest, ModelCard
-from wavediff.client.errors import ResultTooLarge
-from wavediff.worker.protocol import JobRecord, Keys
+from wavediff.client.contract import JOB_TYPES, JobRequest, ModelCard, is_model_name
+from wavediff.client.errors import HandleModelMismatch, ResultTooLarge
+from wavediff.worker.protocol import JobRecord, Keys, model_name
 from wavediff.worker.queue import Delivery, JobQueue, fit_results
 from wavediff.worker.runner import RUNNERS, JobInput, JobOutput, JobRunner, RunOptions, describe_error, load_pipeline
 from wavediff.worker.settings import WorkerSettings
@@ -60,9 +61,11 @@ class Worker:
         self.id = f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
         self.redis = redis.Redis.from_url(settings.redis_url, socket_connect_timeout=2,
                                       socket_timeout=max(10.0, settings.poll_ms / 1000 + 5))
-        self.queue = JobQueue(self.redis, Keys(settings.namespace))
         self.pipe = pipeline
         self.card: ModelCard | None = pipeline.card if pipeline is not None else None
+        # the stream is the model's, named before loading so that a loading worker shows its model
+        self.model = self.card.name if self.card is not None else model_name(settings.model)
+        self.queue = JobQueue(self.redis, Keys(settings.namespace), self.model)
         self.options = RunOptions(settings.max_batch, tuple(settings.format_list))
         self.state = "loading"
         self.jobs_done = 0
@@ -78,6 +81,10 @@ class Worker:
     # -- lifecycle -----------------------------------------------------------------------------------
     def run(self) -> int:
         """Serve until stopped; returns the process exit code."""
+        if not is_model_name(self.model):
+            log.error("cannot serve a model named %r: a model's name (its folder's) is 1-64 letters, digits, "
+                      "'.', '_' or '-'; rename the folder", self.model)
+            return 2
         self._install_signals()
         hb = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
         hb.start()
@@ -85,8 +92,11 @@ class Worker:
             if self.pipe is None:
                 log.info("loading model %s on %s", self.settings.model or "(bundled)", self.settings.device)
                 settings = self.settings
-                self.pipe = load_pipeline(settings.model, settings.device, settings.detail_backend, settings.threads)
+                self.pipe = load_pipeline(settings.model, settings.device, settings.detail_backend, settings.threads,
+                                          settings.precision)
                 self.card = self.pipe.card
+                if self.card.name != self.model:  # model_name() and the loaded folder disagree: a bug
+                    raise RuntimeError(f"loaded model {self.card.name!r}, expected {self.model!r}")
         except Exception as exc:  # no model, no worker: say why and exit non-zero
             error_type, message = describe_error(exc)
             log.error("cannot load the model (%s): %s", error_type, message)
@@ -159,11 +169,12 @@ class Worker:
     def _beat(self) -> None:
         with self._lock:
             held = list(self._held)
-        info = {"state": self.state, "model": self.card.name if self.card else "", "device": self.settings.device,
-                "host": socket.gethostname(), "pid": str(os.getpid()), "max_batch": str(self.settings.max_batch),
-                "jobs_done": str(self.jobs_done), "card": self.card.model_dump_json() if self.card else ""}
+        card = self.card.model_dump_json() if self.card else ""
+        info = {"state": self.state, "device": self.settings.device, "host": socket.gethostname(),
+                "pid": str(os.getpid()), "max_batch": str(self.settings.max_batch),
+                "jobs_done": str(self.jobs_done), "card": card}
         try:
-            self.queue.heartbeat(self.id, info, held, self.settings.worker_ttl_ms)
+            self.queue.heartbeat(self.id, info, held, self.settings.worker_ttl_ms, card=card or None)
         except redis.RedisError:
             return
         if self.settings.heartbeat_file:
@@ -210,7 +221,20 @@ class Worker:
         except ValidationError as exc:
             return Pending(d, record, None, runner, None, 1, ("validation_error", str(exc)))
         assert self.card is not None  # jobs are taken only once the model is loaded
+        problem = self._model_problem(record, request)
+        if problem:
+            return Pending(d, record, request, runner, None, 1, problem)
         return Pending(d, record, request, runner, runner.batch_key(request, self.card), request.shapes())
+
+    def _model_problem(self, record: JobRecord, request: JobRequest) -> tuple[str, str] | None:
+        """Why this worker's model cannot run the job, checked again here (the API checks at submission):
+        a handle is a shape code of its own model's latent space, meaningless to another model."""
+        for handle in request.handles():
+            owner = self.queue.handle_model(handle)
+            if owner is not None and owner != self.model:
+                return (HandleModelMismatch.error_type,
+                        f"shape {handle} was made by model {owner!r}; this job runs on {self.model!r}")
+        return None
 
     def _next_batch(self) -> list[Pending]:
         """The oldest held job plus compatible ones, waiting up to ``max_wait_ms`` for more."""

@@ -13,10 +13,11 @@ from wavediff.worker.protocol import DEFAULT_REDIS_URL, env_value
 class WorkerSettings:
     redis_url: str = DEFAULT_REDIS_URL
     namespace: str = "wavediff"
-    model: str | None = None  # checkpoint folder; None = the bundled model
+    model: str | None = None  # a bundled model's name or a model folder; None = the bundled default
     device: str = "cpu"
     threads: int = 0  # torch CPU threads; 0 = torch's default
     detail_backend: str = "torch"
+    precision: str = "auto"  # auto (the model's measured default where bf16 is fast), fp32 or bf16
     max_batch: int = 8  # shapes sampled together
     max_wait_ms: int = 50  # how long a batch waits for compatible jobs
     heartbeat_ms: int = 2000
@@ -44,6 +45,8 @@ class WorkerSettings:
             raise ValueError("reclaim_idle_ms must be at least 3x heartbeat_ms, or live jobs get reclaimed")
         if self.max_deliveries < 1:
             raise ValueError("max_deliveries must be at least 1")
+        if self.precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"precision must be auto, fp32 or bf16, not {self.precision!r}")
         unknown = set(self.format_list) - set(EXPORT_FORMATS)
         if unknown:
             raise ValueError(f"unknown formats {sorted(unknown)}; choose from {', '.join(EXPORT_FORMATS)}")

@@ -37,6 +37,28 @@ NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from th
 # sampled with 100 DDIM steps, where two chairs are 38 apart (benchmarks/bench_noise.py); 20 gave 2.7.
 # A job never inverts with more steps than it samples with (Pipeline.noise_steps).
 NOISE_STEPS = 50
+# fp32, or bfloat16 autocast around the network forwards (AMX / AVX-512 BF16 CPUs, CUDA); the samplers'
+# algebra, the wavelet transform and meshing stay fp32. Drift and speed: benchmarks/bench_nwd_speed.py.
+PRECISIONS = ("fp32", "bf16")
+
+
+def bf16_supported(device: str) -> bool:
+    """Whether bfloat16 is fast here: a CUDA device that has it, or a CPU with AMX or AVX-512 BF16."""
+    kind = torch.device(device).type
+    if kind == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    cpuinfo = Path("/proc/cpuinfo")
+    flags = set(cpuinfo.read_text().split()) if kind == "cpu" and cpuinfo.is_file() else set()
+    return bool(flags & {"amx_bf16", "avx512_bf16"})
+
+
+def resolve_precision(precision: str, preset: Preset, device: str) -> str:
+    """``auto``: the model's measured default (``Preset.default_precision``) where bf16 is fast, else fp32."""
+    if precision == "auto":
+        return preset.default_precision if bf16_supported(device) else "fp32"
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be auto or one of {PRECISIONS}")
+    return precision
 
 
 @dataclass
@@ -70,10 +92,15 @@ class Pipeline:
     """Owns the networks, the device and the seeds; every method works on a batch."""
 
     def __init__(self, preset: Preset, nets: dict[str, nn.Module], device: str = "cpu",
-                 detail_backend: str = "torch", name: str | None = None, source: Path | None = None):
+                 detail_backend: str = "torch", name: str | None = None, source: Path | None = None,
+                 precision: str = "auto"):
         self.preset = preset
         self.device = device
+        self.precision = precision = resolve_precision(precision, preset, device)
         self.nets = {k: v.to(device).eval() for k, v in nets.items()}
+        if precision == "bf16":  # oneDNN's bf16 conv3d is fastest channels-last (benchmarks/bench_nwd_speed.py)
+            for name in ("generator", "detail"):
+                self.nets[name].to(memory_format=torch.channels_last_3d)
         self.schedule = Schedule(preset.timesteps, preset.beta_start, preset.beta_end)
         self.name = name or f"{preset.category}-{preset.name}"
         self.source = source
@@ -94,11 +121,13 @@ class Pipeline:
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
-    def load(cls, path: str | Path | None = None, device: str = "cpu", detail_backend: str = "torch") -> Pipeline:
+    def load(cls, path: str | Path | None = None, device: str = "cpu", detail_backend: str = "torch",
+             precision: str = "auto") -> Pipeline:
         """Load a checkpoint folder (``None`` = the bundled model)."""
         path = Path(path) if path is not None else BUNDLED
         preset, nets = load_checkpoint(path, device=device)
-        return cls(preset, nets, device=device, detail_backend=detail_backend, name=path.name, source=path)
+        return cls(preset, nets, device=device, detail_backend=detail_backend, name=path.name, source=path,
+                   precision=precision)
 
     @classmethod
     def random(cls, preset: str | Preset = "tiny", seed: int = 0, device: str = "cpu") -> Pipeline:
@@ -126,7 +155,7 @@ class Pipeline:
                          detail_size=p.detail_size, has_encoder="encoder" in self.nets,
                          has_detail="detail" in self.nets, samplers=list(SAMPLERS),
                          default_sampler=p.default_sampler, sampler_steps=self.sampler_steps,
-                         detail_backend=self.detail_backend)
+                         detail_backend=self.detail_backend, precision=self.precision)
 
     @property
     def sampler_steps(self) -> dict[str, int]:
@@ -147,10 +176,14 @@ class Pipeline:
     def eps(self, x: torch.Tensor, t: torch.Tensor, z: torch.Tensor | None = None,
             z_mask: torch.Tensor | None = None, z_proj: list[torch.Tensor] | None = None) -> torch.Tensor:
         """The ε-model: the generator, plus the Gaussian-prior term when the model has one."""
-        out = self.nets["generator"](x, t, z, z_mask, z_proj)
+        with self._autocast():
+            out = self.nets["generator"](x, t, z, z_mask, z_proj).float()
         if "prior" in self.nets:
             out = out + self.nets["prior"].eps(x, t, self.schedule)
         return out
+
+    def _autocast(self) -> torch.autocast:
+        return torch.autocast(torch.device(self.device).type, dtype=torch.bfloat16, enabled=self.precision == "bf16")
 
     @property
     def offset_sizes(self) -> list[int]:
@@ -222,7 +255,8 @@ class Pipeline:
             out = self._onnx_session.run(None, {"coarse_up": x.cpu().numpy().astype(np.float32)})[0]
             d = torch.from_numpy(out).to(self.device)
         else:
-            d = self.nets["detail"](x)
+            with self._autocast():
+                d = self.nets["detail"](x).float()
         return d / self.preset.detail_scale
 
     @torch.no_grad()

@@ -21,6 +21,8 @@ def generate_cmd(
     fmt: str = typer.Option("glb", "--format", help="glb, obj, ply, stl or off."),
     batch_size: int = typer.Option(8, "--batch-size", min=1),
     detail_backend: str = typer.Option("torch", "--detail-backend", help="torch or onnx."),
+    precision: str = typer.Option("auto", "--precision", help="auto (the model's measured default where bf16 is "
+                                  "fast), fp32, or bf16 autocast of the network forwards."),
     no_detail: bool = typer.Option(False, "--no-detail", help="Drop the detail predictor (ablation)."),
     out: Path = typer.Option(..., "--out", "-o"),
 ) -> None:
@@ -32,7 +34,7 @@ def generate_cmd(
         model = BUNDLED.parent / category
         if not model.is_dir():
             raise typer.BadParameter(f"no bundled model for category {category!r}", param_hint="--category")
-    pipe = Pipeline.load(model, device=device, detail_backend=detail_backend)
+    pipe = Pipeline.load(model, device=device, detail_backend=detail_backend, precision=precision)
     sampler = sampler or pipe.preset.default_sampler
     steps = steps or pipe.sampler_steps[sampler]
     out.mkdir(parents=True, exist_ok=True)
@@ -43,6 +45,7 @@ def generate_cmd(
             stem = out / f"shape_{shape.seed:06d}"
             stem.with_suffix(f".{fmt}").write_bytes(export_mesh(shape.mesh, fmt))
             sidecar = {"seed": shape.seed, "sampler": sampler, "steps": steps, "eta": eta, "model": pipe.name,
+                       "precision": pipe.precision,
                        "detail": not no_detail, "faces": int(len(shape.mesh.faces)),
                        "watertight": bool(shape.mesh.is_watertight), "timings": shape.timings}
             stem.with_suffix(".json").write_text(json.dumps(sidecar, indent=1))
