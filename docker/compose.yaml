@@ -1,6 +1,6 @@
 # Redis + the API + a scalable worker service:
 #   docker compose -f docker/compose.yaml up --build --scale worker=3
-# The API only enqueues; each worker replica loads the model once and consumes the shared queue.
+# The API only enqueues; each worker replica loads the model once and consumes that model's queue.
 name: wavediff
 
 x-app: &app

@@ -12,7 +12,7 @@ import redis.asyncio as aioredis
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
-from wavediff.client.contract import MANIPULATION_JOB_TYPES
+from wavediff.client.contract import API_VERSION, MANIPULATION_JOB_TYPES
 from wavediff.server import ops, routes
 from wavediff.server.errors import install_error_handlers
 from wavediff.server.limits import BodySizeLimit
@@ -44,14 +44,22 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     app.state.settings = settings
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes + _MULTIPART_SLACK,
-                       path_prefixes=("/v1/invert",))
+                       path_prefixes=_submit_paths(["invert"]))
     app.add_middleware(BodySizeLimit, max_bytes=json_body_limit(settings.max_upload_bytes) + _MULTIPART_SLACK,
-                       path_prefixes=tuple(f"/v1/{name}" for name in sorted(MANIPULATION_JOB_TYPES)))
+                       path_prefixes=_submit_paths(sorted(MANIPULATION_JOB_TYPES)))
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["GET", "POST", "DELETE"],
                            allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
                            expose_headers=["Location", "Retry-After", "Idempotent-Replayed"])
-    app.include_router(routes.router)
+    app.include_router(routes.submit_router, prefix=f"/{API_VERSION}", tags=["jobs"])
+    # The same submit routes unversioned, as aliases of the current version (POST /generate).
+    app.include_router(routes.submit_router, tags=[f"jobs (unversioned aliases of /{API_VERSION})"])
+    app.include_router(routes.router, tags=["jobs"])
     app.include_router(ops.router)
     return app
+
+
+def _submit_paths(job_types: list[str]) -> tuple[str, ...]:
+    """Both paths of each submit route (``/v1/invert`` and its alias ``/invert``), for a body limit."""
+    return tuple(path for name in job_types for path in (f"/{API_VERSION}/{name}", f"/{name}"))

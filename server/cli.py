@@ -1,4 +1,5 @@
-"""``wavediff serve``: the HTTP API; with no ``--redis-url`` also an embedded queue and worker.
+"""``wavediff serve``: the HTTP API; with no ``--redis-url`` also an embedded queue and workers (one set per
+served model).
 
 Imports nothing heavy at module level, so ``wavediff --help`` stays instant.
 """
@@ -24,10 +25,16 @@ def serve_cmd(
         None, "--redis-url", envvar="WAVEDIFF_REDIS_URL",
         help="Queue in this Redis and only enqueue (run `wavediff worker` beside it). Unset: start a "
              "private redis-server and a worker subprocess (the embedded default)."),
-    model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL",
-                                     help="Embedded worker's checkpoint folder (default: bundled model)."),
-    device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="Embedded worker's device."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Embedded worker processes."),
+    model: list[str] = typer.Option(
+        [], "--model", envvar="WAVEDIFF_MODEL", metavar="NAME|PATH",
+        help="A model to serve, NAME (bundled) or PATH (a model folder); repeatable. Embedded: workers for "
+             "each (default: every bundled model). With --redis-url: models known before their workers "
+             "announce them. The first is the default model."),
+    default_model: str | None = typer.Option(
+        None, "--default-model", envvar="WAVEDIFF_DEFAULT_MODEL", metavar="NAME",
+        help="The model of jobs that name none (default: the first --model, else the only known model)."),
+    device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="Embedded workers' device."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Embedded worker processes per model."),
     api_key: str | None = typer.Option(None, "--api-key", envvar="WAVEDIFF_API_KEY",
                                        help="Require 'Authorization: Bearer KEY' on /v1."),
     max_upload_mb: float | None = typer.Option(None, "--max-upload-mb", min=0.001, help="Default 32."),
@@ -43,15 +50,18 @@ def serve_cmd(
         import uvicorn
 
         from wavediff.server.app import create_app
-        from wavediff.server.embedded import EmbeddedError, EmbeddedQueue
+        from wavediff.server.embedded import EmbeddedError, EmbeddedQueue, bundled_models
         from wavediff.server.settings import ServerSettings
     except ImportError as exc:  # the light install has the SDK only
         hint = f"the server needs its extras: pip install 'wavediff[server]' ({exc})"
         raise typer.BadParameter(hint) from exc
 
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    served = [m for m in model if m] or ([] if redis_url else bundled_models())  # an empty WAVEDIFF_MODEL: none
+    names = served_names(served, default_model)
     overrides = {"api_key": api_key, "max_upload_mb": max_upload_mb, "max_queue": max_queue,
-                 "namespace": namespace, "cors_origins": cors_origin or None}
+                 "namespace": namespace, "cors_origins": cors_origin or None, "models": names or None,
+                 "default_model": default_model or (names[0] if names else None)}
 
     def run(url: str) -> None:
         settings = ServerSettings.from_env(**overrides, redis_url=url)
@@ -63,8 +73,12 @@ def serve_cmd(
     if redis_url:
         run(redis_url)
         return
-    typer.echo("no --redis-url: starting an embedded redis-server and worker (loading the model...)")
-    embedded = EmbeddedQueue(model=model, device=device, n_workers=workers,
+    if default_model and default_model not in names:
+        raise typer.BadParameter(f"--default-model {default_model!r} is none of the served models "
+                                 f"({', '.join(names)})")
+    loading = ", ".join(names) or "the bundled model"
+    typer.echo(f"no --redis-url: starting an embedded redis-server and workers (loading {loading}...)")
+    embedded = EmbeddedQueue(models=served or [None], device=device, n_workers=workers,
                              namespace=namespace or os.environ.get("WAVEDIFF_NAMESPACE") or "wavediff")
     # uvicorn re-raises the SIGTERM it handled once it has shut down; make that an exception so the
     # `finally` below still stops the embedded worker and redis-server (SIGINT already is one).
@@ -79,6 +93,22 @@ def serve_cmd(
         run(embedded.url)
     finally:
         embedded.stop()
+
+
+def served_names(models: list[str], default_model: str | None) -> list[str]:
+    """The names of ``--model`` values (their folders' names), refused when two collide or one cannot name
+    a model (it is part of Redis keys)."""
+    from wavediff.client.contract import is_model_name
+    from wavediff.worker.protocol import model_name
+
+    names = [model_name(m) for m in models]
+    bad = [n for n in [*names, *([default_model] if default_model else [])] if not is_model_name(n)]
+    if bad:
+        raise typer.BadParameter(f"{bad[0]!r} cannot name a model: 1-64 letters, digits, '.', '_' or '-'")
+    if len(set(names)) < len(names):
+        raise typer.BadParameter(f"two --model values have the same name ({', '.join(names)}); a model's name "
+                                 "is its folder's name")
+    return names
 
 
 def _exit_cleanly(signum: int, _frame: Any) -> None:

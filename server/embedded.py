@@ -1,12 +1,15 @@
-"""The embedded default of ``wavediff serve``: a private ``redis-server`` and worker subprocesses.
+"""The embedded default of ``wavediff serve``: a private ``redis-server`` and worker subprocesses, one set
+per served model.
 
 The embedded mode runs the very code path of a deployment (API -> Redis stream -> worker process),
 just on one machine: the queue is a throwaway redis-server on a free port (temp dir, no persistence)
-and each worker is ``python -m wavediff.worker`` (a subprocess, so the API process never imports torch).
+and each worker is ``python -m wavediff.worker --model NAME|PATH`` (a subprocess, so the API process
+never imports torch).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import os
 import shutil
@@ -23,7 +26,7 @@ from pathlib import Path
 
 import redis
 
-from wavediff.worker.protocol import Keys, decoded
+from wavediff.worker.protocol import DEFAULT_MODEL, Keys, decoded, model_name
 
 log = logging.getLogger("wavediff.embedded")
 
@@ -104,29 +107,45 @@ def worker_command(redis_url: str, model: str | None = None, device: str = "cpu"
     return cmd + list(extra)
 
 
-def ready_workers(redis_url: str, namespace: str = "wavediff") -> int:
-    """How many live workers report a loaded model (what /readyz checks)."""
+def bundled_models() -> list[str]:
+    """Names of the models shipped in the package (folders with a ``config.json`` under the numerical
+    core's ``weights/``, where ``models.nn.checkpoint.BUNDLED`` lies), found on disk without importing
+    the core; the bundled default first."""
+    spec = importlib.util.find_spec("wavediff.models")
+    folders = [Path(p) / "weights" for p in (spec.submodule_search_locations or [])] if spec else []
+    names = sorted({d.name for f in folders if f.is_dir() for d in f.iterdir() if (d / "config.json").is_file()})
+    return sorted(names, key=lambda n: n != DEFAULT_MODEL)
+
+
+def ready_workers(redis_url: str, namespace: str = "wavediff", model: str | None = None) -> int:
+    """How many live workers report a loaded model (of ``model``, if given): what /readyz checks."""
     keys, client = Keys(namespace), redis.Redis.from_url(redis_url, socket_connect_timeout=1)
     try:
         ids = client.smembers(keys.workers)
-        return sum(client.hget(keys.worker(decoded(i) or ""), "state") == b"ready" for i in ids)
+        count = 0
+        for i in ids:
+            state, served = client.hmget(keys.worker(decoded(i) or ""), ["state", "model"])
+            count += state == b"ready" and (model is None or decoded(served) == model)
+        return count
     finally:
         client.close()
 
 
 class EmbeddedQueue:
-    """Context manager: redis-server + ``n_workers`` supervised worker subprocesses.
+    """Context manager: redis-server + ``n_workers`` supervised worker subprocesses per model.
 
-    A worker that dies is restarted (its job is reclaimed by the new one); a worker that exits during
-    start-up (missing model, bad device) aborts the whole thing with its message.
+    ``models`` are ``--model`` values (bundled names or folders), one worker set each; ``None`` in it is
+    the worker's own default. A worker that dies is restarted (its job is reclaimed by the new one); a
+    worker that exits during start-up (missing model, bad device) aborts the whole thing with its message.
     """
 
-    def __init__(self, model: str | None = None, device: str = "cpu", n_workers: int = 1,
+    def __init__(self, models: Sequence[str | None] = (None,), device: str = "cpu", n_workers: int = 1,
                  worker_args: Sequence[str] = (), namespace: str = "wavediff") -> None:
         self.redis = RedisServer()
-        self.model, self.device, self.n_workers = model, device, n_workers
+        self.models, self.device, self.n_workers = list(models), device, n_workers
         self.worker_args = [*worker_args, "--namespace", namespace]
         self.namespace = namespace
+        self.slots = [m for m in self.models for _ in range(n_workers)]  # the --model of each worker
         self.workers: list[subprocess.Popen[bytes]] = []
         self._stopping = threading.Event()
         self._supervisor: threading.Thread | None = None
@@ -135,22 +154,26 @@ class EmbeddedQueue:
     def url(self) -> str:
         return self.redis.url
 
-    def _spawn(self) -> subprocess.Popen[bytes]:
-        cmd = worker_command(self.url, self.model, self.device, self.worker_args)
+    def _spawn(self, model: str | None) -> subprocess.Popen[bytes]:
+        cmd = worker_command(self.url, model, self.device, self.worker_args)
         return subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def _all_ready(self) -> bool:
+        return all(ready_workers(self.url, self.namespace, model_name(m)) >= self.n_workers for m in self.models)
 
     def start(self, ready_timeout: float = 600.0) -> EmbeddedQueue:
         self.redis.start()
         try:
-            self.workers = [self._spawn() for _ in range(self.n_workers)]
+            self.workers = [self._spawn(m) for m in self.slots]
             deadline = time.monotonic() + ready_timeout
-            while ready_workers(self.url, self.namespace) < self.n_workers:
-                dead = [w for w in self.workers if w.poll() is not None]
+            while not self._all_ready():
+                dead = [(m, w) for m, w in zip(self.slots, self.workers, strict=True) if w.poll() is not None]
                 if dead:
-                    raise EmbeddedError(f"the worker exited during start-up (code {dead[0].returncode}); "
-                                        "see its message above")
+                    model, w = dead[0]
+                    raise EmbeddedError(f"the worker of model {model_name(model)!r} exited during start-up "
+                                        f"(code {w.returncode}); see its message above")
                 if time.monotonic() > deadline:
-                    raise EmbeddedError(f"no worker was ready after {ready_timeout:.0f} s")
+                    raise EmbeddedError(f"not every model had a ready worker after {ready_timeout:.0f} s")
                 time.sleep(0.2)
         except BaseException:
             self.stop()
@@ -163,8 +186,9 @@ class EmbeddedQueue:
         while not self._stopping.wait(1.0):
             for i, w in enumerate(self.workers):
                 if w.poll() is not None and not self._stopping.is_set():
-                    log.warning("embedded worker exited with code %s; restarting it", w.returncode)
-                    self.workers[i] = self._spawn()
+                    log.warning("embedded worker of model %s exited with code %s; restarting it",
+                                model_name(self.slots[i]), w.returncode)
+                    self.workers[i] = self._spawn(self.slots[i])
 
     def stop(self, drain_timeout: float = 30.0) -> None:
         """SIGTERM the workers (they finish or hand back their job), then stop Redis."""

@@ -13,7 +13,7 @@ from prometheus_client import CollectorRegistry, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily, Metric
 
 from wavediff.server.store import MetricsSnapshot
-from wavediff.worker.protocol import HISTOGRAMS
+from wavediff.worker.protocol import HISTOGRAMS, split_counter
 
 _HELP = {
     "queue_wait_seconds": "Seconds from submission to start, by job type.",
@@ -27,26 +27,33 @@ class _SnapshotCollector:
         self.snap = snap
 
     def collect(self) -> Iterator[Metric]:
-        jobs = CounterMetricFamily("wavediff_jobs", "Jobs by type and status (submitted, succeeded, failed, "
-                                   "canceled).", labels=["type", "status"])
+        jobs = CounterMetricFamily("wavediff_jobs", "Jobs by model, type and status (submitted, succeeded, "
+                                   "failed, canceled).", labels=["model", "type", "status"])
         for key, value in sorted(self.snap.counters.items()):
-            kind, _, rest = key.partition("|")
-            job_type, _, status = rest.partition("|")
-            if kind == "jobs_total" and status:
-                jobs.add_metric([job_type, status], value)
+            parts = split_counter(key)
+            if parts is not None:
+                job_type, status, model = parts
+                jobs.add_metric([model, job_type, status], value)
         yield jobs
-        yield GaugeMetricFamily("wavediff_queue_depth", "Jobs queued, not yet running.",
-                                value=self.snap.queue_depth)
-        yield GaugeMetricFamily("wavediff_jobs_in_flight", "Jobs taken by a worker and not yet acknowledged.",
-                                value=self.snap.in_flight)
-        workers = GaugeMetricFamily("wavediff_workers", "Live workers by state.", labels=["state"])
-        states: dict[str, int] = defaultdict(int)
+        depth = GaugeMetricFamily("wavediff_queue_depth", "Jobs queued, not yet running, by model.",
+                                  labels=["model"])
+        for model, n in sorted(self.snap.queue_depth.items()):
+            depth.add_metric([model], n)
+        yield depth
+        in_flight = GaugeMetricFamily("wavediff_jobs_in_flight", "Jobs taken by a worker and not yet "
+                                      "acknowledged, by model.", labels=["model"])
+        for model, n in sorted(self.snap.in_flight.items()):
+            in_flight.add_metric([model], n)
+        yield in_flight
+        workers = GaugeMetricFamily("wavediff_workers", "Live workers by model and state.", labels=["model", "state"])
+        states: dict[tuple[str, str], int] = defaultdict(int)
+        for model in self.snap.queue_depth:  # every known model, with 0 where none runs
+            for state in ("loading", "ready", "stopping"):
+                states[(model, state)] += 0
         for w in self.snap.workers:
-            states[str(w.get("state", "unknown"))] += 1
-        for state in ("loading", "ready", "stopping"):
-            states.setdefault(state, 0)
-        for state, n in sorted(states.items()):
-            workers.add_metric([state], n)
+            states[(str(w.get("model", "")), str(w.get("state", "unknown")))] += 1
+        for (model, state), n in sorted(states.items()):
+            workers.add_metric([model, state], n)
         yield workers
         yield from self._histograms()
 

@@ -1,4 +1,7 @@
-"""``/v1`` routes: submit jobs (one route per job type), read, stream, cancel, download.
+"""``/v1`` routes: submit jobs (one route per job type), read, stream, cancel, download, list models.
+
+The submit routes live on :data:`submit_router`, which the app mounts twice: under ``/v1`` and, as
+aliases of the current version, unversioned (``POST /generate``). The rest is ``/v1`` only.
 
 No ``from __future__ import annotations`` here: the JSON submit routes are built per job type from
 the registry, and FastAPI must see each one's body model as a real annotation.
@@ -8,7 +11,7 @@ import asyncio
 import secrets
 import time
 from collections.abc import AsyncIterator
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import redis
 from fastapi import APIRouter, Body, Depends, Header, Query, Request, Response
@@ -26,7 +29,6 @@ from wavediff.client.contract import (
     JobRequest,
     JobStatus,
     ManipulationRequest,
-    ModelInfo,
     ModelList,
 )
 from wavediff.client.errors import (
@@ -41,6 +43,7 @@ from wavediff.client.errors import (
     UnsupportedMediaType,
 )
 from wavediff.client.formats import MIME_TYPES, UPLOAD_FORMATS, sniff_format
+from wavediff.server.catalog import Catalog
 from wavediff.server.deps import load_job, require_api_key, settings_of, store_of
 from wavediff.server.errors import error_response
 from wavediff.server.limits import BodyTooLarge
@@ -58,19 +61,35 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
+R = TypeVar("R", bound=JobRequest)
+
+# Mounted at /v1 and unversioned (app.py); one definition, so the aliases can never drift from /v1.
+submit_router = APIRouter(dependencies=[Depends(require_api_key)], responses={
+    **_ERRORS, 404: {"description": "Unknown model",
+                     "content": {"application/json": {"example": {"error": "...", "error_type": "model_not_found"}}}}})
 router = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)], responses=_ERRORS)
 
 
 async def current_info(request: Request, record: JobRecord) -> JobInfo:
-    position = None
-    if record.status is JobStatus.queued:
-        position = await store_of(request).queue_position(record.id)
-    return job_info(record, position)
+    position, waiting = None, False
+    if record.status is JobStatus.queued and record.model:
+        store = store_of(request)
+        position = await store.queue_position(record.id, record.model)
+        waiting = await store.ready_workers(record.model) == 0
+    return job_info(record, position, waiting)
+
+
+async def with_model(request: Request, options: R) -> R:
+    """The options with the model the job runs on (the named one, else the default); 404
+    ``model_not_found`` for a model the deployment does not know, 422 ``model_required`` without one."""
+    catalog = await Catalog.load(store_of(request), settings_of(request), workers=False)
+    return options.model_copy(update={"model": catalog.resolve(options.model)})
 
 
 async def enqueue(request: Request, job_type: str, options: JobRequest, idempotency_key: str | None,
                   payload: bytes | None = None, extra: dict[str, Any] | None = None) -> JSONResponse:
-    """Store the job and put it on the stream; 202 with its status URL (the same job on a replay)."""
+    """Store the job and put it on its model's stream; 202 with its status URL (the same job on a replay).
+    ``options.model`` is resolved (:func:`with_model`)."""
     settings = settings_of(request)
     key_ok = idempotency_key is None or (0 < len(idempotency_key) <= 255 and idempotency_key.isprintable())
     if not key_ok:
@@ -78,9 +97,10 @@ async def enqueue(request: Request, job_type: str, options: JobRequest, idempote
     extra = extra or {}
     fingerprint = request_fingerprint(job_type, {**options.model_dump(mode="json"), **extra}, payload)
     params = {**options.finalize().model_dump(mode="json"), **extra}
+    assert options.model is not None, "enqueue takes options whose model is resolved"
     try:
         job_id, created = await store_of(request).submit(
-            secrets.token_urlsafe(16), job_type, params, job_ttl=settings.job_ttl,
+            secrets.token_urlsafe(16), job_type, params, model=options.model, job_ttl=settings.job_ttl,
             max_queue=settings.max_queue, payload=payload, idempotency_key=idempotency_key,
             fingerprint=fingerprint)
     except QueueFull as exc:
@@ -94,35 +114,39 @@ async def enqueue(request: Request, job_type: str, options: JobRequest, idempote
 
 
 _MANIPULATION_RESPONSES: dict[int | str, dict[str, Any]] = {
-    404: {"description": "A handle names no shape (`handle_not_found`)"},
+    404: {"description": "A handle names no shape (`handle_not_found`), or the model is unknown "
+                          "(`model_not_found`)"},
     409: {"description": "A handle's job has not succeeded yet (`handle_not_ready`)"},
     410: {"description": "A handle's result expired (`handle_expired`)"},
     413: {"description": "An inline mesh is over the upload limit"},
     415: {"description": "An inline mesh is not a mesh file"},
-    422: {"description": "Invalid request (`validation_error`, `invalid_region`, `handle_without_latent`)"},
+    422: {"description": "Invalid request (`validation_error`, `invalid_region`, `handle_without_latent`, "
+                          "`handle_model_mismatch`: a handle of another model, `model_required`)"},
 }
 
 
-def _json_submit_route(job_type: str, model: type[JobRequest]) -> None:
-    required = any(f.is_required() for f in model.model_fields.values())
-    manipulation = issubclass(model, ManipulationRequest)
+def _json_submit_route(job_type: str, options_model: type[JobRequest]) -> None:
+    required = any(f.is_required() for f in options_model.model_fields.values())
+    manipulation = issubclass(options_model, ManipulationRequest)
 
     async def submit(request: Request,
-                     body: model | None = Body(... if required else None),  # type: ignore[valid-type]  # a runtime class, for FastAPI
+                     body: options_model | None = Body(... if required else None),  # type: ignore[valid-type]  # a runtime class, for FastAPI
                      idempotency_key: str | None = Header(None)) -> JSONResponse:
         if body is None and required:  # a JSON null
             raise RequestValidationError([{"loc": ("body",), "msg": "Field required", "type": "missing"}])
-        options: JobRequest = body or model()
+        options = await with_model(request, body or options_model())
         payload: bytes | None = None
-        if isinstance(options, ManipulationRequest):  # i.e. `manipulation` (options is a `model`), narrowed
+        if isinstance(options, ManipulationRequest):  # i.e. `manipulation` (options is an `options_model`), narrowed
+            assert options.model is not None
             options, payload = await prepare_sources(store_of(request), options,
-                                                     settings_of(request).max_upload_bytes)
+                                                     settings_of(request).max_upload_bytes, options.model)
         return await enqueue(request, job_type, options, idempotency_key, payload=payload)
 
-    submit.__doc__ = f"Queue a {job_type} job: {model.__doc__ or ''}"
-    router.add_api_route(f"/{job_type}", submit, methods=["POST"], status_code=202, response_model=JobCreated,
-                         summary=f"Submit a {job_type} job", name=f"submit_{job_type}",
-                         responses=_MANIPULATION_RESPONSES if manipulation else None)
+    submit.__doc__ = f"Queue a {job_type} job: {options_model.__doc__ or ''}"
+    submit_router.add_api_route(f"/{job_type}", submit, methods=["POST"], status_code=202,
+                                response_model=JobCreated, summary=f"Submit a {job_type} job",
+                                name=f"submit_{job_type}",
+                                responses=_MANIPULATION_RESPONSES if manipulation else None)
 
 
 for _name, _model in JOB_TYPES.items():
@@ -139,7 +163,7 @@ def _invert_openapi() -> dict[str, Any]:
     return {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": schema}}}}
 
 
-@router.post("/invert", status_code=202, response_model=JobCreated, openapi_extra=_invert_openapi(),
+@submit_router.post("/invert", status_code=202, response_model=JobCreated, openapi_extra=_invert_openapi(),
              summary="Submit an invert job (multipart upload)",
              responses={413: {"description": "Upload too large"}, 415: {"description": "Not a mesh file"}})
 async def submit_invert(request: Request, idempotency_key: str | None = Header(None)) -> JSONResponse:
@@ -162,6 +186,7 @@ async def submit_invert(request: Request, idempotency_key: str | None = Header(N
         options = InvertRequest.model_validate(fields)
     except ValidationError as exc:
         raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]) from exc
+    options = await with_model(request, options)
     data = await upload.read(settings.max_upload_bytes + 1)
     await form.close()
     if len(data) > settings.max_upload_bytes:
@@ -187,7 +212,7 @@ async def get_job(request: Request, job_id: str) -> JobInfo:
 async def cancel_job(request: Request, job_id: str) -> JSONResponse:
     """A queued job is canceled at once and never runs (200); a running one stops at its next step (202)."""
     record = await load_job(request, job_id)
-    outcome = await store_of(request).cancel(job_id)
+    outcome = await store_of(request).cancel(job_id, record.model or "")
     if outcome == "missing":
         raise JobNotFound(f"no job {job_id!r}")
     if outcome not in ("canceled", "canceling"):
@@ -301,17 +326,7 @@ async def job_events(request: Request, job_id: str) -> StreamingResponse:
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
 
-@router.get("/models", response_model=ModelList, summary="Models served by live workers")
+@router.get("/models", response_model=ModelList, summary="Models of this deployment, with their live workers")
 async def list_models(request: Request) -> ModelList:
-    by_name: dict[str, ModelInfo] = {}
-    for w in await store_of(request).live_workers():
-        card = w.get("card")
-        if card is None:  # still loading its model
-            continue
-        entry = by_name.setdefault(card.name, ModelInfo(**card.model_dump()))
-        if w.get("state") == "ready":
-            entry.workers += 1
-        device = w.get("device")
-        if device and device not in entry.devices:
-            entry.devices.append(device)
-    return ModelList(models=sorted(by_name.values(), key=lambda m: m.name))
+    """Every model a worker has announced, with its card, even while none serves it (``workers: 0``)."""
+    return (await Catalog.load(store_of(request), settings_of(request))).listing()

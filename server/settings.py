@@ -24,6 +24,10 @@ class ServerSettings:
     sse_poll_s: float = 0.25
     sse_keepalive_s: float = 15.0
     redis_timeout_s: float = 2.0  # a dead Redis answers 503 after this, not a hung request
+    # Models known before any worker announces one (names; `serve --model`): jobs for them are accepted
+    # and wait. The default is the model of a job that names none; unset, see server.catalog.
+    models: list[str] = field(default_factory=list)
+    default_model: str | None = None
 
     @classmethod
     def from_env(cls, **overrides: Any) -> ServerSettings:
@@ -32,6 +36,8 @@ class ServerSettings:
             if f.name == "cors_origins":
                 raw = env_value("cors_origins", "")
                 values[f.name] = [o.strip() for o in raw.split(",") if o.strip()] if raw else []
+            elif f.name == "models":
+                values[f.name] = []  # from `serve --model` (its variable is WAVEDIFF_MODEL), never WAVEDIFF_MODELS
             else:
                 values[f.name] = env_value(f.name, f.default)
         values.update({k: v for k, v in overrides.items() if v is not None})

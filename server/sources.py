@@ -1,6 +1,7 @@
 """Manipulation sources at submission time, so that a bad source is a 4xx now rather than a failed job later.
 
-Handles are checked against the stored results (404 / 409 / 410 / 422). Inline meshes are decoded,
+Handles are checked against the stored results (404 / 409 / 410 / 422), and against the job's model: a
+shape code lives in its own model's latent space (422 ``handle_model_mismatch``). Inline meshes are decoded,
 bounded by the upload limit (413) and sniffed (415), then moved out of the job's params into its input
 blob (the one an invert upload uses): job hashes, status polls and SSE events stay small, and the blob
 is deleted when the job ends.
@@ -25,6 +26,7 @@ from wavediff.client.contract import (
 from wavediff.client.errors import (
     BadRequest,
     HandleExpired,
+    HandleModelMismatch,
     HandleNotFound,
     HandleNotReady,
     HandleWithoutLatent,
@@ -48,12 +50,15 @@ def json_body_limit(max_upload_bytes: int) -> int:
     return MAX_MESH_SOURCES * base64_size(max_upload_bytes)
 
 
-async def check_handle(store: AsyncJobStore, handle: str) -> None:
-    """Raise the error a client can act on unless ``handle`` names a stored latent right now."""
+async def check_handle(store: AsyncJobStore, handle: str, model: str) -> None:
+    """Raise the error a client can act on unless ``handle`` names a stored latent of ``model`` right now."""
     job_id, k = parse_handle(handle)
     record = await store.get(job_id)
     if record is None:
         raise HandleNotFound(f"no shape {handle!r}: unknown job, or the job expired")
+    if record.model is not None and record.model != model:
+        raise HandleModelMismatch(f"shape {handle} is a shape of model {record.model!r}, and this job runs on "
+                                  f"{model!r}: a shape code fits only its own model")
     if not record.status.finished:
         raise HandleNotReady(f"job {job_id} is {record.status.value}; use its handles once it has succeeded")
     if record.status is not JobStatus.succeeded:
@@ -88,15 +93,16 @@ def decode_mesh(text: str, name: str, max_bytes: int) -> tuple[bytes, str]:
     return data, file_type
 
 
-async def prepare_sources(store: AsyncJobStore, options: ManipulationRequest, max_upload_bytes: int
+async def prepare_sources(store: AsyncJobStore, options: ManipulationRequest, max_upload_bytes: int, model: str
                           ) -> tuple[ManipulationRequest, bytes | None]:
-    """Validate every source; returns the options to store (meshes as blob references) and the blob."""
+    """Validate every source for a job on ``model``; returns the options to store (meshes as blob
+    references) and the blob."""
     blob = bytearray()
     refs: dict[str, UploadRef] = {}  # sha256 -> where those bytes already are (a == b stores them once)
     updates: dict[str, StoredMeshSource] = {}
     for name, source in options.sources().items():
         if isinstance(source, HandleSource):
-            await check_handle(store, source.handle)
+            await check_handle(store, source.handle, model)
         elif isinstance(source, MeshSource):
             data, file_type = decode_mesh(source.mesh, name, max_upload_bytes)
             digest = hashlib.sha256(data).hexdigest()

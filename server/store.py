@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,8 +30,8 @@ from wavediff.worker.protocol import (
 class MetricsSnapshot:
     counters: dict[str, float]
     hist: dict[str, float]
-    queue_depth: int
-    in_flight: int
+    queue_depth: dict[str, int]  # per model
+    in_flight: dict[str, int]  # per model
     workers: list[dict[str, Any]]
 
 
@@ -61,23 +61,24 @@ class AsyncJobStore:
         job_type: str,
         params: Mapping[str, Any],
         *,
+        model: str,
         job_ttl: int,
         max_queue: int,
         payload: bytes | None = None,
         idempotency_key: str | None = None,
         fingerprint: str = "",
     ) -> tuple[str, bool]:
-        """Store and enqueue a job atomically; returns ``(job_id, created)``.
+        """Store a job and put it on its model's stream atomically; returns ``(job_id, created)``.
 
         Raises QueueFull when ``max_queue`` jobs wait, IdempotencyConflict when the key was used
         for a different request.
         """
         k = self.keys
         reply = await self._submit(
-            keys=[k.job(job_id), k.input(job_id), k.queued, k.stream,
-                  k.idem(idempotency_key or ""), k.metrics],
+            keys=[k.job(job_id), k.input(job_id), k.queued, k.stream(model),
+                  k.idem(idempotency_key or ""), k.metrics, k.queued_in(model)],
             args=[job_id, job_type, json.dumps(dict(params)), repr(time.time()), job_ttl, max_queue,
-                  payload or b"", "1" if idempotency_key else "0", fingerprint],
+                  payload or b"", "1" if idempotency_key else "0", fingerprint, model],
         )
         kind = decoded(reply[0])
         if kind == "full":
@@ -92,16 +93,17 @@ class AsyncJobStore:
     async def get(self, job_id: str) -> JobRecord | None:
         return JobRecord.from_hash(await self.redis.hgetall(self.keys.job(job_id)))
 
-    async def queue_position(self, job_id: str) -> int | None:
-        rank = await self.redis.zrank(self.keys.queued, job_id)  # without withscore: the rank or None
+    async def queue_position(self, job_id: str, model: str) -> int | None:
+        """Jobs of the same model ahead of this one (other models' jobs never hold it up)."""
+        rank = await self.redis.zrank(self.keys.queued_in(model), job_id)  # without withscore: the rank or None
         return rank if isinstance(rank, int) else None
 
-    async def cancel(self, job_id: str) -> str:
+    async def cancel(self, job_id: str, model: str) -> str:
         """``'canceled'`` (was queued), ``'canceling'`` (running: stops at its next step),
-        ``'missing'``, or ``'finished:<status>'`` (nothing to cancel)."""
+        ``'missing'``, or ``'finished:<status>'`` (nothing to cancel). ``model`` is the job's."""
         k = self.keys
         reply = await self._cancel(
-            keys=[k.job(job_id), k.queued, k.metrics, k.input(job_id)],
+            keys=[k.job(job_id), k.queued, k.metrics, k.input(job_id), k.queued_in(model)],
             args=[repr(time.time()), error_json("canceled", "canceled before it ran")],
         )
         return decoded(reply) or "missing"
@@ -141,22 +143,39 @@ class AsyncJobStore:
             await self.redis.srem(self.keys.workers, *dead)
         return live
 
-    async def metrics(self) -> MetricsSnapshot:
-        k = self.keys
+    async def model_cards(self) -> dict[str, ModelCard]:
+        """Every model a worker has announced (``{ns}:models``), with its latest card."""
+        cards = {}
+        for name, raw in (await self.redis.hgetall(self.keys.models)).items():
+            card = _card(decoded(raw))
+            if card is not None:
+                cards[decoded(name) or ""] = card
+        return cards
+
+    async def ready_workers(self, model: str) -> int:
+        """Live workers with ``model`` loaded."""
+        return sum(w.get("model") == model and w.get("state") == "ready" for w in await self.live_workers())
+
+    async def metrics(self, models: Iterable[str]) -> MetricsSnapshot:
+        """Counters, histograms, and queue depth and in-flight jobs of each of ``models``."""
+        k, names = self.keys, sorted(models)
         async with self.redis.pipeline(transaction=False) as pipe:
             pipe.hgetall(k.metrics)
             pipe.hgetall(k.hist)
-            pipe.zcard(k.queued)
-            counters, hist, depth = await pipe.execute()
-        try:
-            pending = await self.redis.xpending(k.stream, GROUP)
-            in_flight = int(pending.get("pending", 0))
-        except redis.ResponseError:  # no group yet: no worker ever started
-            in_flight = 0
+            for name in names:
+                pipe.zcard(k.queued_in(name))
+            counters, hist, *depths = await pipe.execute()
+        in_flight = {}
+        for name in names:
+            try:
+                pending = await self.redis.xpending(k.stream(name), GROUP)
+                in_flight[name] = int(pending.get("pending", 0))
+            except redis.ResponseError:  # no group yet: no worker of this model ever started
+                in_flight[name] = 0
         return MetricsSnapshot(
             counters={decoded(a) or "": float(b) for a, b in counters.items()},
             hist={decoded(a) or "": float(b) for a, b in hist.items()},
-            queue_depth=int(depth),
+            queue_depth={name: int(d) for name, d in zip(names, depths, strict=True)},
             in_flight=in_flight,
             workers=await self.live_workers(),
         )

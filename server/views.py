@@ -10,7 +10,7 @@ def job_path(job_id: str) -> str:
     return f"/v1/jobs/{job_id}"
 
 
-def job_info(record: JobRecord, queue_position: int | None = None) -> JobInfo:
+def job_info(record: JobRecord, queue_position: int | None = None, waiting_for_worker: bool = False) -> JobInfo:
     base = job_path(record.id)
     results: list[ResultInfo] = []
     for meta in record.results:
@@ -23,6 +23,7 @@ def job_info(record: JobRecord, queue_position: int | None = None) -> JobInfo:
             latent_url=f"{url}/latent" if meta.get("latent") else None,
             handle=f"{record.id}.{k}" if meta.get("latent") else None,  # a stored latent is a reusable shape
             seed=meta.get("seed"),
+            model=meta.get("model"),
             alpha=meta.get("alpha"),
             vertices=meta.get("vertices"),
             faces=meta.get("faces"),
@@ -37,10 +38,12 @@ def job_info(record: JobRecord, queue_position: int | None = None) -> JobInfo:
         id=record.id,
         type=record.type,
         status=record.status,
+        model=record.model,
         created_at=record.created_at,
         started_at=record.started_at,
         finished_at=record.finished_at,
         queue_position=queue_position,
+        waiting_for_worker=waiting_for_worker,
         progress=progress,
         timings=record.timings,
         error=ErrorBody(**record.error) if record.error else None,

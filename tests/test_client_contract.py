@@ -20,6 +20,7 @@ from wavediff.client.contract import (
     JobStatus,
     ModelCard,
     Progress,
+    is_model_name,
 )
 from wavediff.client.sdk import _SSE, Client, _ProgressBar
 
@@ -71,6 +72,22 @@ def test_model_error_types_all_have_a_client_class() -> None:
     types = {cls.error_type for cls in vars(model_errors).values()
              if isinstance(cls, type) and issubclass(cls, model_errors.WavediffError)}
     assert types - {"wavediff_error"} <= set(errors.ERROR_CLASSES)
+
+
+def test_model_names_and_their_errors() -> None:
+    assert GenerateRequest().model is None and InvertRequest(model="nwd-chair.v2").model == "nwd-chair.v2"
+    for bad in ("", "a:b", "-x", ".hidden", "with space", "a/b", "x" * 65):  # names go into Redis keys
+        assert not is_model_name(bad)
+        with pytest.raises(ValidationError):
+            GenerateRequest(model=bad)
+    gone = errors.error_from_body({"error": "no", "error_type": "model_not_found"}, 404)
+    assert isinstance(gone, errors.ModelNotFound) and isinstance(gone, errors.NotFound) and gone.status_code == 404
+    mismatch = errors.error_from_body({"error": "other model", "error_type": "handle_model_mismatch"}, 422)
+    assert type(mismatch) is errors.HandleModelMismatch and errors.HandleModelMismatch.status == 422
+    required = errors.error_from_body({"error": "name one", "error_type": "model_required"}, 422)
+    assert isinstance(required, errors.ModelRequired) and isinstance(required, errors.ValidationFailed)
+    info = JobInfo(id="j" * 22, type="generate", status=JobStatus.queued, created_at=0.0, events_url="/e")
+    assert info.model is None and info.waiting_for_worker is False
 
 
 def test_sse_parser() -> None:

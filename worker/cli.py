@@ -14,7 +14,7 @@ def register(app: typer.Typer) -> None:
 def worker_cmd(
     redis_url: str | None = typer.Option(None, "--redis-url", envvar="WAVEDIFF_REDIS_URL",
                                          help="Redis holding the queue (default redis://127.0.0.1:6379/0)."),
-    model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL",
+    model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL", metavar="NAME|PATH",
                                      help="NAME (a bundled model) or PATH (a model folder); the bundled chair "
                                           "model if unset. The worker serves only this model's jobs."),
     device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="cpu or cuda[:N]."),

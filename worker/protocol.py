@@ -4,16 +4,21 @@ the Lua scripts of every state change. No consumer logic; imports only the contr
 Everything a job is lives in Redis, so the API and the workers may run on different hosts:
 
 ==================================  ===================================================================
-``{ns}:jobs``                       stream of ``{job: id}`` entries, consumer group ``workers``
-``{ns}:job:{id}``                   hash: the job's state (status, params, progress, ...), TTL job_ttl
+``{ns}:jobs:{model}``               stream of ``{job: id}`` entries per model, consumer group ``workers``
+``{ns}:job:{id}``                   hash: the job's state (status, model, params, progress, ...), TTL job_ttl
 ``{ns}:job:{id}:input``             uploaded mesh bytes (invert), deleted when the job ends
 ``{ns}:job:{id}:result:{k}``        hash: format -> file bytes, ``latent`` -> shape code .npz bytes, TTL result_ttl
-``{ns}:queued``                     zset id -> created_at of jobs not started: positions and the bound
+``{ns}:queued``                     zset id -> created_at of jobs not started, every model: the bound
+``{ns}:queued:{model}``             the same for one model: queue positions and depth per model
 ``{ns}:idem:{sha256}``              Idempotency-Key -> ``id|fingerprint``, TTL job_ttl
+``{ns}:models``                     hash model name -> its card (JSON), written by its workers; never expires
 ``{ns}:workers``                    set of worker ids; ``{ns}:worker:{id}`` hash with a short TTL
 ``{ns}:metrics`` / ``:metrics:hist`` counters and histogram buckets written by API and workers
 ``{ns}:dead``                       capped stream of dead-lettered jobs, for inspection
 ==================================  ===================================================================
+
+Each model has its own stream, and a worker reads only its model's: a job never reaches a worker of
+another model, and a dynamic batch never mixes models.
 
 A job's stream entry is acknowledged only after its result (or failure) is stored, in the same
 MULTI/EXEC as the state change. A worker heartbeats the entries it holds (XCLAIM JUSTID resets their
@@ -32,11 +37,15 @@ import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path, PurePath
 from typing import Any
 
 from wavediff.client.contract import JobStatus
 
 GROUP = "workers"
+# The model a worker serves with no --model (the folder name of ``models.nn.checkpoint.BUNDLED``; a test
+# keeps the two equal), and so the API's default when it knows no model at all.
+DEFAULT_MODEL = "chair"
 DEFAULT_REDIS_URL = "redis://127.0.0.1:6379/0"
 DEFAULT_NAMESPACE = "wavediff"
 DEAD_LETTER_MAXLEN = 1000
@@ -56,13 +65,22 @@ class Keys:
 
     ns: str = DEFAULT_NAMESPACE
 
-    @property
-    def stream(self) -> str:
-        return f"{self.ns}:jobs"
+    def stream(self, model: str) -> str:
+        """The model's job stream: only that model's workers read it."""
+        return f"{self.ns}:jobs:{model}"
 
     @property
     def queued(self) -> str:
+        """Every model's queued jobs: what the queue bound counts."""
         return f"{self.ns}:queued"
+
+    def queued_in(self, model: str) -> str:
+        """One model's queued jobs: positions (jobs ahead on the same model) and depth per model."""
+        return f"{self.ns}:queued:{model}"
+
+    @property
+    def models(self) -> str:
+        return f"{self.ns}:models"
 
     @property
     def workers(self) -> str:
@@ -96,6 +114,16 @@ class Keys:
         return f"{self.ns}:idem:{hashlib.sha256(key.encode()).hexdigest()}"
 
 
+def model_name(model: str | None) -> str:
+    """The name of the model a ``--model`` value (a bundled model's name, or a folder) serves: the folder's
+    name, read without loading anything, so that the API, ``serve`` and the worker agree on it."""
+    if model is None:
+        return DEFAULT_MODEL
+    if PurePath(model).name == model and model not in (".", ".."):
+        return model
+    return Path(model).expanduser().resolve().name
+
+
 def decoded(value: bytes | str | None) -> str | None:
     return value.decode() if isinstance(value, bytes) else value
 
@@ -120,8 +148,18 @@ def float_field(value: bytes | str | None) -> float | None:
     return float(text) if text else None
 
 
-def counter_field(job_type: str, status: str) -> str:
-    return f"jobs_total|{job_type}|{status}"
+def counter_field(job_type: str, status: str, model: str) -> str:
+    """``jobs_total|{type}|{status}|{model}`` (the Lua scripts build the same)."""
+    return f"jobs_total|{job_type}|{status}|{model}"
+
+
+def split_counter(field_name: str) -> tuple[str, str, str] | None:
+    """``(type, status, model)`` of a jobs_total counter; ``model`` is ``""`` for a counter written before
+    jobs had models."""
+    kind, *rest = field_name.split("|")
+    if kind != "jobs_total" or len(rest) not in (2, 3) or not rest[1]:
+        return None
+    return rest[0], rest[1], rest[2] if len(rest) == 3 else ""
 
 
 @dataclass
@@ -133,6 +171,7 @@ class JobRecord:
     status: JobStatus
     created_at: float
     params: dict[str, Any]
+    model: str | None = None  # None only for a job stored before jobs had models
     started_at: float | None = None
     finished_at: float | None = None
     attempts: int = 0
@@ -157,6 +196,7 @@ class JobRecord:
             status=JobStatus(decoded(d["status"])),
             created_at=float_field(d.get("created_at")) or 0.0,
             params=json_field(d.get("params"), {}),
+            model=decoded(d.get("model")) or None,
             started_at=float_field(d.get("started_at")),
             finished_at=float_field(d.get("finished_at")),
             attempts=int(decoded(d.get("attempts")) or 0),
@@ -179,8 +219,8 @@ def request_fingerprint(job_type: str, params: Mapping[str, Any], payload: bytes
     return digest.hexdigest()
 
 
-# KEYS: job, input, queued, stream, idem, metrics
-# ARGV: id, type, params, now, job_ttl, max_queue, payload, use_idem, fingerprint
+# KEYS: job, input, queued, stream (the model's), idem, metrics, queued_in (the model's)
+# ARGV: id, type, params, now, job_ttl, max_queue, payload, use_idem, fingerprint, model
 SUBMIT_SCRIPT = """
 if ARGV[8] == '1' then
   local prior = redis.call('GET', KEYS[5])
@@ -188,28 +228,34 @@ if ARGV[8] == '1' then
 end
 local now = tonumber(ARGV[4])
 redis.call('ZREMRANGEBYSCORE', KEYS[3], '-inf', now - tonumber(ARGV[5]))
+redis.call('ZREMRANGEBYSCORE', KEYS[7], '-inf', now - tonumber(ARGV[5]))
 if redis.call('ZCARD', KEYS[3]) >= tonumber(ARGV[6]) then return {'full'} end
 redis.call('HSET', KEYS[1], 'id', ARGV[1], 'type', ARGV[2], 'status', 'queued', 'params', ARGV[3],
-           'created_at', ARGV[4], 'attempts', '0', 'version', '1')
+           'created_at', ARGV[4], 'attempts', '0', 'version', '1', 'model', ARGV[10])
 redis.call('EXPIRE', KEYS[1], ARGV[5])
 if ARGV[7] ~= '' then redis.call('SET', KEYS[2], ARGV[7], 'EX', ARGV[5]) end
 redis.call('ZADD', KEYS[3], now, ARGV[1])
+redis.call('ZADD', KEYS[7], now, ARGV[1])
 redis.call('XADD', KEYS[4], '*', 'job', ARGV[1])
 if ARGV[8] == '1' then redis.call('SET', KEYS[5], ARGV[1] .. '|' .. ARGV[9], 'EX', ARGV[5]) end
-redis.call('HINCRBY', KEYS[6], 'jobs_total|' .. ARGV[2] .. '|submitted', 1)
+redis.call('HINCRBY', KEYS[6], 'jobs_total|' .. ARGV[2] .. '|submitted|' .. ARGV[10], 1)
 return {'created', ARGV[1]}
 """
 
-# KEYS: job, queued, metrics, input   ARGV: now, error json
+# KEYS: job, queued, metrics, input, queued_in (the job's model's)   ARGV: now, error json
 CANCEL_SCRIPT = """
 local st = redis.call('HGET', KEYS[1], 'status')
 if not st then return 'missing' end
 if st == 'queued' then
+  local id = redis.call('HGET', KEYS[1], 'id')
   redis.call('HSET', KEYS[1], 'status', 'canceled', 'finished_at', ARGV[1], 'error', ARGV[2])
   redis.call('HINCRBY', KEYS[1], 'version', 1)
-  redis.call('ZREM', KEYS[2], redis.call('HGET', KEYS[1], 'id'))
+  redis.call('ZREM', KEYS[2], id)
+  redis.call('ZREM', KEYS[5], id)
   redis.call('DEL', KEYS[4])
-  redis.call('HINCRBY', KEYS[3], 'jobs_total|' .. redis.call('HGET', KEYS[1], 'type') .. '|canceled', 1)
+  local counter = 'jobs_total|' .. redis.call('HGET', KEYS[1], 'type') .. '|canceled|' ..
+                  (redis.call('HGET', KEYS[1], 'model') or '')
+  redis.call('HINCRBY', KEYS[3], counter, 1)
   return 'canceled'
 end
 if st == 'running' then

@@ -1,6 +1,7 @@
 """The workers' side of the Redis protocol (:mod:`wavediff.worker.protocol`): read and reclaim stream
 entries, run each job's state transitions, store results, heartbeat. A blocking client: the worker is a
-plain loop, not an event loop.
+plain loop, not an event loop. A queue is bound to one model: it reads, reclaims and re-queues on that
+model's stream only.
 
 A job's stream entry is acknowledged only after its result (or failure) is stored, in the same
 MULTI/EXEC as the state change. A worker heartbeats the entries it holds (XCLAIM JUSTID resets their
@@ -25,6 +26,7 @@ from wavediff.client.contract import JobStatus, parse_handle
 from wavediff.client.errors import ResultTooLarge
 from wavediff.worker.protocol import (
     DEAD_LETTER_MAXLEN,
+    DEFAULT_MODEL,
     GROUP,
     HISTOGRAMS,
     PROGRESS_SCRIPT,
@@ -85,18 +87,20 @@ def hash_fields(*parts: Mapping[str, str | bytes]) -> dict[FieldT, EncodableT]:
 
 
 class JobQueue:
-    """What a worker does with Redis. Blocking client: the worker is a plain loop, not an event loop."""
+    """What a worker of ``model`` does with Redis. Blocking client: the worker is a plain loop."""
 
-    def __init__(self, client: redis.Redis, keys: Keys | None = None) -> None:
+    def __init__(self, client: redis.Redis, keys: Keys | None = None, model: str = DEFAULT_MODEL) -> None:
         self.redis = client
         self.keys = keys or Keys()
+        self.model = model
+        self.stream = self.keys.stream(model)
         self._progress = client.register_script(PROGRESS_SCRIPT)
 
     # -- consuming -----------------------------------------------------------------------------------
     def ensure_group(self) -> None:
         """Create the consumer group from the stream's start, so jobs submitted earlier are delivered."""
         try:
-            self.redis.xgroup_create(self.keys.stream, GROUP, id="0", mkstream=True)
+            self.redis.xgroup_create(self.stream, GROUP, id="0", mkstream=True)
         except redis.ResponseError as exc:
             if "BUSYGROUP" not in str(exc):
                 raise
@@ -104,7 +108,7 @@ class JobQueue:
     def read(self, consumer: str, count: int, block_ms: int) -> list[Delivery]:
         """New entries for this consumer (blocks up to ``block_ms``; 0 means do not block)."""
         try:
-            reply = self.redis.xreadgroup(GROUP, consumer, {self.keys.stream: ">"}, count=max(1, count),
+            reply = self.redis.xreadgroup(GROUP, consumer, {self.stream: ">"}, count=max(1, count),
                                       block=block_ms if block_ms > 0 else None)
         except redis.ResponseError as exc:
             if "NOGROUP" not in str(exc):
@@ -120,7 +124,7 @@ class JobQueue:
     def reclaim(self, consumer: str, min_idle_ms: int, count: int = 16) -> list[Delivery]:
         """Take over entries idle for ``min_idle_ms``: their worker stopped heartbeating."""
         try:
-            reply = self.redis.xautoclaim(self.keys.stream, GROUP, consumer, min_idle_ms, "0-0", count=count)
+            reply = self.redis.xautoclaim(self.stream, GROUP, consumer, min_idle_ms, "0-0", count=count)
         except redis.ResponseError as exc:
             if "NOGROUP" not in str(exc):
                 raise
@@ -140,15 +144,20 @@ class JobQueue:
         job_id, k = parse_handle(handle)
         return encoded(self.redis.hget(self.keys.result(job_id, k), "latent"))
 
+    def handle_model(self, handle: str) -> str | None:
+        """The model that made a handle's shape (None: its job is gone, or predates models)."""
+        job_id, _ = parse_handle(handle)
+        return decoded(self.redis.hget(self.keys.job(job_id), "model")) or None
+
     def ack(self, msg_id: str) -> None:
         pipe = self.redis.pipeline()
-        pipe.xack(self.keys.stream, GROUP, msg_id)
-        pipe.xdel(self.keys.stream, msg_id)
+        pipe.xack(self.stream, GROUP, msg_id)
+        pipe.xdel(self.stream, msg_id)
         pipe.execute()
 
     def _ack_in(self, pipe: redis.client.Pipeline, msg_id: str) -> None:
-        pipe.xack(self.keys.stream, GROUP, msg_id)
-        pipe.xdel(self.keys.stream, msg_id)
+        pipe.xack(self.stream, GROUP, msg_id)
+        pipe.xdel(self.stream, msg_id)
 
     def _transaction(self, txn: Callable[[redis.client.Pipeline], T], key: str) -> T:
         """``txn``'s value, run in a WATCH/MULTI/EXEC on ``key`` (retried while the key changes under it)."""
@@ -174,14 +183,14 @@ class JobQueue:
                 msg = (f"gave up after {attempts} attempts: the worker running this job stopped responding "
                        "each time (crash, kill or out of memory)")
                 self._end_in(pipe, d, jtype, JobStatus.failed, {"error": error_json("worker_lost", msg)})
-                pipe.xadd(self.keys.dead, {"job": d.job_id, "reason": msg}, maxlen=DEAD_LETTER_MAXLEN,
-                          approximate=True)
+                pipe.xadd(self.keys.dead, {"job": d.job_id, "model": self.model, "reason": msg},
+                          maxlen=DEAD_LETTER_MAXLEN, approximate=True)
                 return "dead"
             pipe.hset(jk, mapping={"status": JobStatus.running.value, "worker": worker_id,
                                    "started_at": repr(time.time()), "progress": ""})
             pipe.hincrby(jk, "attempts", 1)
             pipe.hincrby(jk, "version", 1)
-            pipe.zrem(self.keys.queued, d.job_id)
+            self._unqueue_in(pipe, d.job_id)
             return attempts + 1
 
         return self._transaction(txn, jk)
@@ -191,10 +200,14 @@ class JobQueue:
         jk = self.keys.job(d.job_id)
         pipe.hset(jk, mapping=hash_fields({"status": status.value, "finished_at": repr(time.time())}, fields))
         pipe.hincrby(jk, "version", 1)
-        pipe.zrem(self.keys.queued, d.job_id)
+        self._unqueue_in(pipe, d.job_id)
         pipe.delete(self.keys.input(d.job_id))
-        pipe.hincrby(self.keys.metrics, counter_field(job_type, status.value), 1)
+        pipe.hincrby(self.keys.metrics, counter_field(job_type, status.value, self.model), 1)
         self._ack_in(pipe, d.msg_id)
+
+    def _unqueue_in(self, pipe: redis.client.Pipeline, job_id: str) -> None:
+        pipe.zrem(self.keys.queued, job_id)
+        pipe.zrem(self.keys.queued_in(self.model), job_id)
 
     def _owned_txn(self, d: Delivery, worker_id: str, write: Any) -> bool:
         """Run ``write(pipe, job_type)`` in a transaction only if this worker still owns the running
@@ -216,8 +229,8 @@ class JobQueue:
                batch_size: int, result_ttl: int, job_ttl: int) -> bool:
         """Store the results and mark succeeded, then acknowledge: all in one transaction."""
         expire_at = time.time() + result_ttl
-        metas = [{**s.meta, "index": k, "formats": list(s.files), "latent": s.latent is not None}
-                 for k, s in enumerate(shapes)]
+        metas = [{**s.meta, "index": k, "formats": list(s.files), "latent": s.latent is not None,
+                  "model": self.model} for k, s in enumerate(shapes)]
 
         def write(pipe: redis.client.Pipeline, job_type: str) -> None:
             for k, s in enumerate(shapes):
@@ -262,8 +275,10 @@ class JobQueue:
                     pipe.hincrby(jk, "attempts", -1)
                 pipe.hset(jk, mapping={"status": JobStatus.queued.value, "worker": "", "progress": ""})
                 pipe.hincrby(jk, "version", 1)
-                pipe.zadd(self.keys.queued, {d.job_id: float(decoded(created) or time.time())})
-                pipe.xadd(self.keys.stream, {"job": d.job_id})
+                score = {d.job_id: float(decoded(created) or time.time())}
+                pipe.zadd(self.keys.queued, score)
+                pipe.zadd(self.keys.queued_in(self.model), score)
+                pipe.xadd(self.stream, {"job": d.job_id})
             self._ack_in(pipe, d.msg_id)
 
         self.redis.transaction(txn, jk)
@@ -278,19 +293,23 @@ class JobQueue:
         return {job_id: decoded(flag) or "0" for job_id, flag in zip(ids, pipe.execute(), strict=True)}
 
     # -- liveness ------------------------------------------------------------------------------------
-    def heartbeat(self, consumer: str, info: Mapping[str, str], held: Iterable[str], ttl_ms: int) -> None:
-        """Refresh this worker's key and reset the idle time of every entry it holds."""
+    def heartbeat(self, consumer: str, info: Mapping[str, str], held: Iterable[str], ttl_ms: int,
+                  card: str | None = None) -> None:
+        """Refresh this worker's key and reset the idle time of every entry it holds; with the model's
+        ``card`` (JSON, once loaded) also announce the model in ``{ns}:models``, where it stays listed."""
         wk = self.keys.worker(consumer)
         pipe = self.redis.pipeline(transaction=False)
-        pipe.hset(wk, mapping=hash_fields(info, {"last_seen": repr(time.time())}))
+        pipe.hset(wk, mapping=hash_fields(info, {"model": self.model, "last_seen": repr(time.time())}))
         pipe.pexpire(wk, ttl_ms)
         pipe.sadd(self.keys.workers, consumer)
+        if card:
+            pipe.hset(self.keys.models, self.model, card)
         pipe.execute()
         ids: list[StreamIdT] = list(held)
         if ids:
             # ResponseError: the group went with a Redis restart; the read loop recreates it
             with contextlib.suppress(redis.ResponseError):
-                self.redis.xclaim(self.keys.stream, GROUP, consumer, 0, ids, justid=True)
+                self.redis.xclaim(self.stream, GROUP, consumer, 0, ids, justid=True)
 
     def deregister(self, consumer: str) -> None:
         pipe = self.redis.pipeline(transaction=False)
@@ -302,23 +321,23 @@ class JobQueue:
     def forget_consumer(self, consumer: str) -> None:
         """Remove a consumer from the group once it holds no entries (keeps XINFO readable)."""
         try:
-            for c in self.redis.xinfo_consumers(self.keys.stream, GROUP):
+            for c in self.redis.xinfo_consumers(self.stream, GROUP):
                 if decoded(c["name"]) == consumer and int(c["pending"]) == 0:
-                    self.redis.xgroup_delconsumer(self.keys.stream, GROUP, consumer)
+                    self.redis.xgroup_delconsumer(self.stream, GROUP, consumer)
         except redis.ResponseError:
             pass
 
     def prune_consumers(self, idle_ms: int) -> None:
         """Drop consumers of dead workers that hold nothing (a crashed worker never deregisters)."""
         try:
-            consumers = self.redis.xinfo_consumers(self.keys.stream, GROUP)
+            consumers = self.redis.xinfo_consumers(self.stream, GROUP)
         except redis.ResponseError:
             return
         for c in consumers:
             name = decoded(c["name"]) or ""
             idle_and_empty = int(c["pending"]) == 0 and int(c["idle"]) > idle_ms
             if idle_and_empty and not self.redis.exists(self.keys.worker(name)):
-                self.redis.xgroup_delconsumer(self.keys.stream, GROUP, name)
+                self.redis.xgroup_delconsumer(self.stream, GROUP, name)
 
     # -- metrics -------------------------------------------------------------------------------------
     def observe(self, name: str, label: str, value: float) -> None:

@@ -99,8 +99,9 @@ class Pipeline:
         self.precision = precision = resolve_precision(precision, preset, device)
         self.nets = {k: v.to(device).eval() for k, v in nets.items()}
         if precision == "bf16":  # oneDNN's bf16 conv3d is fastest channels-last (benchmarks/bench_nwd_speed.py)
-            for name in ("generator", "detail"):
-                self.nets[name].to(memory_format=torch.channels_last_3d)
+            for role in ("generator", "detail"):
+                if role in self.nets:
+                    self.nets[role].to(memory_format=torch.channels_last_3d)
         self.schedule = Schedule(preset.timesteps, preset.beta_start, preset.beta_end)
         self.name = name or f"{preset.category}-{preset.name}"
         self.source = source

@@ -311,12 +311,12 @@ class NWDGenerator(nn.Module):
             return self._conditional(x, t, z, z_proj)
         if not bool(rows.any()):
             return self._unconditional(x, t)
-        out = torch.empty_like(x)
-        idx = rows.nonzero()[:, 0]
-        out[idx] = self._conditional(x[idx], t[idx], z[idx] if z is not None else None,
-                                     [p[idx] for p in z_proj] if z_proj is not None else None)
-        rest = (~rows).nonzero()[:, 0]
-        out[rest] = self._unconditional(x[rest], t[rest])
+        idx, rest = rows.nonzero()[:, 0], (~rows).nonzero()[:, 0]
+        cond = self._conditional(x[idx], t[idx], z[idx] if z is not None else None,
+                                 [p[idx] for p in z_proj] if z_proj is not None else None)
+        uncond = self._unconditional(x[rest], t[rest])
+        out = torch.empty(x.shape, dtype=cond.dtype, device=x.device)  # bf16 under autocast
+        out[idx], out[rest] = cond, uncond.to(cond.dtype)
         return out
 
     def _conditional(self, x: torch.Tensor, t: torch.Tensor, z: torch.Tensor | None,
