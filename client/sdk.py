@@ -30,7 +30,6 @@ from pydantic import ValidationError
 from wavediff.client.contract import (
     HANDLE_PATTERN,
     JOB_TYPES,
-    REFINE_STEPS,
     REFINE_TARGET,
     GenerateRequest,
     InvertRequest,
@@ -78,12 +77,15 @@ def _options(request_type: type[JobRequest], /, **values: Any) -> Any:
         raise (InvalidRegion if region else ValidationFailed)(str(exc)) from exc
 
 
-def mesh_source(mesh: MeshSource, refine_steps: int = REFINE_STEPS,
+def mesh_source(mesh: MeshSource, refine_steps: int | None = None,
                 refine_target: str = REFINE_TARGET) -> dict[str, Any]:
-    """An inline mesh source (path or bytes of OBJ, OFF, PLY, STL, GLB, glTF), inverted by the worker."""
+    """An inline mesh source (path or bytes of OBJ, OFF, PLY, STL, GLB, glTF), inverted by the worker;
+    ``refine_steps`` unset: the job's noise decides (0 from own x_T, 400 from seed noise)."""
     data = bytes(mesh) if isinstance(mesh, bytes | bytearray) else Path(mesh).read_bytes()
-    return {"mesh": base64.b64encode(data).decode("ascii"), "refine_steps": refine_steps,
-            "refine_target": refine_target}
+    source: dict[str, Any] = {"mesh": base64.b64encode(data).decode("ascii"), "refine_target": refine_target}
+    if refine_steps is not None:
+        source["refine_steps"] = refine_steps
+    return source
 
 
 def _result_handle(result: ResultInfo) -> str:
@@ -377,7 +379,7 @@ class Client:
 
     def invert(self, mesh: MeshSource, seed: int = 0, sampler: str | None = None,
                noise: str = "inverted", steps: int | None = None,
-               refine_steps: int = REFINE_STEPS, refine_target: str = REFINE_TARGET, format: str = "glb",
+               refine_steps: int | None = None, refine_target: str = REFINE_TARGET, format: str = "glb",
                filename: str | None = None, idempotency_key: str | None = None, model: str | None = None) -> Job:
         """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
         options = _options(InvertRequest, seed=seed, sampler=sampler,
@@ -572,7 +574,7 @@ class AsyncClient:
 
     async def invert(self, mesh: MeshSource, seed: int = 0, sampler: str | None = None,
                      noise: str = "inverted", steps: int | None = None,
-                     refine_steps: int = REFINE_STEPS, refine_target: str = REFINE_TARGET,
+                     refine_steps: int | None = None, refine_target: str = REFINE_TARGET,
                      format: str = "glb", filename: str | None = None,
                      idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
         options = _options(InvertRequest, seed=seed, sampler=sampler,

@@ -140,3 +140,13 @@ def test_the_progress_bar_is_silent_when_output_is_not_a_terminal(capsys: pytest
     bar.close()
     assert bar.bar is not None and bar.bar.disable  # captured stderr is not a TTY
     assert capsys.readouterr().err == ""
+
+
+def test_inversion_refines_by_default_only_from_seed_noise() -> None:
+    from wavediff.client.contract import REFINE_STEPS, refine_steps_for
+
+    assert InvertRequest().run_refine_steps() == 0  # own x_T: the encoder's code came back closer, and sooner
+    assert InvertRequest(noise="seed").run_refine_steps() == REFINE_STEPS == 400  # the paper's setting
+    assert InvertRequest(refine_steps=7).run_refine_steps() == 7
+    assert InvertRequest(noise="seed", refine_steps=0).run_refine_steps() == 0
+    assert refine_steps_for("inverted", None) == 0 and refine_steps_for("seed", None) == 400

@@ -165,8 +165,8 @@ def test_sdk_source_arguments(tmp_path: Any) -> None:
     obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
     path = tmp_path / "tri.obj"
     path.write_bytes(obj)
+    # refine_steps unset: the job's noise decides in the worker (0 from own x_T, 400 from seed noise)
     assert source(obj) == source(path) == source(str(path)) == {"mesh": base64.b64encode(obj).decode(),
-                                                                 "refine_steps": 400,
                                                                  "refine_target": "projections"}
     assert mesh_source(obj, refine_steps=3)["refine_steps"] == 3
     assert mesh_source(obj, refine_target="latent")["refine_target"] == "latent"

@@ -24,6 +24,7 @@ from wavediff.client.contract import (
     RegionRequest,
     SeedSource,
     StoredMeshSource,
+    refine_steps_for,
 )
 from wavediff.client.errors import HandleExpired
 from wavediff.client.formats import sniff_format
@@ -148,9 +149,10 @@ def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationReq
         return _handle_code(pipe, name, source.handle, codes)
     if isinstance(source, SeedSource):
         return manipulation.code_of_seed(pipe, source.seed, request.run_sampler(), steps, progress=progress,
-                              use_noise=request.noise == "inverted")
+                                         use_noise=request.noise == "inverted")
     data, file_type = _mesh_bytes(name, source, payload)
-    code, _, _ = code_of_mesh(pipe, load_normalized(data, file_type=file_type), source.refine_steps,
+    code, _, _ = code_of_mesh(pipe, load_normalized(data, file_type=file_type),
+                              refine_steps_for(request.noise, source.refine_steps),
                               source.refine_target, seed=request.seed or 0, progress=progress,
                               with_noise=request.noise == "inverted", sampling_steps=steps)
     return code

@@ -186,7 +186,7 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
 
     sampler, steps = pipe.card.sampling(request)
     res = invert(pipe, job.payload, file_type=job.params.get("file_type"), seed=request.seed, sampler=sampler,
-                 steps=steps, refine_steps=request.refine_steps, refine_target=request.refine_target,
+                 steps=steps, refine_steps=request.run_refine_steps(), refine_target=request.refine_target,
                  progress=progress, noise=request.noise)
     t0 = time.perf_counter()
     meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise}
