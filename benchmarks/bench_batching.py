@@ -12,18 +12,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-import httpx
+from service_stack import api_stack, worker
 
 from wavediff.client import AsyncClient
-from wavediff.server.embedded import RedisServer, free_port, ready_workers, worker_command
-
-RUN_DIR = tempfile.gettempdir()  # subprocesses run outside the checkout: they import the installed package
 
 
 def pick_model(requested: str | None, tmp: Path) -> tuple[str | None, str]:
@@ -58,20 +53,9 @@ def measure(redis_url: str, api_url: str, model: str | None, max_batch: int, arg
              "--log-level", "warning"]
     if args.threads:
         extra += ["--threads", str(args.threads)]
-    with log.open("ab") as out:
-        worker = subprocess.Popen(worker_command(redis_url, model, args.device, extra), cwd=RUN_DIR, stdout=out,
-                                  stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + 600
-        while ready_workers(redis_url) < 1:
-            if worker.poll() is not None or time.monotonic() > deadline:
-                raise SystemExit(f"worker did not start; see {log}")
-            time.sleep(0.2)
+    with worker(redis_url, model, extra, log, args.device):
         asyncio.run(run_jobs(api_url, 1, args.steps, 10_000))  # warm-up
         elapsed = asyncio.run(run_jobs(api_url, args.jobs, args.steps, 1))
-    finally:
-        worker.terminate()
-        worker.wait(timeout=60)
     print(f"  --max-batch {max_batch}: {args.jobs} jobs in {elapsed:.2f} s = {args.jobs / elapsed:.3f} jobs/s",
           flush=True)
     return elapsed
@@ -90,27 +74,11 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp:
         model, label = pick_model(args.model, Path(tmp))
-        redis = RedisServer().start()
-        port = free_port()
         log = Path(tmp) / "bench.log"
-        api = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--redis-url", redis.url, "--port", str(port),
-                                "--log-level", "warning"], cwd=RUN_DIR, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
-        api_url = f"http://127.0.0.1:{port}"
-        try:
-            for _ in range(100):
-                try:
-                    httpx.get(f"{api_url}/healthz", timeout=1)
-                    break
-                except httpx.TransportError:
-                    time.sleep(0.1)
+        with api_stack() as (redis_url, api_url):
             print(f"model: {label}; {args.jobs} concurrent jobs x {args.steps} steps, device {args.device}")
-            batched = measure(redis.url, api_url, model, args.max_batch, args, log)
-            single = measure(redis.url, api_url, model, 1, args, log)
-        finally:
-            api.terminate()
-            api.wait(timeout=30)
-            redis.stop()
+            batched = measure(redis_url, api_url, model, args.max_batch, args, log)
+            single = measure(redis_url, api_url, model, 1, args, log)
     print(f"throughput ratio (max-batch {args.max_batch} vs 1): {single / batched:.2f}x")
 
 

@@ -13,16 +13,13 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-import httpx
+from service_stack import api_stack, worker
 
 from wavediff.client import Client
-from wavediff.server.embedded import RedisServer, free_port, ready_workers, worker_command
 
 REPO = Path(__file__).resolve().parents[1]
 FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
@@ -30,29 +27,17 @@ FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
 
 def run_precision(redis_url: str, api_url: str, model: str | None, precision: str, meshes: list[Path],
                   log: Path) -> dict:
-    extra = ["--precision", precision, "--formats", "glb", "--log-level", "warning"]
-    with log.open("ab") as out:
-        worker = subprocess.Popen(worker_command(redis_url, model, "cpu", extra), cwd=tempfile.gettempdir(),
-                                  stdout=out, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + 600
-        while ready_workers(redis_url) < 1:
-            if worker.poll() is not None or time.monotonic() > deadline:
-                raise SystemExit(f"worker did not start; see {log}")
-            time.sleep(0.2)
-        rows = []
-        with Client(api_url, timeout=60) as c:
-            c.invert(meshes[0]).wait(timeout=600, progress=False)  # warm-up
-            for path in meshes:
-                t0 = time.perf_counter()
-                info = c.invert(path).wait(timeout=600, progress=False, poll_interval=0.05)
-                rows.append({"mesh": path.name, "seconds": time.perf_counter() - t0,
-                             "chamfer_x1e3": 1e3 * float(info.results[0].chamfer or 0.0)})
-                print(f"  {precision} {path.name}: {rows[-1]['seconds']:.2f} s, CD×10³ {rows[-1]['chamfer_x1e3']:.2f}",
-                      flush=True)
-    finally:
-        worker.terminate()
-        worker.wait(timeout=60)
+    rows = []
+    with worker(redis_url, model, ["--precision", precision, "--formats", "glb", "--log-level", "warning"], log), \
+            Client(api_url, timeout=60) as c:
+        c.invert(meshes[0]).wait(timeout=600, progress=False)  # warm-up
+        for path in meshes:
+            t0 = time.perf_counter()
+            info = c.invert(path).wait(timeout=600, progress=False, poll_interval=0.05)
+            rows.append({"mesh": path.name, "seconds": time.perf_counter() - t0,
+                         "chamfer_x1e3": 1e3 * float(info.results[0].chamfer or 0.0)})
+            print(f"  {precision} {path.name}: {rows[-1]['seconds']:.2f} s, CD×10³ {rows[-1]['chamfer_x1e3']:.2f}",
+                  flush=True)
     seconds = [r["seconds"] for r in rows]
     return {"median_s": statistics.median(seconds), "mean_s": statistics.mean(seconds), "rows": rows}
 
@@ -67,26 +52,9 @@ def main() -> None:
     meshes = sorted(FURNITURE.glob(args.meshes))[: args.limit]
     if not meshes:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")
-    with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp:
-        redis = RedisServer().start()
-        port = free_port()
-        api = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--redis-url", redis.url, "--port", str(port),
-                                "--log-level", "warning"], cwd=tmp, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
-        api_url = f"http://127.0.0.1:{port}"
-        try:
-            for _ in range(100):
-                try:
-                    httpx.get(f"{api_url}/healthz", timeout=1)
-                    break
-                except httpx.TransportError:
-                    time.sleep(0.1)
-            report = {p: run_precision(redis.url, api_url, args.model, p, meshes, Path(tmp) / "bench.log")
-                      for p in ("fp32", "bf16")}
-        finally:
-            api.terminate()
-            api.wait(timeout=30)
-            redis.stop()
+    with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp, api_stack() as (redis_url, api_url):
+        report = {p: run_precision(redis_url, api_url, args.model, p, meshes, Path(tmp) / "bench.log")
+                  for p in ("fp32", "bf16")}
     report["ratio_fp32_over_bf16_median"] = report["fp32"]["median_s"] / report["bf16"]["median_s"]
     print(json.dumps({k: (v if not isinstance(v, dict) else {kk: vv for kk, vv in v.items() if kk != "rows"})
                       for k, v in report.items()}, indent=1))

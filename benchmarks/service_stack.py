@@ -1,0 +1,61 @@
+"""The real service for the end-to-end benchmarks: a private redis-server and the API in a subprocess,
+and worker processes started against them (run from outside the checkout: they import the installed
+package)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+
+from wavediff.server.embedded import RedisServer, free_port, ready_workers, worker_command
+
+RUN_DIR = tempfile.gettempdir()
+
+
+@contextmanager
+def api_stack() -> Iterator[tuple[str, str]]:
+    """``(redis_url, api_url)`` of a private redis-server and an API answering /healthz; torn down after."""
+    redis = RedisServer().start()
+    port = free_port()
+    api = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--redis-url", redis.url, "--port", str(port),
+                            "--log-level", "warning"], cwd=RUN_DIR, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    api_url = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(100):
+            try:
+                httpx.get(f"{api_url}/healthz", timeout=1)
+                break
+            except httpx.TransportError:
+                time.sleep(0.1)
+        yield redis.url, api_url
+    finally:
+        api.terminate()
+        api.wait(timeout=30)
+        redis.stop()
+
+
+@contextmanager
+def worker(redis_url: str, model: str | None, extra: Sequence[str], log: Path,
+           device: str = "cpu") -> Iterator[subprocess.Popen]:
+    """One worker process, yielded once it has its model loaded; terminated (drained) after."""
+    with log.open("ab") as out:
+        proc = subprocess.Popen(worker_command(redis_url, model, device, list(extra)), cwd=RUN_DIR, stdout=out,
+                                stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 600
+        while ready_workers(redis_url) < 1:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise SystemExit(f"worker did not start; see {log}")
+            time.sleep(0.2)
+        yield proc
+    finally:
+        proc.terminate()
+        proc.wait(timeout=60)
