@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from wavediff.models.data.dataset import CoefficientDataset
-from wavediff.models.diffusion.samplers import make_sampler, sample
+from wavediff.models.diffusion.samplers import sample
 from wavediff.models.inference.codes import ShapeCode
 from wavediff.models.inference.pipeline import Pipeline
 
@@ -74,7 +74,7 @@ def main() -> None:
                     "pairwise": float(torch.pdist(truth.reshape(args.n, -1)).mean()), "rows": {}}
     for w in (float(v) for v in args.guidance.split(",")):
         t0 = time.perf_counter()
-        s = make_sampler("ddpm", pipe.schedule, 100, clip=pipe.coarse_range)
+        s = pipe.make_sampler("ddpm", 100)
         out = torch.stack([sample(guided(pipe, codes, w), (1, c, c, c), [seed] * args.n, s)
                            for seed in range(args.seeds)])
         report["rows"][f"seed/ddpm100/w{w:g}"] = {**scores(out, truth), "seconds": time.perf_counter() - t0}

@@ -24,10 +24,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from bench_onnx import bench  # best of N after a warm-up (the machine is shared)
 
 from wavediff.models.config import get_preset
 from wavediff.models.evaluation import chamfer_distance, sample_surface
@@ -43,17 +43,6 @@ CHAIR = REPO.parent / "shared" / "meshes" / "furniture" / "kenney_chair.glb"
 RUNS = (("dpmsolver", 20), ("ddim", 50), ("ddpm", 100))
 
 
-def best_of(fn: Callable[[], object], repeats: int) -> float:
-    """Fastest of ``repeats`` timed calls after one warm-up (the machine is shared: the minimum is the cost)."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def random_pipeline(precision: str) -> Pipeline:
     torch.manual_seed(0)
     return Pipeline(get_preset("nwd"), build_networks(get_preset("nwd")), precision=precision, name="nwd-random")
@@ -63,7 +52,6 @@ def official_unet(src: Path) -> torch.nn.Module:
     """The authors' generator at the paper's configuration, from their clone (see parity_nwd.py)."""
     import importlib
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from parity_nwd import UNET, authors_tree  # the parity harness owns the stand-ins their imports need
 
     with authors_tree(src):
@@ -80,12 +68,12 @@ def forwards(pipe: Pipeline, bf16: Pipeline, official: torch.nn.Module | None, r
             xf = x.contiguous(memory_format=fmt)
             for p in (pipe, bf16):
                 p.nets["generator"].to(memory_format=fmt)
-                out[f"ours_{p.precision}{suffix}_s"] = best_of(lambda p=p, xf=xf: p.eps(xf, t), repeats)
+                out[f"ours_{p.precision}{suffix}_s"] = bench(lambda p=p, xf=xf: p.eps(xf, t), repeats)
         bf16.nets["generator"].to(memory_format=torch.channels_last_3d)  # as the bf16 pipeline serves it
         pipe.nets["generator"].to(memory_format=torch.contiguous_format)
         if official is not None:
             official.eval()
-            out["authors_fp32_s"] = best_of(lambda: official(x, t), repeats)
+            out["authors_fp32_s"] = bench(lambda: official(x, t), repeats)
             out["authors_over_ours_fp32"] = out["authors_fp32_s"] / out["ours_fp32_s"]
             out["authors_fp32_over_ours_bf16"] = out["authors_fp32_s"] / out["ours_bf16_channels_last_s"]
         ref, low = pipe.eps(x, t), bf16.eps(x, t)
@@ -98,8 +86,8 @@ def detail(pipe: Pipeline, bf16: Pipeline, repeats: int) -> dict:
     c = torch.randn(1, 1, 46, 46, 46, generator=torch.Generator().manual_seed(2))
     out: dict[str, float] = {}
     with torch.inference_mode():
-        out["torch_fp32_s"] = best_of(lambda: pipe.predict_detail(c), repeats)
-        out["torch_bf16_s"] = best_of(lambda: bf16.predict_detail(c), repeats)
+        out["torch_fp32_s"] = bench(lambda: pipe.predict_detail(c), repeats)
+        out["torch_bf16_s"] = bench(lambda: bf16.predict_detail(c), repeats)
         ref, low = pipe.predict_detail(c), bf16.predict_detail(c)
     assert ref is not None and low is not None
     out["bf16_max_abs_diff"] = float((ref - low).abs().max())
@@ -110,7 +98,7 @@ def detail(pipe: Pipeline, bf16: Pipeline, repeats: int) -> dict:
         path = export_detail_onnx(pipe.nets["detail"], pipe.preset.detail_size, Path(tmp) / "detail.onnx")
         session = detail_session(pipe.nets["detail"], pipe.preset.detail_size, path=path)
         x = detail_input(c, pipe.preset.detail_size).numpy()
-        out["onnx_fp32_s"] = best_of(lambda: session.run(None, {"coarse_up": x}), repeats)
+        out["onnx_fp32_s"] = bench(lambda: session.run(None, {"coarse_up": x}), repeats)
     return out
 
 

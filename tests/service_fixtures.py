@@ -171,22 +171,23 @@ def redis_server(redis_binary: str) -> Iterator[RedisServer]:
     server.stop()
 
 
+def _random_model(factory: pytest.TempPathFactory, name: str, seed: int) -> Path:
+    pipeline = pytest.importorskip("wavediff.models.inference.pipeline")
+    path = factory.mktemp(f"model_{name}") / name
+    pipeline.Pipeline.random("tiny", seed=seed).save(path)
+    return path
+
+
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The tiny random model saved as a checkpoint folder, as a worker loads it with --model."""
-    pipeline = pytest.importorskip("wavediff.models.inference.pipeline")
-    path = tmp_path_factory.mktemp("model") / "tiny"
-    pipeline.Pipeline.random("tiny", seed=0).save(path)
-    return path
+    return _random_model(tmp_path_factory, "tiny", seed=0)
 
 
 @pytest.fixture(scope="session")
 def tiny_model_b(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A second model: the tiny preset with other random weights, in a folder named ``tiny-b``."""
-    pipeline = pytest.importorskip("wavediff.models.inference.pipeline")
-    path = tmp_path_factory.mktemp("model_b") / "tiny-b"
-    pipeline.Pipeline.random("tiny", seed=1).save(path)
-    return path
+    return _random_model(tmp_path_factory, "tiny-b", seed=1)
 
 
 @pytest.fixture(scope="module")

@@ -32,7 +32,6 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from wavediff.models.diffusion.samplers import make_sampler
 from wavediff.models.diffusion.schedule import make_generators, per_sample_noise
 from wavediff.models.errors import InvalidRequest
 from wavediff.models.inference.codes import METHODS, ShapeCode
@@ -69,7 +68,7 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
         raise InvalidRequest(f"region-aware manipulation needs an ancestral sampler {MIX_SAMPLERS}, not {sampler}")
     check_noise_mode("inverted" if use_noise else "seed", sampler)
     n = len(main_seeds)
-    s = make_sampler(sampler, pipe.schedule, steps, eta=0.0 if use_noise else 1.0, clip=pipe.coarse_range)
+    s = pipe.make_sampler(sampler, steps, eta=0.0 if use_noise else 1.0)
     gens = make_generators([*main_seeds, *donor_seeds], pipe.device)
     c = pipe.preset.coarse_size
     x = per_sample_noise(gens, (1, c, c, c), pipe.device)

@@ -29,8 +29,7 @@ from wavediff.models.progress import ProgressFn, check_progress
 from wavediff.models.representation import wavelet
 from wavediff.models.representation.meshing import volume_to_mesh
 
-__all__ = ["BUNDLED", "NOISE_MODES", "NOISE_STEPS", "GeneratedShape", "Pipeline", "ProgressFn", "check_noise_mode",
-           "check_progress", "code_noise"]
+__all__ = ["BUNDLED", "NOISE_MODES", "NOISE_STEPS", "GeneratedShape", "Pipeline", "check_noise_mode", "code_noise"]
 
 NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from the seed's noise (the paper)
 # DDIM inversion steps: 50 gives back a held-out chair's coarse volume within 1.3 (L2, scaled units) when
