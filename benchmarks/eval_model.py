@@ -7,7 +7,9 @@ Rows: the default sampler on ``--n`` shapes; the same samples decoded without th
 paper's Table 2 ablation); the training set against the held-out set (the ceiling); and a sampler sweep on
 ``--sweep-n`` shapes with seconds per shape. Held-out shapes are procedural seeds 100000+ (never trained
 on), training shapes seeds 0+, both meshed from their exact TSDF at the model's grid. CD only: exact EMD
-costs ~1 s per pair on this CPU (see docs/evaluation.md), i.e. hours for these set sizes.
+costs ~1 s per pair on this CPU (see docs/evaluation.md), i.e. hours for these set sizes. Each row also
+gives the share of shapes that are one connected piece, strictly and ignoring pieces under ``--min-area`` of
+the surface (models/evaluation/connectivity.py).
 """
 
 from __future__ import annotations
@@ -20,21 +22,49 @@ from pathlib import Path
 import numpy as np
 
 from wavediff.models.data.shapes import make_shape
-from wavediff.models.evaluation import generation_metrics, sample_surface
+from wavediff.models.evaluation import generation_metrics, one_piece_fractions, sample_surface
 from wavediff.models.inference.pipeline import Pipeline
 from wavediff.models.representation.meshing import volume_to_mesh
 
 HOLDOUT_SEED = 100_000
 
 
-def family_points(family: str, seeds: range, resolution: int, n_points: int) -> np.ndarray:
-    return np.stack([sample_surface(volume_to_mesh(make_shape(family, s).tsdf(resolution)), n_points, seed=s)
-                     for s in seeds])
+def family_meshes(family: str, seeds: range, resolution: int) -> list:
+    return [volume_to_mesh(make_shape(family, s).tsdf(resolution)) for s in seeds]
+
+
+DECODINGS = {"exact": "its exact detail D (the representation, no network)",
+             "predicted": "the detail predictor", "none": "no detail"}
+
+
+def decoded_meshes(pipe: Pipeline, family: str, seeds: range, detail: str) -> list:
+    """Each shape's own coarse volume C through the inverse pyramid with ``detail`` (a key of DECODINGS),
+    finer levels dropped: what the representation, and the decoder, keep of a shape. A flaw of generated
+    shapes that shows up here too comes from there, not from the generator."""
+    import torch
+
+    from wavediff.models.representation import wavelet
+
+    p, out = pipe.preset, []
+    for s in seeds:
+        tsdf = torch.from_numpy(make_shape(family, s).tsdf(p.resolution))[None, None]
+        pyr = wavelet.decompose(tsdf, p.levels, p.wavelet)
+        if detail == "exact":
+            vol = wavelet.reconstruct(pyr.coarse, {p.levels - 1: pyr.details[p.levels - 1]}, p.sizes,
+                                      p.wavelet)[0, 0].numpy()
+        else:
+            vol = pipe.decode(pyr.coarse * p.coarse_scale, use_detail=detail == "predicted")[0]
+        out.append(volume_to_mesh(vol))
+    return out
+
+
+def points_of(meshes: list, seeds: list[int] | range, n_points: int) -> np.ndarray:
+    return np.stack([sample_surface(m, n_points, seed=s) for m, s in zip(meshes, seeds, strict=True)])
 
 
 def generate_points(pipe: Pipeline, seeds: list[int], sampler: str, steps: int, n_points: int, batch: int,
-                    keep_no_detail: bool = False) -> tuple[np.ndarray, np.ndarray | None, float, list]:
-    pts, pts_nd, meshes = [], [], []
+                    keep_no_detail: bool = False) -> tuple[np.ndarray, np.ndarray | None, float, list, list]:
+    pts, pts_nd, meshes, meshes_nd = [], [], [], []
     t0 = time.perf_counter()
     for i in range(0, len(seeds), batch):
         for shape in pipe.generate(seeds[i:i + batch], sampler, steps):
@@ -44,9 +74,10 @@ def generate_points(pipe: Pipeline, seeds: list[int], sampler: str, steps: int, 
                 import torch
 
                 vol = pipe.decode(torch.from_numpy(shape.coarse)[None, None], use_detail=False)[0]
-                pts_nd.append(sample_surface(volume_to_mesh(vol), n_points, seed=shape.seed))
+                meshes_nd.append(volume_to_mesh(vol))
+                pts_nd.append(sample_surface(meshes_nd[-1], n_points, seed=shape.seed))
     seconds = (time.perf_counter() - t0) / len(seeds)
-    return np.stack(pts), (np.stack(pts_nd) if keep_no_detail else None), seconds, meshes
+    return np.stack(pts), (np.stack(pts_nd) if keep_no_detail else None), seconds, meshes, meshes_nd
 
 
 def main() -> None:
@@ -59,44 +90,55 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--json", default=None)
     ap.add_argument("--gallery", default=None)
+    ap.add_argument("--min-area", type=float, default=0.01,
+                    help="The looser one-piece count ignores pieces under this fraction of the surface area.")
     args = ap.parse_args()
     pipe = Pipeline.load(args.model)
     p = pipe.preset
     fam, res = p.category, p.resolution
     rows: list[dict] = []
 
-    def row(name: str, gen: np.ndarray, ref: np.ndarray, **extra: object) -> None:
+    def row(name: str, gen: np.ndarray, ref: np.ndarray, meshes: list, **extra: object) -> None:
         m = generation_metrics(gen, ref, metrics=("cd",), normalize="bbox")
         rows.append({"row": name, "n_gen": len(gen), "n_ref": len(ref), **extra,
-                     **{k: v for k, v in m.items() if k.endswith("-CD")}})
+                     **{k: v for k, v in m.items() if k.endswith("-CD")},
+                     **one_piece_fractions(meshes, args.min_area)})
         print(json.dumps(rows[-1]), flush=True)
 
-    ref = family_points(fam, range(HOLDOUT_SEED, HOLDOUT_SEED + args.n), res, args.points)
-    train = family_points(fam, range(args.n), res, args.points)
-    row("train set vs held-out (ceiling)", train, ref)
-    gen, gen_nd, sec, meshes = generate_points(pipe, list(range(args.n)), p.default_sampler, p.default_steps,
-                                               args.points, args.batch, keep_no_detail=True)
-    row(f"generated, {p.default_sampler} {p.default_steps} steps", gen, ref, seconds_per_shape=round(sec, 3))
-    row("generated without detail predictor", gen_nd, ref)
+    ref_seeds = range(HOLDOUT_SEED, HOLDOUT_SEED + args.n)
+    ref = points_of(family_meshes(fam, ref_seeds, res), ref_seeds, args.points)
+    train_meshes = family_meshes(fam, range(args.n), res)
+    row("train set vs held-out (ceiling)", points_of(train_meshes, range(args.n), args.points), ref, train_meshes)
+    for detail, label in DECODINGS.items():
+        dec = decoded_meshes(pipe, fam, range(args.n), detail)
+        row(f"train set's own C with {label}", points_of(dec, range(args.n), args.points), ref, dec)
+    gen, gen_nd, sec, meshes, meshes_nd = generate_points(pipe, list(range(args.n)), p.default_sampler,
+                                                          p.default_steps, args.points, args.batch,
+                                                          keep_no_detail=True)
+    row(f"generated, {p.default_sampler} {p.default_steps} steps", gen, ref, meshes,
+        seconds_per_shape=round(sec, 3))
+    row("generated without detail predictor", gen_nd, ref, meshes_nd)
     ref_small = ref[: args.sweep_n]
     for spec in filter(None, args.sweep.split(",")):
         sampler, steps = spec.split(":")
-        g, _, s, _ = generate_points(pipe, list(range(args.sweep_n)), sampler, int(steps), args.points, args.batch)
-        row(f"sweep {sampler} {steps} steps", g, ref_small, seconds_per_shape=round(s, 3))
+        g, _, s, ms, _ = generate_points(pipe, list(range(args.sweep_n)), sampler, int(steps), args.points,
+                                         args.batch)
+        row(f"sweep {sampler} {steps} steps", g, ref_small, ms, seconds_per_shape=round(s, 3))
     if args.json:
         Path(args.json).write_text(json.dumps({"model": pipe.name, "preset": p.name, "normalize": "bbox",
                                                "points": args.points, "rows": rows}, indent=1))
     if args.gallery:
         from wavediff.models.evaluation.render import render_grid, save_png
 
-        shown = meshes[:8] + [volume_to_mesh(make_shape(fam, s).tsdf(res)) for s in range(8)]
+        shown = meshes[:8] + train_meshes[:8]
         labels = [f"generated {k}" for k in range(8)] + [f"training {k}" for k in range(8)]
         save_png(render_grid(shown, cols=8, size=160, labels=labels), args.gallery)
-    print("| row | n | MMD-CD (x10^3) | COV-CD | 1-NNA-CD | s/shape |")
-    print("|---|---|---|---|---|---|")
+    loose = f"one_piece_ignoring_{args.min_area:g}"
+    print(f"| row | n | MMD-CD (x10^3) | COV-CD | 1-NNA-CD | one piece | ignoring < {args.min_area:g} area | s/shape |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['row']} | {r['n_gen']} | {1e3 * r['MMD-CD']:.3f} | {r['COV-CD']:.3f} | {r['1-NNA-CD']:.3f} | "
-              f"{r.get('seconds_per_shape', '')} |")
+              f"{r['one_piece']:.3f} | {r[loose]:.3f} | {r.get('seconds_per_shape', '')} |")
 
 
 if __name__ == "__main__":

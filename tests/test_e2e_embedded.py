@@ -86,3 +86,27 @@ def test_embedded_serve_starts_a_worker_per_model(redis_binary: str, tiny_model:
         if proc.poll() is None:
             proc.kill()
     assert text.count("stopped after 1 jobs") == 2, text[-3000:]  # each model's worker ran its job
+
+
+def test_embedded_serve_with_no_model_serves_every_bundled_model(redis_binary: str, tmp_path: Path) -> None:
+    """The README's serve command: the bundled chair and table, side by side, each job on its own model."""
+    from wavediff.server.embedded import bundled_models
+
+    bundled = bundled_models()
+    if len(bundled) < 2:
+        pytest.skip("this checkout bundles one model")
+    proc, port, log = _serve(tmp_path)
+    try:
+        with Client(f"http://127.0.0.1:{port}") as c:
+            _wait_ready(c, proc, log, workers=len(bundled))
+            cards = {m.name: m for m in c.models()}
+            assert sorted(cards) == sorted(bundled) and cards[bundled[0]].default
+            assert all(card.version and card.category == card.name for card in cards.values())
+            jobs = {name: c.generate(seed=1, steps=2, model=name) for name in bundled}
+            done = {name: job.wait(timeout=180, progress=False) for name, job in jobs.items()}
+            assert all(info.status is JobStatus.succeeded and info.model == name for name, info in done.items())
+            assert len({info.worker for info in done.values()}) == len(bundled)
+        _stop(proc, log)
+    finally:
+        if proc.poll() is None:
+            proc.kill()

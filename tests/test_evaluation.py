@@ -379,3 +379,21 @@ def test_real_furniture_resampled_copies_are_memorisation(furniture_dir: Path) -
     assert res["COV-CD"] == 1.0 and res["1-NNA-CD"] == 0.0
     a, b = normalize_points(gen[:2], "bbox"), normalize_points(ref[:2], "bbox")
     assert emd(a[0], b[0]) < emd(a[0], b[1])
+
+
+def test_components_count_pieces_and_ignore_specks() -> None:
+    import trimesh
+
+    from wavediff.models.evaluation import components, one_piece_fractions
+
+    seat = trimesh.creation.box()
+    leg = trimesh.creation.box()
+    leg.apply_translation([3.0, 0.0, 0.0])
+    speck = trimesh.creation.icosphere(radius=0.05)
+    speck.apply_translation([0.0, 5.0, 0.0])
+    broken, dusty = trimesh.util.concatenate([seat, leg]), trimesh.util.concatenate([seat, speck])
+    assert components(seat).count == 1
+    assert (components(broken).count, components(broken).significant) == (2, 2)
+    assert (components(dusty).count, components(dusty).significant) == (2, 1)
+    fr = one_piece_fractions([seat, broken, dusty, seat])
+    assert fr == {"one_piece": 0.5, "one_piece_ignoring_0.01": 0.75}

@@ -153,3 +153,27 @@ def test_export_keeps_the_detail_predictor_of_a_model_folder(tiny_data: Path, tm
         torch.testing.assert_close(v, first["detail"].state_dict()[k], rtol=0, atol=0)  # fp16 → fp16: lossless
     w1, w2 = (m["generator"].state_dict()["inp.weight"] for m in (first, second))
     assert not torch.equal(w1, w2)
+
+
+def test_bf16_training_follows_fp32_and_keeps_fp32_weights(tiny_data: Path, tmp_path: Path) -> None:
+    """bf16 autocast is a speed setting: same batches and noise, fp32 weights, a loss near fp32's."""
+    runs = {}
+    for precision in ("fp32", "bf16"):
+        tr = Trainer(_cfg("generator", tiny_data, tmp_path / precision, steps=10, ckpt_every=10,
+                          precision=precision, channels_last=precision == "fp32"))
+        runs[precision] = (tr, tr.train())
+    (fp32, r32), (bf16, r16) = runs["fp32"], runs["bf16"]
+    assert all(p.dtype == torch.float32 for p in bf16.nets["generator"].parameters())
+    assert np.isfinite(r16["val_loss"]) and r16["val_loss"] == pytest.approx(r32["val_loss"], rel=0.1)
+    a, b = (dict(t.nets["generator"].named_parameters()) for t in (fp32, bf16))
+    assert any(not torch.equal(a[k], b[k]) for k in a)  # the arithmetic really differed
+    with pytest.raises(ValueError, match="precision"):
+        Trainer(_cfg("generator", tiny_data, tmp_path / "bad", precision="fp8"))
+
+
+def test_export_labels_category_and_version(tiny_data: Path, tmp_path: Path) -> None:
+    for role in ("generator", "detail"):
+        Trainer(_cfg(role, tiny_data, tmp_path / role, steps=2)).train()
+    export_model(tmp_path / "generator", tmp_path / "detail", tmp_path / "model", category="table", version="1")
+    preset, _ = load_checkpoint(tmp_path / "model")
+    assert (preset.category, preset.version) == ("table", "1")

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 _EXPORTS = {
     "chamfer_distance": "distances", "emd": "distances", "paired_distances": "distances",
     "pairwise_chamfer": "distances", "pairwise_emd": "distances",
+    "Components": "connectivity", "components": "connectivity", "one_piece_fractions": "connectivity",
     "ShapeSet": "io", "load_shape_folder": "io",
     "generation_metrics": "metrics", "inversion_metrics": "metrics", "metrics_from_distances": "metrics",
     "mmd_cov": "metrics", "one_nna": "metrics",
@@ -23,6 +24,7 @@ _EXPORTS = {
 }
 
 if TYPE_CHECKING:
+    from wavediff.models.evaluation.connectivity import Components, components, one_piece_fractions
     from wavediff.models.evaluation.distances import (
         chamfer_distance,
         emd,
@@ -42,11 +44,13 @@ if TYPE_CHECKING:
     from wavediff.models.evaluation.sampling import DEFAULT_POINTS, NORMALIZE_MODES, normalize_points, sample_surface
 
 __all__ = [
+    "Components",
     "DEFAULT_POINTS",
     "NORMALIZE_MODES",
     "Novelty",
     "ShapeSet",
     "chamfer_distance",
+    "components",
     "emd",
     "generation_metrics",
     "inversion_metrics",
@@ -56,6 +60,7 @@ __all__ = [
     "nearest_training",
     "normalize_points",
     "one_nna",
+    "one_piece_fractions",
     "paired_distances",
     "pairwise_chamfer",
     "pairwise_emd",

@@ -24,19 +24,21 @@ def coarse_range(ds: CoefficientDataset, scale: float) -> tuple[float, float]:
 
 
 def export_model(generator_run: Path | str, detail_run: Path | str, out: Path | str, weights: str = "auto",
-                 half: bool = True) -> dict:
+                 half: bool = True, category: str | None = None, version: str | None = None) -> dict:
     """Assemble a servable checkpoint folder from a generator run and a detail run.
 
     ``weights='auto'`` takes, per run, EMA or raw weights by the lower final validation loss.
     ``detail_run`` may also be an exported model folder: its detail predictor is taken as it is
-    (to ship a retrained generator with an unchanged detail predictor).
+    (to ship a retrained generator with an unchanged detail predictor). ``category`` and ``version`` label
+    the model in its config (what ``/v1/models`` shows); unset, the preset's category and no version.
     """
     choice: dict[str, str] = {}
     nets: dict[str, nn.Module] = {}
     preset = Preset.load(Path(generator_run) / "config.json")
     data = json.loads((Path(generator_run) / "train.json").read_text())["data"]
     lo, hi = coarse_range(CoefficientDataset(data), preset.coarse_scale)
-    preset = preset.with_(extra={**preset.extra, "coarse_range": [lo, hi]})
+    preset = preset.with_(extra={**preset.extra, "coarse_range": [lo, hi]}, category=category or preset.category,
+                          version=version or preset.version)
     built = build_networks(preset)
     runs = [Path(generator_run), Path(detail_run)]
     if not (runs[1] / "log.csv").exists() and (runs[1] / "detail.safetensors").is_file():

@@ -30,6 +30,7 @@ from wavediff.models.nn.checkpoint import build_networks, load_state, save_state
 from wavediff.models.nn.networks import detail_input
 
 ROLES = ("generator", "detail")
+PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass
@@ -57,9 +58,14 @@ class TrainConfig:
     # γ of Schedule.loss_weights: 1 = the paper's uniform ε-MSE; > 1 moves weight to t where x_t has lost
     # the shape, the only steps where the jointly trained code can lower the loss. Validation stays uniform.
     high_t_weight: float = 1.0
-    # float16 autocast + GradScaler on CUDA. Not used on CPU: bfloat16 autocast was measured slower there
-    # (GroupNorm's bf16 backward dominates the step).
+    # float16 autocast + GradScaler on CUDA (ignored on CPU, where ``precision`` decides).
     amp: bool = True
+    # CPU arithmetic: "bf16" runs forward and backward under bfloat16 autocast (AMX / AVX-512 BF16 CPUs;
+    # weights, Adam state and the loss stay fp32). benchmarks/bench_train_speed.py measures the choices.
+    precision: str = "fp32"
+    # channels-last 3-D layout (oneDNN's preferred conv3d layout on CPU) and torch.compile of each network.
+    channels_last: bool = True
+    compile: bool = False
 
 
 def _step_generator(seed: int, step: int, device: str) -> torch.Generator:
@@ -83,8 +89,10 @@ class Trainer:
             raise ValueError(f"preset {cfg.preset} has no encoder")
         nets = build_networks(self.preset)
         names = ["generator"] + (["encoder"] if cfg.encoder else []) if cfg.role == "generator" else ["detail"]
-        # channels-last 3-D layout: oneDNN's conv3d is ~1.5x faster with it on CPU.
-        self.nets: dict[str, nn.Module] = {n: nets[n].to(self.device, memory_format=torch.channels_last_3d)
+        if cfg.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}")
+        self.memory_format = torch.channels_last_3d if cfg.channels_last else torch.contiguous_format
+        self.nets: dict[str, nn.Module] = {n: nets[n].to(self.device, memory_format=self.memory_format)
                                            for n in names}
         resuming = resume and (self.out / "latest" / "train_state.pt").exists()
         if cfg.init_from and not resuming:
@@ -93,6 +101,10 @@ class Trainer:
         params = [p for m in self.nets.values() for p in m.parameters()]
         self.opt = torch.optim.Adam(params, lr=cfg.lr)
         self.amp = cfg.amp and self.device.startswith("cuda")
+        self.bf16 = cfg.precision == "bf16" and not self.device.startswith("cuda")
+        # the compiled step runs the same modules (shared parameters), so checkpoints keep their keys
+        self.step_nets = ({n: torch.compile(m) for n, m in self.nets.items()}  # type: ignore[misc]
+                          if cfg.compile else self.nets)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.schedule = Schedule(self.preset.timesteps, self.preset.beta_start, self.preset.beta_end)
         self.t_weights = torch.as_tensor(self.schedule.loss_weights(cfg.high_t_weight), dtype=torch.float32,
@@ -246,6 +258,25 @@ class Trainer:
         (self.out / "samples").mkdir(exist_ok=True)
         shape.mesh.export(self.out / "samples" / f"step_{self.step:06d}.glb")
 
+    def train_step(self, coarse: torch.Tensor, detail: torch.Tensor | None) -> float:
+        """One optimiser step on a batch (forward, backward, clip, Adam, EMA); returns the loss. The step
+        counter is the caller's: the step's noise comes from (seed, ``self.step``)."""
+        coarse = coarse.to(self.device, memory_format=self.memory_format)
+        detail = detail.to(self.device) if detail is not None else None
+        g = _step_generator(self.cfg.seed, self.step, self.device)
+        with (torch.autocast("cuda", dtype=torch.float16, enabled=self.amp),
+              torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16)):
+            loss = self.loss(self.step_nets, coarse, detail, g).float()
+        self.opt.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.unscale_(self.opt)
+        if self.cfg.grad_clip > 0:
+            nn.utils.clip_grad_norm_([p for m in self.nets.values() for p in m.parameters()], self.cfg.grad_clip)
+        self.scaler.step(self.opt)
+        self.scaler.update()
+        self._update_ema()
+        return float(loss.detach())
+
     def train(self, steps: int | None = None) -> dict:
         cfg = self.cfg
         total = steps if steps is not None else cfg.steps
@@ -267,21 +298,9 @@ class Trainer:
         try:
             while self.step < total:
                 coarse, detail = next(batches)
-                coarse = coarse.to(self.device, memory_format=torch.channels_last_3d)
-                detail = detail.to(self.device) if detail is not None else None
-                g = _step_generator(cfg.seed, self.step, self.device)
-                with torch.autocast("cuda", dtype=torch.float16, enabled=self.amp):
-                    loss = self.loss(self.nets, coarse, detail, g).float()
-                self.opt.zero_grad(set_to_none=True)
-                self.scaler.scale(loss).backward()
-                self.scaler.unscale_(self.opt)
-                if cfg.grad_clip > 0:
-                    nn.utils.clip_grad_norm_([p for m in self.nets.values() for p in m.parameters()], cfg.grad_clip)
-                self.scaler.step(self.opt)
-                self.scaler.update()
-                self._update_ema()
+                loss = self.train_step(coarse, detail)
                 self.step += 1
-                losses.append(float(loss.detach()))
+                losses.append(loss)
                 bar.update(1)
                 rate = bar.format_dict.get("rate") or 0.0
                 bar.set_postfix(loss=f"{losses[-1]:.4f}")

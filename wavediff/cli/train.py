@@ -10,18 +10,12 @@ import typer
 app = typer.Typer(help="Train the generator (+ encoder) and the detail predictor.", no_args_is_help=True)
 
 
-def _run(role: str, data: Path, preset: str, out: Path, encoder: bool, steps: int, batch_size: int, lr: float,
-         grad_clip: float, ema_decay: float, ckpt_every: int, sample_every: int, val_data: Path | None,
-         seed: int, device: str, threads: int, resume: bool, amp: bool = True,
-         init_from: Path | None = None, high_t_weight: float = 1.0) -> None:
+def _run(role: str, data: Path, out: Path, val_data: Path | None, init_from: Path | None, resume: bool,
+         **settings: object) -> None:
     from wavediff.models.training.trainer import TrainConfig, Trainer
 
-    cfg = TrainConfig(role=role, data=str(data), out=str(out), preset=preset, encoder=encoder, steps=steps,
-                      batch_size=batch_size, lr=lr, grad_clip=grad_clip, ema_decay=ema_decay,
-                      ckpt_every=ckpt_every, sample_every=sample_every,
-                      val_data=str(val_data) if val_data else None, seed=seed, device=device, threads=threads,
-                      amp=amp, init_from=str(init_from) if init_from else None,
-                      high_t_weight=high_t_weight)
+    cfg = TrainConfig(role=role, data=str(data), out=str(out), val_data=str(val_data) if val_data else None,
+                      init_from=str(init_from) if init_from else None, **settings)  # type: ignore[arg-type]
     typer.echo(json.dumps(Trainer(cfg, resume=resume).train()))
 
 
@@ -39,6 +33,10 @@ _RESUME = typer.Option(False, "--resume", help="Continue from OUT/latest.")
 _INIT = typer.Option(None, "--init-from", exists=True, file_okay=False,
                      help="Start a new run from the weights of a checkpoint folder (e.g. the bundled model).")
 _AMP = typer.Option(True, "--amp/--no-amp", help="float16 mixed precision on CUDA (ignored on CPU).")
+_PRECISION = typer.Option("fp32", "--precision",
+                          help="CPU arithmetic: fp32, or bf16 autocast (AMX / AVX-512 BF16 CPUs; weights stay fp32).")
+_CHANNELS_LAST = typer.Option(True, "--channels-last/--contiguous", help="Memory layout of the 3-D volumes.")
+_COMPILE = typer.Option(False, "--compile", help="torch.compile each network (minutes of start-up).")
 
 
 @app.command("generator")
@@ -52,10 +50,14 @@ def generator_cmd(data: Path = _DATA, preset: str = _PRESET,
                   resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT,
                   high_t_weight: float = typer.Option(
                       1.0, "--high-t-weight", min=1.0,
-                      help="γ: weigh each t's ε-MSE by clip(1/SNR, 1, γ) (1 = the paper's uniform loss).")) -> None:
+                      help="γ: weigh each t's ε-MSE by clip(1/SNR, 1, γ) (1 = the paper's uniform loss)."),
+                  precision: str = _PRECISION, channels_last: bool = _CHANNELS_LAST,
+                  compile: bool = _COMPILE) -> None:
     """Train the coarse-volume diffusion generator (ε-prediction MSE)."""
-    _run("generator", data, preset, out, encoder, steps, batch_size, lr, grad_clip, ema_decay, ckpt_every,
-         sample_every, val_data, seed, device, threads, resume, amp, init_from, high_t_weight)
+    _run("generator", data, out, val_data, init_from, resume, preset=preset, encoder=encoder, steps=steps,
+         batch_size=batch_size, lr=lr, grad_clip=grad_clip, ema_decay=ema_decay, ckpt_every=ckpt_every,
+         sample_every=sample_every, seed=seed, device=device, threads=threads, amp=amp,
+         high_t_weight=high_t_weight, precision=precision, channels_last=channels_last, compile=compile)
 
 
 @app.command("detail")
@@ -63,10 +65,12 @@ def detail_cmd(data: Path = _DATA, preset: str = _PRESET, out: Path = typer.Opti
                steps: int = _STEPS, batch_size: int = _BATCH, lr: float = typer.Option(5e-5, "--lr"),
                grad_clip: float = _CLIP, ema_decay: float = _EMA, ckpt_every: int = _CKPT,
                val_data: Path | None = _VAL, seed: int = 0, device: str = _DEVICE, threads: int = _THREADS,
-               resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT) -> None:
+               resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT,
+               precision: str = _PRECISION, channels_last: bool = _CHANNELS_LAST, compile: bool = _COMPILE) -> None:
     """Train the detail predictor (MSE regression coarse → detail)."""
-    _run("detail", data, preset, out, False, steps, batch_size, lr, grad_clip, ema_decay, ckpt_every, 0,
-         val_data, seed, device, threads, resume, amp, init_from)
+    _run("detail", data, out, val_data, init_from, resume, preset=preset, steps=steps, batch_size=batch_size,
+         lr=lr, grad_clip=grad_clip, ema_decay=ema_decay, ckpt_every=ckpt_every, seed=seed, device=device,
+         threads=threads, amp=amp, precision=precision, channels_last=channels_last, compile=compile)
 
 
 @app.command("export")
@@ -75,8 +79,13 @@ def export_cmd(generator: Path = typer.Option(..., "--generator", exists=True, f
                                 help="A detail training run, or a model folder whose detail predictor is kept."),
                out: Path = typer.Option(..., "--out"),
                weights: str = typer.Option("auto", "--weights", help="auto (lower val loss), ema or raw."),
-               half: bool = typer.Option(True, "--half/--full", help="Store float16 weights.")) -> None:
+               half: bool = typer.Option(True, "--half/--full", help="Store float16 weights."),
+               category: str | None = typer.Option(None, "--category", help="The shapes' category (default: the "
+                                                   "preset's)."),
+               version: str | None = typer.Option(None, "--version", help="The model's version (its card's "
+                                                  "changelog).")) -> None:
     """Assemble a servable model folder from a generator run and a detail run."""
     from wavediff.models.training.export import export_model
 
-    typer.echo(json.dumps(export_model(generator, detail, out, weights=weights, half=half)))
+    typer.echo(json.dumps(export_model(generator, detail, out, weights=weights, half=half, category=category,
+                                       version=version)))
