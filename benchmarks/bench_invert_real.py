@@ -4,10 +4,15 @@
         [--threads 2] [--json docs/invert_real_chair.json]
 
 For each mesh of ``../shared/meshes/furniture`` matching the glob, the Chamfer distance to the (normalised)
-input, in the invert job's own units (2048 surface points each, CD ×10³), of:
+input, in the invert job's units (CD ×10³ of meshes normalised to [-0.9, 0.9]) but with ``--points`` surface
+points (16384; the job's 2048 leave a floor of about 2.7 on these chairs, so no 2048-point CD can show a
+faithful inversion), of:
+
+- **sampling floor**: the input against itself, two independent samples: what sampling alone costs;
 
 - **representation**: the mesh's TSDF at the model's grid through the exact pyramid with the finest detail
-  dropped, as the model represents shapes; no network involved. The floor for every row below;
+  dropped, as the model represents shapes; no network involved. The floor for every row below
+  (``--also-preset paper`` adds the same at that preset's grid, 256³ with J=3);
 - **decoder**: the mesh's own coarse volume C through the detail predictor and the inverse pyramid;
 - **inverted, DDIM k**: the invert job (code = Enc(C), x_T by DDIM inversion in k steps, DDIM sampling back
   in k steps, refine_steps 0): k = 50 is the service's default; more steps make the inversion more exact.
@@ -23,8 +28,10 @@ import statistics
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
+from wavediff.models.config import Preset, get_preset
 from wavediff.models.evaluation import chamfer_distance, sample_surface
 from wavediff.models.inference.inversion import invert
 from wavediff.models.inference.pipeline import Pipeline
@@ -37,19 +44,32 @@ REPO = Path(__file__).resolve().parents[1]
 FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
 
 
+POINTS = 2048  # set from --points
+
+
 def cd_x1e3(a, b) -> float:
-    return 1e3 * float(chamfer_distance(sample_surface(a, 2048, seed=0), sample_surface(b, 2048, seed=0)))
+    """CD ×10³ between independent surface samples of ``a`` and ``b`` (``cd_x1e3(m, m)`` is the floor that
+    sampling alone puts under every row)."""
+    return 1e3 * float(chamfer_distance(sample_surface(a, POINTS, seed=0), sample_surface(b, POINTS, seed=1)))
 
 
-def ceilings(pipe: Pipeline, mesh) -> dict[str, float]:
-    """CD of the representation alone and of the decoder on the mesh's own C."""
-    p = pipe.preset
+def pyramid(p: Preset, mesh) -> tuple[wavelet.Pyramid, np.ndarray]:
+    """The mesh's pyramid at the preset's grid, and its exact reconstruction with the finer details dropped."""
     tsdf = torch.from_numpy(compute_tsdf(mesh, p.resolution, p.clip))[None, None]
     pyr = wavelet.decompose(tsdf, p.levels, p.wavelet)
     kept = {p.levels - 1: pyr.details[p.levels - 1]}  # the level the detail predictor makes; finer ones dropped
-    exact = wavelet.reconstruct(pyr.coarse, kept, p.sizes, p.wavelet)[0, 0].numpy()
+    return pyr, wavelet.reconstruct(pyr.coarse, kept, p.sizes, p.wavelet)[0, 0].numpy()
+
+
+def ceilings(pipe: Pipeline, mesh, other: Preset | None) -> dict[str, float]:
+    """CD of the representation alone (also at ``other``'s grid) and of the decoder on the mesh's own C."""
+    p = pipe.preset
+    pyr, exact = pyramid(p, mesh)
     decoded = pipe.decode(pyr.coarse * p.coarse_scale)[0]
-    return {"representation": cd_x1e3(mesh, volume_to_mesh(exact)), "decoder": cd_x1e3(mesh, volume_to_mesh(decoded))}
+    out = {"representation": cd_x1e3(mesh, volume_to_mesh(exact)), "decoder": cd_x1e3(mesh, volume_to_mesh(decoded))}
+    if other is not None:
+        out[f"representation_{other.name}"] = cd_x1e3(mesh, volume_to_mesh(pyramid(other, mesh)[1]))
+    return out
 
 
 def main() -> None:
@@ -58,26 +78,36 @@ def main() -> None:
     ap.add_argument("--meshes", default="*chair*")
     ap.add_argument("--steps", default="50,200", help="DDIM step counts of the inversion rows.")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--points", type=int, default=16384,
+                    help="Surface points per CD (the job's own CD, also recorded, uses 2048: a floor ~8x higher).")
+    ap.add_argument("--also-preset", default=None,
+                    help="Also the representation column at this preset's grid (e.g. paper: 256³, J=3).")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    global POINTS
+    POINTS = args.points
     torch.set_num_threads(args.threads)
     pipe = Pipeline.load(args.model)
     paths = sorted(FURNITURE.glob(args.meshes))
     if not paths:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")
-    steps = [int(s) for s in args.steps.split(",")]
-    invert(pipe, paths[0].read_bytes(), file_type=paths[0].suffix[1:], steps=steps[0], refine_steps=0)  # warm-up
+    other = get_preset(args.also_preset) if args.also_preset else None
+    steps = [int(s) for s in args.steps.split(",") if s]  # "" measures the ceilings only
+    if steps:
+        invert(pipe, paths[0].read_bytes(), file_type=paths[0].suffix[1:], steps=steps[0], refine_steps=0)  # warm-up
     rows = []
     for path in paths:
         mesh = load_normalized(path.read_bytes(), file_type=path.suffix[1:])
-        row: dict = {"mesh": path.name, **ceilings(pipe, mesh)}
+        row: dict = {"mesh": path.name, "sampling_floor": cd_x1e3(mesh, mesh), **ceilings(pipe, mesh, other)}
         for k in steps:
             t0 = time.perf_counter()
             res = invert(pipe, mesh, steps=k, refine_steps=0)
-            row[f"ddim{k}"], row[f"ddim{k}_s"] = 1e3 * res.chamfer, time.perf_counter() - t0
+            row[f"ddim{k}_s"] = time.perf_counter() - t0
+            row[f"ddim{k}"], row[f"ddim{k}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer
         rows.append(row)
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
-    cols = ["representation", "decoder", *[f"ddim{k}" for k in steps]]
+    cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
+            *[f"ddim{k}" for k in steps]]
     summary = {c: {"mean": statistics.mean(r[c] for r in rows), "median": statistics.median(r[c] for r in rows),
                    "worst": max(r[c] for r in rows)} for c in cols}
     print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s (DDIM {k})" for k in steps) + " |")
@@ -89,7 +119,7 @@ def main() -> None:
         print(f"| **{stat}** | " + " | ".join(f"{summary[c][stat]:.2f}" for c in cols) + " |" + " |" * len(steps))
     if args.json:
         args.json.write_text(json.dumps({"model": pipe.name, "version": pipe.preset.version,
-                                         "precision": pipe.precision, "threads": args.threads,
+                                         "precision": pipe.precision, "threads": args.threads, "points": POINTS,
                                          "rows": rows, "summary": summary}, indent=1))
 
 

@@ -102,7 +102,7 @@ def test_embedded_serve_with_no_model_serves_every_bundled_model(redis_binary: s
             cards = {m.name: m for m in c.models()}
             assert sorted(cards) == sorted(bundled) and cards[bundled[0]].default
             assert all(card.version and card.category == card.name for card in cards.values())
-            jobs = {name: c.generate(seed=1, steps=2, model=name) for name in bundled}
+            jobs = {name: c.generate(seed=1, model=name) for name in bundled}  # each model's default sampler
             done = {name: job.wait(timeout=180, progress=False) for name, job in jobs.items()}
             assert all(info.status is JobStatus.succeeded and info.model == name for name, info in done.items())
             assert len({info.worker for info in done.values()}) == len(bundled)

@@ -25,6 +25,7 @@ from wavediff.models.errors import InvalidMesh, InvalidRequest
 from wavediff.models.inference.codes import ShapeCode
 from wavediff.models.nn.checkpoint import BUNDLED, build_networks, load_checkpoint, save_checkpoint
 from wavediff.models.nn.networks import detail_input
+from wavediff.models.precision import PRECISIONS, bf16_supported
 from wavediff.models.progress import ProgressFn, check_progress
 from wavediff.models.representation import wavelet
 from wavediff.models.representation.meshing import volume_to_mesh
@@ -36,21 +37,6 @@ NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from th
 # sampled with 100 DDIM steps, where two chairs are 38 apart (benchmarks/bench_noise.py); 20 gave 2.7.
 # A job never inverts with more steps than it samples with (Pipeline.noise_steps).
 NOISE_STEPS = 50
-# fp32, or bfloat16 autocast around the network forwards (AMX / AVX-512 BF16 CPUs, CUDA); the samplers'
-# algebra, the wavelet transform and meshing stay fp32. Drift and speed: benchmarks/bench_nwd_speed.py.
-PRECISIONS = ("fp32", "bf16")
-
-
-def bf16_supported(device: str) -> bool:
-    """Whether bfloat16 is fast here: a CUDA device that has it, or a CPU with AMX or AVX-512 BF16."""
-    kind = torch.device(device).type
-    if kind == "cuda":
-        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
-    cpuinfo = Path("/proc/cpuinfo")
-    flags = set(cpuinfo.read_text().split()) if kind == "cpu" and cpuinfo.is_file() else set()
-    return bool(flags & {"amx_bf16", "avx512_bf16"})
-
-
 def resolve_precision(precision: str, preset: Preset, device: str) -> str:
     """``auto``: the model's measured default (``Preset.default_precision``) where bf16 is fast, else fp32."""
     if precision == "auto":

@@ -28,9 +28,9 @@ from wavediff.models.data.dataset import CoefficientDataset
 from wavediff.models.diffusion.schedule import Schedule, training_loss
 from wavediff.models.nn.checkpoint import build_networks, load_state, save_state
 from wavediff.models.nn.networks import detail_input
+from wavediff.models.precision import PRECISIONS, bf16_supported
 
 ROLES = ("generator", "detail")
-PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass
@@ -61,10 +61,12 @@ class TrainConfig:
     # float16 autocast + GradScaler on CUDA (ignored on CPU, where ``precision`` decides).
     amp: bool = True
     # CPU arithmetic: "bf16" runs forward and backward under bfloat16 autocast (AMX / AVX-512 BF16 CPUs;
-    # weights, Adam state and the loss stay fp32). benchmarks/bench_train_speed.py measures the choices.
-    precision: str = "fp32"
-    # channels-last 3-D layout (oneDNN's preferred conv3d layout on CPU) and torch.compile of each network.
-    channels_last: bool = True
+    # weights, Adam state and the loss stay fp32); "auto" is bf16 where bf16_supported, else fp32. bf16 is
+    # 1.83x the fp32 step here with the held-out loss within 3% of fp32's (docs/training.md).
+    precision: str = "auto"
+    # Memory layout: channels-last 3-D or contiguous; None = the faster one measured for the precision
+    # (channels-last in fp32, contiguous in bf16). torch.compile of each network on top.
+    channels_last: bool | None = None
     compile: bool = False
 
 
@@ -89,9 +91,12 @@ class Trainer:
             raise ValueError(f"preset {cfg.preset} has no encoder")
         nets = build_networks(self.preset)
         names = ["generator"] + (["encoder"] if cfg.encoder else []) if cfg.role == "generator" else ["detail"]
-        if cfg.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {PRECISIONS}")
-        self.memory_format = torch.channels_last_3d if cfg.channels_last else torch.contiguous_format
+        if cfg.precision not in (*PRECISIONS, "auto"):
+            raise ValueError(f"precision must be auto or one of {PRECISIONS}")
+        on_cuda = self.device.startswith("cuda")
+        self.bf16 = not on_cuda and (cfg.precision == "bf16" or (cfg.precision == "auto" and bf16_supported("cpu")))
+        channels_last = cfg.channels_last if cfg.channels_last is not None else not self.bf16
+        self.memory_format = torch.channels_last_3d if channels_last else torch.contiguous_format
         self.nets: dict[str, nn.Module] = {n: nets[n].to(self.device, memory_format=self.memory_format)
                                            for n in names}
         resuming = resume and (self.out / "latest" / "train_state.pt").exists()
@@ -100,8 +105,7 @@ class Trainer:
         self.ema = {n: copy.deepcopy(m).eval().requires_grad_(False) for n, m in self.nets.items()}
         params = [p for m in self.nets.values() for p in m.parameters()]
         self.opt = torch.optim.Adam(params, lr=cfg.lr)
-        self.amp = cfg.amp and self.device.startswith("cuda")
-        self.bf16 = cfg.precision == "bf16" and not self.device.startswith("cuda")
+        self.amp = cfg.amp and on_cuda
         # the compiled step runs the same modules (shared parameters), so checkpoints keep their keys
         self.step_nets = ({n: torch.compile(m) for n, m in self.nets.items()}  # type: ignore[misc]
                           if cfg.compile else self.nets)

@@ -33,9 +33,10 @@ _RESUME = typer.Option(False, "--resume", help="Continue from OUT/latest.")
 _INIT = typer.Option(None, "--init-from", exists=True, file_okay=False,
                      help="Start a new run from the weights of a checkpoint folder (e.g. the bundled model).")
 _AMP = typer.Option(True, "--amp/--no-amp", help="float16 mixed precision on CUDA (ignored on CPU).")
-_PRECISION = typer.Option("fp32", "--precision",
-                          help="CPU arithmetic: fp32, or bf16 autocast (AMX / AVX-512 BF16 CPUs; weights stay fp32).")
-_CHANNELS_LAST = typer.Option(True, "--channels-last/--contiguous", help="Memory layout of the 3-D volumes.")
+_PRECISION = typer.Option("auto", "--precision", help="CPU arithmetic: auto (bf16 where the CPU has AMX / AVX-512 "
+                          "BF16, else fp32), bf16 autocast (weights stay fp32), or fp32.")
+_CHANNELS_LAST = typer.Option(None, "--channels-last/--contiguous",
+                              help="Memory layout of the 3-D volumes (default: the faster measured for the precision).")
 _COMPILE = typer.Option(False, "--compile", help="torch.compile each network (minutes of start-up).")
 
 
@@ -51,7 +52,7 @@ def generator_cmd(data: Path = _DATA, preset: str = _PRESET,
                   high_t_weight: float = typer.Option(
                       1.0, "--high-t-weight", min=1.0,
                       help="γ: weigh each t's ε-MSE by clip(1/SNR, 1, γ) (1 = the paper's uniform loss)."),
-                  precision: str = _PRECISION, channels_last: bool = _CHANNELS_LAST,
+                  precision: str = _PRECISION, channels_last: bool | None = _CHANNELS_LAST,
                   compile: bool = _COMPILE) -> None:
     """Train the coarse-volume diffusion generator (ε-prediction MSE)."""
     _run("generator", data, out, val_data, init_from, resume, preset=preset, encoder=encoder, steps=steps,
@@ -66,7 +67,8 @@ def detail_cmd(data: Path = _DATA, preset: str = _PRESET, out: Path = typer.Opti
                grad_clip: float = _CLIP, ema_decay: float = _EMA, ckpt_every: int = _CKPT,
                val_data: Path | None = _VAL, seed: int = 0, device: str = _DEVICE, threads: int = _THREADS,
                resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT,
-               precision: str = _PRECISION, channels_last: bool = _CHANNELS_LAST, compile: bool = _COMPILE) -> None:
+               precision: str = _PRECISION, channels_last: bool | None = _CHANNELS_LAST,
+               compile: bool = _COMPILE) -> None:
     """Train the detail predictor (MSE regression coarse → detail)."""
     _run("detail", data, out, val_data, init_from, resume, preset=preset, steps=steps, batch_size=batch_size,
          lr=lr, grad_clip=grad_clip, ema_decay=ema_decay, ckpt_every=ckpt_every, seed=seed, device=device,

@@ -1,0 +1,22 @@
+"""Which arithmetic is fast here: the one check that serving (``Pipeline``) and training share."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+# fp32, or bfloat16 autocast around the network forwards (AMX / AVX-512 BF16 CPUs, CUDA); the samplers'
+# algebra, the wavelet transform and meshing stay fp32. Drift and speed: benchmarks/bench_precision.py,
+# benchmarks/bench_nwd_speed.py; training: benchmarks/bench_train_speed.py.
+PRECISIONS = ("fp32", "bf16")
+
+
+def bf16_supported(device: str) -> bool:
+    """Whether bfloat16 is fast here: a CUDA device that has it, or a CPU with AMX or AVX-512 BF16."""
+    kind = torch.device(device).type
+    if kind == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    cpuinfo = Path("/proc/cpuinfo")
+    flags = set(cpuinfo.read_text().split()) if kind == "cpu" and cpuinfo.is_file() else set()
+    return bool(flags & {"amx_bf16", "avx512_bf16"})
