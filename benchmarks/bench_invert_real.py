@@ -57,8 +57,7 @@ def pyramid(p: Preset, mesh) -> tuple[wavelet.Pyramid, np.ndarray]:
     """The mesh's pyramid at the preset's grid, and its exact reconstruction with the finer details dropped."""
     tsdf = torch.from_numpy(compute_tsdf(mesh, p.resolution, p.clip))[None, None]
     pyr = wavelet.decompose(tsdf, p.levels, p.wavelet)
-    kept = {p.levels - 1: pyr.details[p.levels - 1]}  # the level the detail predictor makes; finer ones dropped
-    return pyr, wavelet.reconstruct(pyr.coarse, kept, p.sizes, p.wavelet)[0, 0].numpy()
+    return pyr, pyr.compact(p.wavelet)[0, 0].numpy()
 
 
 def ceilings(pipe: Pipeline, mesh, other: Preset | None) -> dict[str, float]:

@@ -29,15 +29,15 @@ from wavediff.models.representation.meshing import volume_to_mesh
 HOLDOUT_SEED = 100_000
 
 
-def family_meshes(family: str, seeds: range, resolution: int) -> list:
-    return [volume_to_mesh(make_shape(family, s).tsdf(resolution)) for s in seeds]
+def family_tsdfs(family: str, seeds: range, resolution: int) -> list[np.ndarray]:
+    return [make_shape(family, s).tsdf(resolution) for s in seeds]
 
 
 DECODINGS = {"exact": "its exact detail D (the representation, no network)",
              "predicted": "the detail predictor", "none": "no detail"}
 
 
-def decoded_meshes(pipe: Pipeline, family: str, seeds: range, detail: str) -> list:
+def decoded_meshes(pipe: Pipeline, tsdfs: list[np.ndarray], detail: str) -> list:
     """Each shape's own coarse volume C through the inverse pyramid with ``detail`` (a key of DECODINGS),
     finer levels dropped: what the representation, and the decoder, keep of a shape. A flaw of generated
     shapes that shows up here too comes from there, not from the generator."""
@@ -46,12 +46,10 @@ def decoded_meshes(pipe: Pipeline, family: str, seeds: range, detail: str) -> li
     from wavediff.models.representation import wavelet
 
     p, out = pipe.preset, []
-    for s in seeds:
-        tsdf = torch.from_numpy(make_shape(family, s).tsdf(p.resolution))[None, None]
-        pyr = wavelet.decompose(tsdf, p.levels, p.wavelet)
+    for tsdf in tsdfs:
+        pyr = wavelet.decompose(torch.from_numpy(tsdf)[None, None], p.levels, p.wavelet)
         if detail == "exact":
-            vol = wavelet.reconstruct(pyr.coarse, {p.levels - 1: pyr.details[p.levels - 1]}, p.sizes,
-                                      p.wavelet)[0, 0].numpy()
+            vol = pyr.compact(p.wavelet)[0, 0].numpy()
         else:
             vol = pipe.decode(pyr.coarse * p.coarse_scale, use_detail=detail == "predicted")[0]
         out.append(volume_to_mesh(vol))
@@ -106,11 +104,12 @@ def main() -> None:
         print(json.dumps(rows[-1]), flush=True)
 
     ref_seeds = range(HOLDOUT_SEED, HOLDOUT_SEED + args.n)
-    ref = points_of(family_meshes(fam, ref_seeds, res), ref_seeds, args.points)
-    train_meshes = family_meshes(fam, range(args.n), res)
+    ref = points_of([volume_to_mesh(v) for v in family_tsdfs(fam, ref_seeds, res)], ref_seeds, args.points)
+    train_tsdfs = family_tsdfs(fam, range(args.n), res)  # computed once: the ceiling and the decoder rows
+    train_meshes = [volume_to_mesh(v) for v in train_tsdfs]
     row("train set vs held-out (ceiling)", points_of(train_meshes, range(args.n), args.points), ref, train_meshes)
     for detail, label in DECODINGS.items():
-        dec = decoded_meshes(pipe, fam, range(args.n), detail)
+        dec = decoded_meshes(pipe, train_tsdfs, detail)
         row(f"train set's own C with {label}", points_of(dec, range(args.n), args.points), ref, dec)
     gen, gen_nd, sec, meshes, meshes_nd = generate_points(pipe, list(range(args.n)), p.default_sampler,
                                                           p.default_steps, args.points, args.batch,

@@ -20,3 +20,13 @@ def bf16_supported(device: str) -> bool:
     cpuinfo = Path("/proc/cpuinfo")
     flags = set(cpuinfo.read_text().split()) if kind == "cpu" and cpuinfo.is_file() else set()
     return bool(flags & {"amx_bf16", "avx512_bf16"})
+
+
+def resolve_precision(precision: str, device: str, auto: str = "bf16") -> str:
+    """``precision`` checked; ``"auto"`` becomes ``auto`` where bf16 is fast on ``device``, else fp32 (a model
+    passes its measured default, training bf16)."""
+    if precision == "auto":
+        return auto if bf16_supported(device) else "fp32"
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be auto or one of {PRECISIONS}")
+    return precision

@@ -119,12 +119,13 @@ def test_bf16_runs_the_networks_in_bfloat16_and_returns_fp32(pipe: Pipeline) -> 
 
 
 def test_auto_precision_is_bf16_only_where_measured_and_fast(monkeypatch: pytest.MonkeyPatch) -> None:
+    from wavediff.models import precision as module
     from wavediff.models.config import get_preset
-    from wavediff.models.inference import pipeline as module
 
     nwd, tiny = get_preset("nwd"), get_preset("tiny")
     for fast, expected in ((True, "bf16"), (False, "fp32")):
         monkeypatch.setattr(module, "bf16_supported", lambda device, fast=fast: fast)
-        assert module.resolve_precision("auto", nwd, "cpu") == expected
-        assert module.resolve_precision("auto", tiny, "cpu") == "fp32"  # not measured for this family: fp32
-        assert module.resolve_precision("fp32", nwd, "cpu") == "fp32"
+        # what Pipeline resolves: the model's measured default where bf16 is fast
+        assert module.resolve_precision("auto", "cpu", auto=nwd.default_precision) == expected
+        assert module.resolve_precision("auto", "cpu", auto=tiny.default_precision) == "fp32"  # not measured: fp32
+        assert module.resolve_precision("fp32", "cpu", auto=nwd.default_precision) == "fp32"

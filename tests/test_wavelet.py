@@ -55,3 +55,14 @@ def test_gradients_flow() -> None:
     c, d = wavelet.coarse_detail(x, 2)
     (c.square().sum() + d.square().sum()).backward()
     assert x.grad is not None and x.grad.abs().sum() > 0
+
+
+def test_compact_keeps_only_the_coarse_pair() -> None:
+    """Pyramid.compact is the reconstruction from C and D_{J-1} alone, the volume a model represents."""
+    x = torch.randn(1, 1, 32, 32, 32, dtype=torch.float64)
+    pyr = wavelet.decompose(x, 2)
+    expected = wavelet.reconstruct(pyr.coarse, {1: pyr.details[1]}, pyr.sizes)
+    torch.testing.assert_close(pyr.compact(), expected)
+    assert not torch.allclose(pyr.compact(), x)  # D_0 is dropped
+    one = wavelet.decompose(x, 1)
+    torch.testing.assert_close(one.compact(), x, rtol=1e-6, atol=1e-6)  # J=1: the pair is everything

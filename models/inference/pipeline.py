@@ -25,7 +25,7 @@ from wavediff.models.errors import InvalidMesh, InvalidRequest
 from wavediff.models.inference.codes import ShapeCode
 from wavediff.models.nn.checkpoint import BUNDLED, build_networks, load_checkpoint, save_checkpoint
 from wavediff.models.nn.networks import detail_input
-from wavediff.models.precision import PRECISIONS, bf16_supported
+from wavediff.models.precision import resolve_precision
 from wavediff.models.progress import ProgressFn, check_progress
 from wavediff.models.representation import wavelet
 from wavediff.models.representation.meshing import volume_to_mesh
@@ -37,13 +37,6 @@ NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from th
 # sampled with 100 DDIM steps, where two chairs are 38 apart (benchmarks/bench_noise.py); 20 gave 2.7.
 # A job never inverts with more steps than it samples with (Pipeline.noise_steps).
 NOISE_STEPS = 50
-def resolve_precision(precision: str, preset: Preset, device: str) -> str:
-    """``auto``: the model's measured default (``Preset.default_precision``) where bf16 is fast, else fp32."""
-    if precision == "auto":
-        return preset.default_precision if bf16_supported(device) else "fp32"
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be auto or one of {PRECISIONS}")
-    return precision
 
 
 @dataclass
@@ -81,7 +74,8 @@ class Pipeline:
                  precision: str = "auto"):
         self.preset = preset
         self.device = device
-        self.precision = precision = resolve_precision(precision, preset, device)
+        # auto: the model's measured default (Preset.default_precision) where bf16 is fast, else fp32
+        self.precision = precision = resolve_precision(precision, device, auto=preset.default_precision)
         self.nets = {k: v.to(device).eval() for k, v in nets.items()}
         if precision == "bf16":  # oneDNN's bf16 conv3d is fastest channels-last (benchmarks/bench_nwd_speed.py)
             for role in ("generator", "detail"):

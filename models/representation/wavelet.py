@@ -102,6 +102,12 @@ class Pyramid:
     def levels(self) -> int:
         return len(self.details)
 
+    def compact(self, wavelet: str = "bior6.8") -> torch.Tensor:
+        """The volume of the paper's compact pair alone (C and D_{J−1}, finer details as zeros): the shape as
+        a model of this representation holds it, with no network involved."""
+        j = self.levels - 1
+        return reconstruct(self.coarse, {j: self.details[j]}, self.sizes, wavelet)
+
 
 def decompose(x: torch.Tensor, levels: int, wavelet: str = "bior6.8") -> Pyramid:
     """Full Laplacian pyramid of a batch of volumes (B,1,N,N,N)."""

@@ -28,7 +28,7 @@ from wavediff.models.data.dataset import CoefficientDataset
 from wavediff.models.diffusion.schedule import Schedule, training_loss
 from wavediff.models.nn.checkpoint import build_networks, load_state, save_state
 from wavediff.models.nn.networks import detail_input
-from wavediff.models.precision import PRECISIONS, bf16_supported
+from wavediff.models.precision import resolve_precision
 
 ROLES = ("generator", "detail")
 
@@ -91,10 +91,8 @@ class Trainer:
             raise ValueError(f"preset {cfg.preset} has no encoder")
         nets = build_networks(self.preset)
         names = ["generator"] + (["encoder"] if cfg.encoder else []) if cfg.role == "generator" else ["detail"]
-        if cfg.precision not in (*PRECISIONS, "auto"):
-            raise ValueError(f"precision must be auto or one of {PRECISIONS}")
         on_cuda = self.device.startswith("cuda")
-        self.bf16 = not on_cuda and (cfg.precision == "bf16" or (cfg.precision == "auto" and bf16_supported("cpu")))
+        self.bf16 = resolve_precision(cfg.precision, "cpu") == "bf16" and not on_cuda
         channels_last = cfg.channels_last if cfg.channels_last is not None else not self.bf16
         self.memory_format = torch.channels_last_3d if channels_last else torch.contiguous_format
         self.nets: dict[str, nn.Module] = {n: nets[n].to(self.device, memory_format=self.memory_format)
