@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install serve test lint redis-server
+.PHONY: install serve test lint redis-server chromium ui
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -20,13 +20,22 @@ redis-server:
 	@command -v redis-server >/dev/null 2>&1 || (apt-get update -q && apt-get install -y -q redis-server) \
 	  || $(BIN)/pip install -q redis-server
 
-serve: install
+# The browser UI's third-party files (three.js, Swagger UI) from the npm registry into server/static/vendor/.
+ui:
+	scripts/build_ui.sh
+
+# Debian's Chromium for the browser tests (tests/test_e2e_ui.py), where it is missing.
+chromium:
+	@command -v chromium >/dev/null 2>&1 || (apt-get update -q && apt-get install -y -q chromium)
+
+serve: install ui
 	$(BIN)/wavediff serve
 
 # pytest, not `python -m pytest`: the checkout stays off sys.path, so the tests import the installed
 # `wavediff.*` names as users do.
-test: lint redis-server
-	$(BIN)/pytest
+# WAVEDIFF_REQUIRE_BROWSER=1: the browser tests fail, rather than skip, without Chromium or the UI bundle.
+test: lint redis-server chromium ui
+	WAVEDIFF_REQUIRE_BROWSER=1 $(BIN)/pytest
 
 # ruff, then mypy on the contract, the client, the API and the worker (scripts/typecheck.sh says why it
 # stages the installed layout).

@@ -1,6 +1,13 @@
 # wavediff, CPU image: the API (`wavediff serve`) and the worker (`wavediff worker`) from one image.
 #   docker build -f docker/Dockerfile -t wavediff:cpu .
 #   docker run -p 8000:8000 wavediff:cpu          # embedded mode: API + redis-server + one worker
+# The UI's browser files (three.js, Swagger UI) from the npm registry; nothing is fetched from a CDN at run time.
+FROM node:20-slim AS ui
+WORKDIR /src
+COPY scripts/build_ui.sh scripts/
+COPY server/static/package.json server/static/package-lock.json server/static/
+RUN bash scripts/build_ui.sh
+
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
@@ -20,6 +27,7 @@ COPY models ./models
 COPY client ./client
 COPY server ./server
 COPY worker ./worker
+COPY --from=ui /src/server/static/vendor ./server/static/vendor
 RUN pip install ".[all]"
 
 RUN useradd --create-home --uid 10001 wavediff

@@ -13,7 +13,7 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
 from wavediff.client.contract import API_VERSION, MANIPULATION_JOB_TYPES
-from wavediff.server import ops, routes
+from wavediff.server import ops, routes, ui
 from wavediff.server.errors import install_error_handlers
 from wavediff.server.limits import BodySizeLimit
 from wavediff.server.settings import ServerSettings
@@ -38,7 +38,7 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
         finally:
             await client.aclose()
 
-    app = FastAPI(title="wavediff", version="0.1.0", lifespan=lifespan,
+    app = FastAPI(title="wavediff", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Neural Wavelet-domain Diffusion 3D shape generation, served. Jobs are queued "
                               "(202 + status URL); poll or stream their progress, then download the meshes.")
     app.state.settings = settings
@@ -57,6 +57,7 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     app.include_router(routes.submit_router, tags=[f"jobs (unversioned aliases of /{API_VERSION})"])
     app.include_router(routes.router, tags=["jobs"])
     app.include_router(ops.router)
+    ui.install_ui(app)  # / (the browser UI) and /docs, from local files
     return app
 
 

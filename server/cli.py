@@ -45,7 +45,7 @@ def serve_cmd(
                                          help="Redis key prefix (default wavediff)."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
-    """Serve the HTTP API (OpenAPI at /docs)."""
+    """Serve the HTTP API (the browser UI at /, API docs at /docs)."""
     try:
         import uvicorn
 
@@ -89,7 +89,7 @@ def serve_cmd(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
     try:
-        typer.echo(f"embedded queue at {embedded.url}; API on http://{host}:{port} (docs: /docs)")
+        typer.echo(f"embedded queue at {embedded.url}; API on http://{host}:{port} (UI: /, docs: /docs)")
         run(embedded.url)
     finally:
         embedded.stop()

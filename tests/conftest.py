@@ -6,6 +6,9 @@ from pathlib import Path
 
 import pytest
 
+# Test modules import helpers from this plugin (`from service_fixtures import ...`); let pytest rewrite its asserts.
+pytest.register_assert_rewrite("service_fixtures")
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 

@@ -7,6 +7,7 @@ with ``pytest_plugins = ["tests.service_fixtures"]``.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -153,6 +154,56 @@ class Stack:
         for w in self.workers:
             w.stop()
         self.api.stop()
+
+
+class EmbeddedServe:
+    """``wavediff serve`` with no --redis-url (``python -m wavediff.server``): its own redis-server and a
+    worker per model, as the README's serve command runs it. ``env`` is added to a copy of the environment
+    without any ``WAVEDIFF_*`` of the caller's."""
+
+    def __init__(self, cwd: Path, *args: str, env: dict[str, str] | None = None) -> None:
+        self.port, self.log = free_port(), cwd / "serve.log"
+        self.url = f"http://127.0.0.1:{self.port}"
+        clean = {k: v for k, v in os.environ.items() if not k.startswith("WAVEDIFF_")}
+        clean.update(PYTHONUNBUFFERED="1", WAVEDIFF_THREADS="1", **(env or {}))
+        with self.log.open("wb") as out:
+            self.proc = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--port", str(self.port), *args],
+                                         cwd=cwd, env=clean, stdout=out, stderr=subprocess.STDOUT)
+
+    def log_text(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def wait_ready(self, workers: int, headers: dict[str, str] | None = None, timeout: float = 120) -> None:
+        """Until /readyz counts ``workers`` (serve answers only once its workers have loaded their models)."""
+        def ready() -> bool:
+            assert self.proc.poll() is None, self.log_text()[-3000:]
+            try:
+                return httpx.get(f"{self.url}/readyz", headers=headers, timeout=5).json().get("workers") == workers
+            except (httpx.HTTPError, ValueError):
+                return False
+
+        wait_until(ready, timeout, f"serve with {workers} ready worker(s)", interval=0.3)
+
+    def redis_port(self) -> int:
+        found = re.search(r"redis://127\.0\.0\.1:(\d+)/0", self.log_text())
+        assert found, self.log_text()[-3000:]
+        return int(found.group(1))
+
+    def stop(self, timeout: float = 60) -> int:
+        """SIGTERM, as supervisors send it; the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
 
 
 @pytest.fixture(scope="session")

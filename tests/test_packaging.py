@@ -41,6 +41,8 @@ def test_the_wheel_holds_only_the_wavediff_namespace(wheel: Path) -> None:
                    "wavediff/worker/protocol.py", "wavediff/cli/__init__.py"):
         assert module in names
     assert "wavediff/models/weights/chair/generator.safetensors" in names  # the bundled model ships
+    assert "wavediff/server/static/app/index.html" in names  # the UI ships; npm's working files do not
+    assert not any("node_modules" in n or n.endswith("package-lock.json") for n in names)
 
 
 def test_the_base_install_is_the_light_sdk(wheel: Path) -> None:

@@ -1,0 +1,244 @@
+"""The browser UI in a real browser: headless Debian Chromium (WebGL through SwiftShader) driven by Playwright,
+against a real ``wavediff serve`` (its redis-server and a worker of the tiny model) that requires an API key.
+
+Every request the page makes is checked to stay on this machine. Skipped where Chromium or the UI bundle
+is missing, unless ``WAVEDIFF_REQUIRE_BROWSER=1`` (``make test`` sets it), which turns the skip into a failure.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import numpy as np
+import pytest
+from service_fixtures import EmbeddedServe
+
+from wavediff.server.ui import bundle_missing
+
+pytest_plugins = ["service_fixtures"]
+pytestmark = pytest.mark.slow
+
+API_KEY = "ui-test-key"
+BACKGROUND = np.array([0xE9, 0xE6, 0xDF])  # the view's clear colour (viewer.js)
+CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--no-first-run", "--disable-quic"]
+JOB_TIMEOUT_MS = 120_000
+
+
+def _unavailable(reason: str) -> None:
+    if os.environ.get("WAVEDIFF_REQUIRE_BROWSER") == "1":
+        pytest.fail(f"{reason} (WAVEDIFF_REQUIRE_BROWSER=1)")
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="module")
+def chromium() -> str:
+    path = os.environ.get("WAVEDIFF_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
+    if path is None:
+        _unavailable("no Chromium (apt-get install chromium)")
+    if bundle_missing():
+        _unavailable(f"UI bundle not installed ({', '.join(bundle_missing())}): run scripts/build_ui.sh")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    assert sync_api is not None
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def serve(redis_binary: str, tiny_model: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmbeddedServe]:
+    server = EmbeddedServe(tmp_path_factory.mktemp("ui_serve"), "--model", str(tiny_model),
+                           env={"WAVEDIFF_API_KEY": API_KEY})
+    try:
+        server.wait_ready(workers=1)
+        yield server
+    finally:
+        server.stop()
+        server.kill()
+
+
+class Browser:
+    """One browser context (so the gallery in localStorage carries from test to test) and what it saw."""
+
+    def __init__(self, playwright: Any, executable: str, base: str) -> None:
+        self.browser = playwright.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
+        self.context = self.browser.new_context(viewport={"width": 1280, "height": 860})
+        self.base = base
+        self.offsite: list[str] = []
+        self.context.route("**/*", self._route)
+
+    def _route(self, route: Any) -> None:
+        host = urlsplit(route.request.url).hostname
+        if host in ("127.0.0.1", "localhost"):
+            route.continue_()
+        else:  # never reached on a machine without internet; recorded so a test fails on it
+            self.offsite.append(route.request.url)
+            route.abort()
+
+    def page(self, path: str = "/", key: bool = True) -> tuple[Any, list[str]]:
+        """A new page at ``path`` and the console errors and page errors it raises."""
+        page = self.context.new_page()
+        problems: list[str] = []
+        page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+        page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+        if key:
+            page.add_init_script(f"localStorage.setItem('wavediff.apiKey', {API_KEY!r})")
+        page.goto(self.base + path)
+        return page, problems
+
+
+@pytest.fixture(scope="module")
+def browser(chromium: str, serve: EmbeddedServe) -> Iterator[Browser]:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = Browser(p, chromium, serve.url)
+        yield b
+        assert not b.offsite, f"the page reached off this machine: {b.offsite}"
+        b.browser.close()
+
+
+def _wait_job(page: Any, status: str = "succeeded") -> None:
+    page.wait_for_selector(f"#job-status[data-status={status}]", timeout=JOB_TIMEOUT_MS)
+
+
+def _shape_pixels(page: Any) -> float:
+    """Share of the view's central area that is not background: the shape was drawn."""
+    from PIL import Image
+
+    shot = np.asarray(Image.open(io.BytesIO(page.locator("#viewer canvas").screenshot())).convert("RGB"), dtype=int)
+    h, w, _ = shot.shape
+    centre = shot[h // 4: 3 * h // 4, w // 4: 3 * w // 4]
+    return float((np.abs(centre - BACKGROUND).sum(-1) > 30).mean())
+
+
+def _submit_and_render(page: Any, form: str) -> None:
+    """Submit ``form``, wait for its job to succeed and for the view to draw its first shape."""
+    page.evaluate("""() => { window.__loads = [];
+        document.querySelector('#viewer').addEventListener('shape-load', e => window.__loads.push(e.detail)); }""")
+    before = page.inner_text("#job-id")
+    page.click(f"{form} button[type=submit]")
+    page.wait_for_function("(id) => document.querySelector('#job-id').textContent !== id", arg=before)
+    _wait_job(page)
+    page.wait_for_function("() => window.__loads.length > 0", timeout=JOB_TIMEOUT_MS)
+
+
+def test_page_asks_for_the_key_then_loads_models_without_errors(browser: Browser) -> None:
+    page, problems = browser.page(key=False)
+    page.wait_for_selector("#error:not([hidden])")
+    assert "401" in page.inner_text("#error") and "API key" in page.inner_text("#error")
+    problems.clear()  # the 401 itself is logged by the browser as a failed resource
+    page.fill("#api-key", API_KEY)
+    page.press("#api-key", "Enter")
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    assert page.input_value("#model") == "tiny"
+    assert page.is_hidden("#error")
+    page.close()
+    page, problems = browser.page()
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    page.wait_for_timeout(300)
+    assert problems == []
+    page.close()
+
+
+def test_generate_moves_the_progress_bar_and_draws_the_shape(browser: Browser) -> None:
+    page, problems = browser.page()
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    page.evaluate("""() => { window.__steps = new Set();
+        new MutationObserver(() => window.__steps.add(document.querySelector('#job-progress').value))
+            .observe(document.querySelector('#job-stage'), {childList: true, characterData: true, subtree: true}); }""")
+    page.fill("#form-generate input[name=n]", "2")
+    page.fill("#form-generate input[name=seed]", "11")
+    page.select_option("#form-generate select[name=sampler]", "ddim")
+    page.fill("#form-generate input[name=steps]", "60")
+    _submit_and_render(page, "#form-generate")
+    steps = page.evaluate("() => [...window.__steps]")
+    assert len(steps) >= 3, steps  # several progress events between queued and done
+    assert page.locator(".result").count() == 2
+    assert page.get_attribute("#viewer", "data-state") == "loaded"
+    assert _shape_pixels(page) > 0.02
+    assert page.locator(".result").first.locator("button", has_text="GLB").count() == 1
+    assert page.locator("#gallery li").first.inner_text().endswith("succeeded, 2 shapes")
+    assert problems == []
+    page.close()
+
+
+def test_an_uploaded_mesh_is_inverted_and_drawn(browser: Browser, furniture_dir: Path) -> None:
+    page, problems = browser.page()
+    page.click("#tabs button[data-tab=invert]")
+    page.set_input_files("#file", str(furniture_dir / "kenney_chair.glb"))
+    assert "kenney_chair.glb" in page.inner_text("#drop-label")
+    page.fill("#form-invert input[name=refine_steps]", "0")
+    _submit_and_render(page, "#form-invert")
+    assert page.inner_text("#job-status").startswith("invert on tiny: succeeded")
+    assert _shape_pixels(page) > 0.02
+    assert problems == []
+    page.close()
+
+
+def test_a_non_mesh_upload_shows_the_415_message(browser: Browser, tmp_path: Path) -> None:
+    page, _ = browser.page()
+    bogus = tmp_path / "notes.glb"
+    bogus.write_text("these are not the vertices you are looking for\n")
+    page.click("#tabs button[data-tab=invert]")
+    page.set_input_files("#file", str(bogus))
+    page.click("#form-invert button[type=submit]")
+    page.wait_for_selector("#error:not([hidden])")
+    text = page.inner_text("#error")
+    assert text.startswith("415 unsupported_media_type") and "unrecognised mesh content" in text, text
+    page.close()
+
+
+def test_manipulation_jobs_run_from_the_gallery_shapes(browser: Browser) -> None:
+    """Interpolate, part replace and part regenerate, each on shapes the earlier tests made."""
+    page, problems = browser.page()
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    page.click("#tabs button[data-tab=interpolate]")
+    a = page.input_value("#form-interpolate fieldset[data-name=a] select")
+    b = page.input_value("#form-interpolate fieldset[data-name=b] select")
+    assert a != b and "seed" not in (a, b)  # the two newest shapes of this browser
+    page.fill("#form-interpolate input[name=alphas]", "0, 1")
+    _submit_and_render(page, "#form-interpolate")
+    assert page.locator(".result").count() == 2
+
+    page.click("#tabs button[data-tab=part-replace]")
+    page.wait_for_function("() => window.__loads.length > 1")  # source A drawn under the region box
+    page.fill("#region-max-y", "0")  # a range input: fill sets its value and fires input
+    assert page.inner_text("#region-max-y + output") == "0.00"
+    _submit_and_render(page, "#form-part-replace")
+    assert page.inner_text("#job-status").startswith("part-replace on tiny: succeeded")
+
+    page.click("#tabs button[data-tab=part-regenerate]")
+    page.fill("#form-part-regenerate input[name=n]", "2")
+    _submit_and_render(page, "#form-part-regenerate")
+    assert page.locator(".result").count() == 2
+    assert problems == []
+    page.close()
+
+
+def test_cancel_stops_a_job(browser: Browser) -> None:
+    page, _ = browser.page()
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    page.fill("#form-generate input[name=n]", "16")
+    page.select_option("#form-generate select[name=sampler]", "ddpm")
+    page.fill("#form-generate input[name=steps]", "1000")
+    page.click("#form-generate button[type=submit]")
+    page.wait_for_selector("#cancel:not([disabled])")
+    page.click("#cancel")
+    _wait_job(page, "canceled")
+    assert page.inner_text("#job-status").startswith("generate on tiny: canceled")
+    page.close()
+
+
+def test_api_docs_render_from_local_files(browser: Browser) -> None:
+    page, problems = browser.page("/docs")
+    page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)
+    assert "wavediff" in page.inner_text(".swagger-ui .info .title")
+    page.wait_for_selector(".opblock-summary-path[data-path='/v1/generate']")
+    assert problems == []
+    page.close()
