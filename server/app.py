@@ -42,6 +42,7 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
                   description="Neural Wavelet-domain Diffusion 3D shape generation, served. Jobs are queued "
                               "(202 + status URL); poll or stream their progress, then download the meshes.")
     app.state.settings = settings
+    app.state.stopping = False  # set on a stop signal (cli.serve): event streams end, clients poll instead
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes + _MULTIPART_SLACK,
                        path_prefixes=_submit_paths(["invert"]))

@@ -9,6 +9,8 @@ from __future__ import annotations
 import logging
 import os
 import signal
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import typer
@@ -43,6 +45,14 @@ def serve_cmd(
     cors_origin: list[str] = typer.Option([], "--cors-origin", help="Allowed CORS origin (repeatable)."),
     namespace: str | None = typer.Option(None, "--namespace", envvar="WAVEDIFF_NAMESPACE",
                                          help="Redis key prefix (default wavediff)."),
+    drain_timeout: float = typer.Option(
+        60.0, "--drain-timeout", min=0.0, envvar="WAVEDIFF_DRAIN_TIMEOUT",
+        help="Embedded: seconds the workers get on SIGTERM/SIGINT to finish or hand back their jobs before "
+             "they are killed; every child is gone within this (plus 5 s)."),
+    data_dir: str | None = typer.Option(
+        None, "--data-dir", envvar="WAVEDIFF_DATA_DIR",
+        help="Embedded: Redis's directory (its append-only file), kept across restarts of serve. Default: a "
+             "temp dir removed at exit."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
     """Serve the HTTP API (the browser UI at /, API docs at /docs)."""
@@ -63,12 +73,26 @@ def serve_cmd(
                  "namespace": namespace, "cors_origins": cors_origin or None, "models": names or None,
                  "default_model": default_model or (names[0] if names else None)}
 
-    def run(url: str) -> None:
+    def run(url: str, on_exit_signal: Callable[[], None] | None = None) -> None:
         settings = ServerSettings.from_env(**overrides, redis_url=url)
         # keep-alive longer than clients' idle expiry (httpx: 5 s), so the server never closes a
-        # connection at the moment a client reuses it
-        uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level.lower(),
-                    timeout_keep_alive=30)
+        # connection at the moment a client reuses it; open event streams are closed after
+        # SHUTDOWN_GRACE_S of a stop, or one SSE client would hold the shutdown until its job ends
+        app = create_app(settings)
+        config = uvicorn.Config(app, host=host, port=port, log_level=log_level.lower(),
+                                timeout_keep_alive=30, timeout_graceful_shutdown=SHUTDOWN_GRACE_S)
+
+        class Server(uvicorn.Server):
+            """Tells serve of a stop signal at once (uvicorn's handler only sets a flag, and re-raises the
+            signal after its own shutdown)."""
+
+            def handle_exit(self, sig: int, frame: Any) -> None:
+                app.state.stopping = True  # open event streams end; their clients fall back to polling
+                if on_exit_signal is not None:
+                    on_exit_signal()
+                super().handle_exit(sig, frame)
+
+        Server(config).run()
 
     if redis_url:
         run(redis_url)
@@ -79,7 +103,10 @@ def serve_cmd(
     loading = ", ".join(names) or "the bundled model"
     typer.echo(f"no --redis-url: starting an embedded redis-server and workers (loading {loading}...)")
     embedded = EmbeddedQueue(models=served or [None], device=device, n_workers=workers,
-                             namespace=namespace or os.environ.get("WAVEDIFF_NAMESPACE") or "wavediff")
+                             namespace=namespace or os.environ.get("WAVEDIFF_NAMESPACE") or "wavediff",
+                             drain_timeout=drain_timeout, data_dir=Path(data_dir) if data_dir else None)
+    if data_dir:
+        Path(data_dir).mkdir(parents=True, exist_ok=True)
     # uvicorn re-raises the SIGTERM it handled once it has shut down; make that an exception so the
     # `finally` below still stops the embedded worker and redis-server (SIGINT already is one).
     signal.signal(signal.SIGTERM, _exit_cleanly)
@@ -90,8 +117,10 @@ def serve_cmd(
         raise typer.Exit(2) from exc
     try:
         typer.echo(f"embedded queue at {embedded.url}; API on http://{host}:{port} (UI: /, docs: /docs)")
-        run(embedded.url)
+        run(embedded.url, on_exit_signal=embedded.begin_stop)  # workers drain while the API closes
     finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):  # the stop below is bounded; a second signal waits for it
+            signal.signal(sig, signal.SIG_IGN)
         embedded.stop()
 
 
@@ -113,3 +142,7 @@ def served_names(models: list[str], default_model: str | None) -> list[str]:
 
 def _exit_cleanly(signum: int, _frame: Any) -> None:
     raise SystemExit(0)
+
+
+SHUTDOWN_GRACE_S = 5  # after a stop signal, how long open requests (event streams) may go on
+

@@ -2,9 +2,10 @@
 per served model.
 
 The embedded mode runs the very code path of a deployment (API -> Redis stream -> worker process),
-just on one machine: the queue is a throwaway redis-server on a free port (temp dir, no persistence)
-and each worker is ``python -m wavediff.worker --model NAME|PATH`` (a subprocess, so the API process
-never imports torch).
+just on one machine: the queue is a private redis-server on a free port, with an append-only file in its
+own directory, and each worker is ``python -m wavediff.worker --model NAME|PATH`` (a subprocess, so the
+API process never imports torch). Both are supervised: a redis-server that dies is restarted on the same
+port and data (queued and running jobs survive it), a worker that dies is restarted with its model.
 """
 
 from __future__ import annotations
@@ -43,10 +44,15 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 @dataclass
 class RedisServer:
-    """A ``redis-server`` child process: no persistence, loopback only, its own temp dir."""
+    """A ``redis-server`` child process, loopback only, in its own directory (a temp dir unless given).
+
+    ``appendonly``: every write goes to an append-only file before Redis replies (``appendfsync everysec``:
+    a killed redis-server loses nothing, a power cut at most the last second), and :meth:`restart` brings it
+    back on the same port and data. Without it (the tests' throwaway servers), nothing is kept on disk."""
 
     port: int = 0
     workdir: Path | None = None
+    appendonly: bool = False
     proc: subprocess.Popen[bytes] | None = None
     _tmp: tempfile.TemporaryDirectory[str] | None = field(default=None, repr=False)
 
@@ -64,10 +70,12 @@ class RedisServer:
             self._tmp = tempfile.TemporaryDirectory(prefix="wavediff-redis-")
             self.workdir = Path(self._tmp.name)
         self.port = self.port or free_port()
+        persistence = ["--appendonly", "yes", "--appendfsync", "everysec"] if self.appendonly \
+            else ["--appendonly", "no"]
         self.proc = subprocess.Popen(
-            [binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
+            [binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", *persistence,
              "--dir", str(self.workdir), "--protected-mode", "yes"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=die_with_parent)
         client = redis.Redis(port=self.port, socket_connect_timeout=0.5)
         deadline = time.monotonic() + timeout
         while True:
@@ -84,6 +92,14 @@ class RedisServer:
             finally:
                 client.close()
 
+    def restart(self, timeout: float = 10.0) -> RedisServer:
+        """Start it again on the same port and directory (after it died): with ``appendonly``, on the same
+        data."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        return self.start(timeout)
+
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.terminate()
@@ -92,10 +108,20 @@ class RedisServer:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        if self._tmp is not None:  # a restart (same port) gets a fresh temp dir
+        if self._tmp is not None:  # a later start (same port) gets a fresh temp dir
             self._tmp.cleanup()
             self._tmp = None
             self.workdir = None
+
+
+def die_with_parent() -> None:
+    """In a child before exec (Linux): SIGTERM it when the process that started it dies, so that a serve
+    killed with SIGKILL leaves no worker or redis-server behind. Elsewhere a no-op."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
 
 
 def worker_command(redis_url: str, model: str | None = None, device: str = "cpu",
@@ -135,20 +161,28 @@ class EmbeddedQueue:
     """Context manager: redis-server + ``n_workers`` supervised worker subprocesses per model.
 
     ``models`` are ``--model`` values (bundled names or folders), one worker set each; ``None`` in it is
-    the worker's own default. A worker that dies is restarted (its job is reclaimed by the new one); a
-    worker that exits during start-up (missing model, bad device) aborts the whole thing with its message.
+    the worker's own default. A worker that dies is restarted (its job is reclaimed by the new one), and so
+    is a redis-server that dies (on the same port and append-only file); a worker that exits during
+    start-up (missing model, bad device) aborts the whole thing with its message. ``drain_timeout``: after
+    :meth:`begin_stop`, how long workers may finish or hand back their jobs before they are killed.
+    ``data_dir``: Redis's directory (default: a temp dir removed at stop).
     """
 
     def __init__(self, models: Sequence[str | None] = (None,), device: str = "cpu", n_workers: int = 1,
-                 worker_args: Sequence[str] = (), namespace: str = "wavediff") -> None:
-        self.redis = RedisServer()
+                 worker_args: Sequence[str] = (), namespace: str = "wavediff", drain_timeout: float = 60.0,
+                 data_dir: Path | None = None) -> None:
+        self.redis = RedisServer(workdir=data_dir, appendonly=True)
         self.models, self.device, self.n_workers = list(models), device, n_workers
-        self.worker_args = [*worker_args, "--namespace", namespace]
+        self.drain_timeout = drain_timeout
+        self.worker_args = [*worker_args, "--namespace", namespace, "--drain-timeout", f"{drain_timeout:g}"]
         self.namespace = namespace
         self.slots = [m for m in self.models for _ in range(n_workers)]  # the --model of each worker
         self.workers: list[subprocess.Popen[bytes]] = []
         self._stopping = threading.Event()
+        self._lock = threading.Lock()  # the supervisor never respawns once a stop has begun
         self._supervisor: threading.Thread | None = None
+        self._stop_deadline: float | None = None
+        self._signalled: set[int] = set()
 
     @property
     def url(self) -> str:
@@ -156,7 +190,7 @@ class EmbeddedQueue:
 
     def _spawn(self, model: str | None) -> subprocess.Popen[bytes]:
         cmd = worker_command(self.url, model, self.device, self.worker_args)
-        return subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        return subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=die_with_parent)
 
     def _all_ready(self) -> bool:
         return all(ready_workers(self.url, self.namespace, model_name(m)) >= self.n_workers for m in self.models)
@@ -178,28 +212,50 @@ class EmbeddedQueue:
         except BaseException:
             self.stop()
             raise
-        self._supervisor = threading.Thread(target=self._supervise, name="worker-supervisor", daemon=True)
+        self._supervisor = threading.Thread(target=self._supervise, name="embedded-supervisor", daemon=True)
         self._supervisor.start()
         return self
 
     def _supervise(self) -> None:
         while not self._stopping.wait(1.0):
-            for i, w in enumerate(self.workers):
-                if w.poll() is not None and not self._stopping.is_set():
-                    log.warning("embedded worker of model %s exited with code %s; restarting it",
-                                model_name(self.slots[i]), w.returncode)
-                    self.workers[i] = self._spawn(self.slots[i])
+            with self._lock:
+                if self._stopping.is_set():
+                    return
+                if self.redis.proc is not None and self.redis.proc.poll() is not None:
+                    log.warning("embedded redis-server exited with code %s; restarting it on its data",
+                                self.redis.proc.returncode)
+                    try:
+                        self.redis.restart()
+                    except EmbeddedError as exc:
+                        log.error("%s; retrying", exc)
+                for i, w in enumerate(self.workers):
+                    if w.poll() is not None:
+                        log.warning("embedded worker of model %s exited with code %s; restarting it",
+                                    model_name(self.slots[i]), w.returncode)
+                        self.workers[i] = self._spawn(self.slots[i])
 
-    def stop(self, drain_timeout: float = 30.0) -> None:
-        """SIGTERM the workers (they finish or hand back their job), then stop Redis."""
-        self._stopping.set()
-        for w in self.workers:
-            if w.poll() is None:
-                w.send_signal(signal.SIGTERM)
+    def begin_stop(self) -> None:
+        """SIGTERM every worker now (they stop taking jobs, finish or hand back the running one) and start the
+        drain clock; :meth:`stop` waits out the rest. Called as soon as serve is asked to stop, so the drain
+        runs while the API closes its connections."""
+        with self._lock:
+            if self._stop_deadline is None:
+                self._stop_deadline = time.monotonic() + self.drain_timeout + 5.0  # + the hand-back itself
+            self._stopping.set()
+            for w in self.workers:
+                if w.poll() is None and w.pid not in self._signalled:  # a second SIGTERM would abort the drain
+                    w.send_signal(signal.SIGTERM)
+                    self._signalled.add(w.pid)
+
+    def stop(self) -> None:
+        """Drain the workers (within ``drain_timeout`` of :meth:`begin_stop`, then SIGKILL), then stop Redis."""
+        self.begin_stop()
+        assert self._stop_deadline is not None
         for w in self.workers:
             try:
-                w.wait(timeout=drain_timeout)
+                w.wait(timeout=max(0.0, self._stop_deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                log.warning("embedded worker %d did not stop within the drain timeout; killing it", w.pid)
                 w.kill()
                 w.wait()
         self.redis.stop()

@@ -301,7 +301,7 @@ async def job_events(request: Request, job_id: str) -> StreamingResponse:
     async def stream() -> AsyncIterator[bytes]:
         seen, last_send = -1, time.monotonic()
         yield b"retry: 1000\n\n"
-        while not await request.is_disconnected():
+        while not await request.is_disconnected() and not request.app.state.stopping:
             try:
                 record = await store.get(job_id)
             except redis.RedisError as exc:  # Redis went away mid-stream: say so, end cleanly

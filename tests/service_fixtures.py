@@ -48,16 +48,20 @@ def _env(extra: dict[str, str] | None = None) -> dict[str, str]:
 class ApiProcess:
     """``python -m wavediff.server --redis-url URL`` (the `wavediff serve --redis-url` code path)."""
 
-    def __init__(self, redis_url: str, log_dir: Path, env: dict[str, str] | None = None) -> None:
-        self.port = free_port()
+    def __init__(self, redis_url: str, log_dir: Path, env: dict[str, str] | None = None, port: int = 0) -> None:
+        self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log = log_dir / f"api-{self.port}.log"
         cmd = [sys.executable, "-m", "wavediff.server", "--redis-url", redis_url, "--host", "127.0.0.1",
                "--port", str(self.port), "--log-level", "warning"]
-        with self.log.open("wb") as out:
+        with self.log.open("ab") as out:
             self.proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), env=_env(env), stdout=out,
                                          stderr=subprocess.STDOUT)
         wait_until(self._healthy, 30, "the API to answer /healthz")
+
+    def kill9(self) -> None:
+        self.proc.kill()
+        self.proc.wait(timeout=10)
 
     def _healthy(self) -> bool:
         if self.proc.poll() is not None:

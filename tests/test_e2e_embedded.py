@@ -3,11 +3,15 @@ stop."""
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import threading
+import time
 from pathlib import Path
 
 import pytest
 import redis
-from service_fixtures import EmbeddedServe
+from service_fixtures import EmbeddedServe, wait_until
 
 from wavediff.client import Client, JobStatus
 
@@ -75,5 +79,48 @@ def test_embedded_serve_with_no_model_serves_every_bundled_model(redis_binary: s
             assert all(info.status is JobStatus.succeeded and info.model == name for name, info in done.items())
             assert len({info.worker for info in done.values()}) == len(bundled)
         _stop(serve)
+    finally:
+        serve.kill()
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return state != "Z"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_stop_signal_leaves_no_child_within_the_drain_timeout(redis_binary: str, tiny_model: Path,
+                                                                tmp_path: Path, signum: int) -> None:
+    """The signal goes to serve alone (as systemd, supervisors and `docker stop` send it), while a worker
+    runs a long job and a client holds its event stream open: serve, its worker and its redis-server are
+    all gone within --drain-timeout (+ 5 s to hand back, + margin)."""
+    drain = 3.0
+    serve = EmbeddedServe(tmp_path, "--model", str(tiny_model), "--drain-timeout", str(drain))
+    try:
+        serve.wait_ready(workers=1)
+        with Client(serve.url) as c:
+            job = c.generate(n=16, sampler="ddpm", steps=1000)
+            wait_until(lambda: job.status().status is JobStatus.running, 60, "the long job to run")
+        stream = threading.Thread(target=lambda: list(Client(serve.url).job(job.id).events()), daemon=True)
+        stream.start()
+        time.sleep(0.5)
+        children = _children(serve.proc.pid)
+        assert len(children) == 2, children  # its redis-server and its worker
+        t0 = time.monotonic()
+        serve.proc.send_signal(signum)
+        serve.proc.wait(timeout=drain + 15)
+        elapsed = time.monotonic() - t0
+        wait_until(lambda: not any(_alive(p) for p in children), 2, "every child to be gone")
+        assert elapsed < drain + 10, elapsed
+        expected = 0 if signum == signal.SIGTERM else 130  # 128 + SIGINT, as a shell reports Ctrl-C
+        assert serve.proc.returncode == expected and "Traceback" not in serve.log_text(), serve.log_text()[-3000:]
     finally:
         serve.kill()

@@ -7,6 +7,7 @@ is missing, unless ``WAVEDIFF_REQUIRE_BROWSER=1`` (``make test`` sets it), which
 
 from __future__ import annotations
 
+import base64
 import io
 import os
 import shutil
@@ -171,7 +172,12 @@ def test_generate_moves_the_progress_bar_and_draws_the_shape(browser: Browser) -
 def test_an_uploaded_mesh_is_inverted_and_drawn(browser: Browser, furniture_dir: Path) -> None:
     page, problems = browser.page()
     page.click("#tabs button[data-tab=invert]")
-    page.set_input_files("#file", str(furniture_dir / "kenney_chair.glb"))
+    mesh = furniture_dir / "kenney_chair.glb"
+    dropped = page.evaluate_handle("""([b64, name]) => {
+        const transfer = new DataTransfer();
+        transfer.items.add(new File([Uint8Array.from(atob(b64), c => c.charCodeAt(0))], name));
+        return transfer; }""", [base64.b64encode(mesh.read_bytes()).decode(), mesh.name])
+    page.dispatch_event("#dropzone", "drop", {"dataTransfer": dropped})  # dragged in, as a user would
     assert "kenney_chair.glb" in page.inner_text("#drop-label")
     page.fill("#form-invert input[name=refine_steps]", "0")
     _submit_and_render(page, "#form-invert")
