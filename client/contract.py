@@ -10,9 +10,20 @@ import math
 import re
 import secrets
 from enum import Enum
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+from pydantic.json_schema import SkipJsonSchema
 from pydantic_core import PydanticCustomError
 from typing_extensions import Self
 
@@ -53,8 +64,46 @@ class JobStatus(str, Enum):
         return self in (JobStatus.succeeded, JobStatus.failed, JobStatus.canceled)
 
 
+def _is_number_type(annotation: Any) -> bool:
+    """Whether a field's type is (or holds) int or float: ``int | None``, ``list[float]``, ``Annotated[...]``."""
+    if annotation in (int, float):
+        return True
+    return any(_is_number_type(arg) for arg in get_args(annotation) if isinstance(arg, type) or get_args(arg))
+
+
+def _number_problem(value: Any, form: bool) -> str | None:
+    """Why ``value`` is no JSON number (``true`` is not 1, ``"5"`` is not 5); form fields are strings."""
+    if isinstance(value, bool):
+        return "a number, not a boolean"
+    if isinstance(value, str) and not form:
+        return "a number, not a string"
+    if isinstance(value, list | tuple):
+        return next((p for v in value if (p := _number_problem(v, form))), None)
+    return None
+
+
 class _Strict(BaseModel):
+    """Unknown fields are refused, and so are numbers that are not JSON numbers: pydantic's lax mode would
+    take ``true`` as 1 and ``"5"`` as 5, which the schema (``type: integer``) does not allow. Multipart
+    form fields are strings by nature: validate them with ``context={"form": True}``."""
+
     model_config = ConfigDict(extra="forbid")
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _json_numbers(cls, value: Any, info: ValidationInfo) -> Any:
+        field = cls.model_fields.get(info.field_name or "")
+        if field is not None and _is_number_type(field.annotation) and not _accepts(field.annotation, value):
+            problem = _number_problem(value, bool((info.context or {}).get("form")))
+            if problem:
+                raise PydanticCustomError("number_type", "Input should be {problem}", {"problem": problem})
+        return value
+
+
+def _accepts(annotation: Any, value: Any) -> bool:
+    """Whether the field also takes ``value``'s own type (a ``bool | int`` field, ``Literal`` strings)."""
+    kinds = {a for a in (annotation, *get_args(annotation)) if isinstance(a, type)}
+    return type(value) in kinds and type(value) not in (int, float, list, tuple)
 
 
 def is_model_name(name: str) -> bool:
@@ -120,6 +169,12 @@ NOISE_HELP = ("inverted: a source starts from its own x_T (DDIM inversion of its
 
 class NoiseChoice(_Strict):
     """Where sampling starts (``noise``), and the sampler that follows from it unless one is named."""
+
+    # The rule of _deterministic below, in the schema: unless noise is 'seed', the sampler is ddim or unset.
+    model_config = ConfigDict(json_schema_extra={"anyOf": [
+        {"properties": {"noise": {"const": "seed"}}, "required": ["noise"]},
+        {"properties": {"sampler": {"enum": ["ddim", None]}}},
+    ]})
 
     noise: NoiseMode = Field("inverted", description=NOISE_HELP)
 
@@ -189,11 +244,16 @@ class SeedSource(_Strict):
     seed: int = Field(ge=0, le=SEED_MAX)
 
 
+# Base64 of at least one byte, padded, whitespace (line wrapping) allowed anywhere: exactly what the API decodes.
+_B64 = r"(?:[A-Za-z0-9+/]\s*)"
+BASE64_PATTERN = rf"^\s*(?:{_B64}{{4}})*(?:{_B64}{{4}}|{_B64}{{2}}=\s*=|{_B64}{{3}}=)\s*$"
+
+
 class MeshSource(_Strict):
     """A mesh file sent inline, encoded by the worker as an invert job would (then optionally refined)."""
 
-    mesh: str = Field(min_length=1, description="Base64 of an OBJ, OFF, PLY, STL, GLB or glTF file, at most the "
-                                                "server's upload limit once decoded.")
+    mesh: str = Field(min_length=4, pattern=BASE64_PATTERN, description=(
+        "Base64 of an OBJ, OFF, PLY, STL, GLB or glTF file, at most the server's upload limit once decoded."))
     refine_steps: int | None = Field(None, ge=0, le=MAX_STEPS, description=(
         "Shape-guided latent refinement steps (0: encoder only). Unset: as in InvertRequest, by the job's noise."))
     refine_target: RefineTarget = Field(REFINE_TARGET, description="As in InvertRequest.")
@@ -229,18 +289,23 @@ def _source_kind(value: Any) -> str | None:
 
 Source = Annotated[
     Annotated[HandleSource, Tag("handle")] | Annotated[SeedSource, Tag("seed")]
-    | Annotated[MeshSource, Tag("mesh")] | Annotated[StoredMeshSource, Tag("upload")],
+    | Annotated[MeshSource, Tag("mesh")]
+    # Written by the API only (a client sending one gets a 422), so not part of the published schema.
+    | Annotated[StoredMeshSource, Tag("upload"), SkipJsonSchema()],
     Discriminator(_source_kind, custom_error_type="invalid_source",
                   custom_error_message='a source is {"handle": "<job_id>.<k>"}, {"seed": <int>} or '
                                        '{"mesh": "<base64>", "refine_steps": <int>}'),
 ]
 
 
+Coordinate = Annotated[float, Field(ge=-1.0, le=1.0)]
+
+
 class RegionBox(_Strict):
     """An axis-aligned box in the normalised frame [-1, 1]³, ``min < max`` on every axis."""
 
-    min: tuple[float, float, float]
-    max: tuple[float, float, float]
+    min: tuple[Coordinate, Coordinate, Coordinate]
+    max: tuple[Coordinate, Coordinate, Coordinate]
 
 
 def _region_error(message: str, **ctx: Any) -> PydanticCustomError:
@@ -270,7 +335,7 @@ def check_region(value: Any) -> list[dict[str, tuple[float, float, float]]]:
         lo, hi = _corner(raw["min"], f"box {i} min"), _corner(raw["max"], f"box {i} max")
         if any(a >= b for a, b in zip(lo, hi, strict=True)):
             raise _region_error("box {i} is empty: min must be < max on every axis", i=i)
-        if min(lo) < -1 - 1e-9 or max(hi) > 1 + 1e-9:
+        if min(lo) < -1 or max(hi) > 1:
             raise _region_error("box {i} lies outside the normalised frame [-1, 1]^3", i=i)
         boxes.append({"min": lo, "max": hi})
     return boxes
@@ -309,7 +374,8 @@ class RegionRequest(ManipulationRequest):
     mode: Literal["full", "no_harmonize", "direct"] = Field(
         "full", description="full: combine every delta_t steps and harmonise; no_harmonize: combine only; "
                             "direct: sample apart, swap once at the end.")
-    delta_t: int = Field(10, ge=1, le=100, description="Sampler steps between two combinations.")
+    delta_t: int = Field(10, ge=1, le=100, description=(
+        "Sampler steps between two combinations; smaller than steps (unless mode is direct)."))
     harmonize: int = Field(10, ge=0, le=50, description="RePaint re-noise/denoise rounds per combination.")
 
     @model_validator(mode="after")

@@ -4,6 +4,7 @@ errors, Starlette's 404/405 for unknown routes, Redis outages (503) and bugs (50
 from __future__ import annotations
 
 import logging
+import re
 from typing import Any
 
 import redis
@@ -48,13 +49,30 @@ async def _api_error(_: Request, exc: Exception) -> JSONResponse:
     return error_response(exc.status_code, exc.error_type, exc.message, exc.headers or None)
 
 
-async def _http_error(_: Request, exc: Exception) -> JSONResponse:
+def allowed_methods(request: Request) -> list[str]:
+    """Every method the API documents at this path. Starlette's 405 names only the first matching route's
+    (``GET`` for ``/v1/jobs/{id}``, whose ``DELETE`` is another route); the schema knows them all."""
+    methods: set[str] = set()
+    for template, operations in request.app.openapi().get("paths", {}).items():
+        literals = re.split(r"\{[^}]*\}", template)  # /v1/jobs/{job_id} -> "/v1/jobs/", ""
+        if re.fullmatch("[^/]+".join(re.escape(part) for part in literals), request.url.path):
+            methods |= {m.upper() for m in operations if m in _HTTP_METHODS}
+    return sorted(methods)
+
+
+_HTTP_METHODS = {"get", "put", "post", "delete", "options", "head", "patch", "trace"}
+
+
+async def _http_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
     error_type = _HTTP_ERROR_TYPES.get(exc.status_code, "http_error")
     message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+    headers = dict(exc.headers or {})
     if exc.status_code == 404 and message == "Not Found":
         message = "no such route; see /docs for the API"
-    return error_response(exc.status_code, error_type, message, dict(exc.headers or {}) or None)
+    if exc.status_code == 405:
+        headers["Allow"] = ", ".join(allowed_methods(request)) or headers.get("Allow", "")
+    return error_response(exc.status_code, error_type, message, headers or None)
 
 
 # Validation errors with a domain name of their own (raised as PydanticCustomError in the contract).

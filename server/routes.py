@@ -54,7 +54,8 @@ from wavediff.worker.protocol import JobRecord, request_fingerprint
 _ERRORS: dict[int | str, dict[str, Any]] = {
     code: {"description": text,
            "content": {"application/json": {"example": {"error": "...", "error_type": kind}}}}
-    for code, text, kind in [(401, "Missing or wrong API key", "unauthorized"),
+    for code, text, kind in [(400, "A body that is not JSON (or not multipart, for invert)", "bad_request"),
+                             (401, "Missing or wrong API key", "unauthorized"),
                              (422, "Invalid request", "validation_error"),
                              (429, "Queue full (see Retry-After)", "queue_full"),
                              (503, "Redis unavailable", "redis_unavailable")]
@@ -63,11 +64,32 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 
 R = TypeVar("R", bound=JobRequest)
 
+# Replaying a submission with the same key returns the same job; 1-255 visible ASCII characters.
+IDEMPOTENCY_KEY = Header(None, min_length=1, max_length=255, pattern=r"^[\x20-\x7e]+$", description=(
+    "Makes the submission safe to retry: the same key and body return the same job (409 for another body)."))
+_SUBMIT_RESPONSES: dict[int | str, dict[str, Any]] = {
+    404: {"description": "Unknown model (`model_not_found`)",
+          "content": {"application/json": {"example": {"error": "...", "error_type": "model_not_found"}}}},
+    409: {"description": "The Idempotency-Key was used for another request (`idempotency_conflict`)"},
+    413: {"description": "The body is over the upload limit (`payload_too_large`)"},
+}
+
 # Mounted at /v1 and unversioned (app.py); one definition, so the aliases can never drift from /v1.
-submit_router = APIRouter(dependencies=[Depends(require_api_key)], responses={
-    **_ERRORS, 404: {"description": "Unknown model",
-                     "content": {"application/json": {"example": {"error": "...", "error_type": "model_not_found"}}}}})
-router = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)], responses=_ERRORS)
+submit_router = APIRouter(dependencies=[Depends(require_api_key)], responses={**_ERRORS, **_SUBMIT_RESPONSES})
+router = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)],
+                   responses={code: v for code, v in _ERRORS.items() if code in (401, 503)})
+
+# What the job routes answer besides success, per route.
+_NO_JOB: dict[int | str, dict[str, Any]] = {
+    404: {"description": "No such job: unknown id, or it expired (`job_not_found`)"}}
+_RESULT_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"description": "No such job (`job_not_found`), no shape k (`result_not_found`), or a format or shape "
+                         "code that was not stored (`result_not_found`)"},
+    409: {"description": "The job has not succeeded: still queued or running (`job_not_ready`), or failed or "
+                         "canceled (`job_not_succeeded`)"},
+    410: {"description": "The job's results expired (`result_expired`)"},
+    422: {"description": "Invalid format or k (`validation_error`)"},
+}
 
 
 async def current_info(request: Request, record: JobRecord) -> JobInfo:
@@ -129,12 +151,13 @@ def _json_submit_route(job_type: str, options_model: type[JobRequest]) -> None:
     required = any(f.is_required() for f in options_model.model_fields.values())
     manipulation = issubclass(options_model, ManipulationRequest)
 
+    # A required body is the model itself (JSON null is refused by the schema too); an optional one may be absent.
+    body_type: Any = options_model if required else options_model | None
+
     async def submit(request: Request,
-                     body: options_model | None = Body(... if required else None),  # type: ignore[valid-type]  # a runtime class, for FastAPI
-                     idempotency_key: str | None = Header(None)) -> JSONResponse:
-        if body is None and required:  # a JSON null
-            raise RequestValidationError([{"loc": ("body",), "msg": "Field required", "type": "missing"}])
-        options = await with_model(request, body or options_model())
+                     body: body_type = Body(... if required else None),  # a runtime class, for FastAPI
+                     idempotency_key: str | None = IDEMPOTENCY_KEY) -> JSONResponse:
+        options: JobRequest = await with_model(request, body or options_model())
         payload: bytes | None = None
         if isinstance(options, ManipulationRequest):  # i.e. `manipulation` (options is an `options_model`), narrowed
             assert options.model is not None
@@ -156,7 +179,7 @@ for _name, _model in JOB_TYPES.items():
 
 def _invert_openapi() -> dict[str, Any]:
     schema = InvertRequest.model_json_schema()
-    schema["properties"] = {"file": {"type": "string", "format": "binary",
+    schema["properties"] = {"file": {"type": "string", "format": "binary", "minLength": 1,
                                      "description": f"mesh file: {', '.join(UPLOAD_FORMATS)}"},
                             **schema.get("properties", {})}
     schema["required"] = ["file"]
@@ -166,7 +189,7 @@ def _invert_openapi() -> dict[str, Any]:
 @submit_router.post("/invert", status_code=202, response_model=JobCreated, openapi_extra=_invert_openapi(),
              summary="Submit an invert job (multipart upload)",
              responses={413: {"description": "Upload too large"}, 415: {"description": "Not a mesh file"}})
-async def submit_invert(request: Request, idempotency_key: str | None = Header(None)) -> JSONResponse:
+async def submit_invert(request: Request, idempotency_key: str | None = IDEMPOTENCY_KEY) -> JSONResponse:
     """Encode an uploaded mesh into the model's latent space and decode it back.
 
     The format is sniffed from the content, never trusted from the file name or Content-Type.
@@ -181,9 +204,10 @@ async def submit_invert(request: Request, idempotency_key: str | None = Header(N
     upload = form.get("file")
     if not isinstance(upload, UploadFile):
         raise RequestValidationError([{"loc": ("body", "file"), "msg": "Field required", "type": "missing"}])
-    fields = {k: v for k, v in form.multi_items() if k != "file" and isinstance(v, str)}
+    # A form cannot send a null: an empty field, or the text "null", means unset.
+    fields = {k: v for k, v in form.multi_items() if k != "file" and isinstance(v, str) and v not in ("", "null")}
     try:
-        options = InvertRequest.model_validate(fields)
+        options = InvertRequest.model_validate(fields, context={"form": True})  # form fields are strings
     except ValidationError as exc:
         raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]) from exc
     options = await with_model(request, options)
@@ -192,7 +216,8 @@ async def submit_invert(request: Request, idempotency_key: str | None = Header(N
     if len(data) > settings.max_upload_bytes:
         raise BodyTooLarge(settings.max_upload_bytes)
     if not data:
-        raise BadRequest("the uploaded file is empty")
+        raise RequestValidationError([{"loc": ("body", "file"), "msg": "the uploaded file is empty",
+                                       "type": "too_short"}])
     file_type = sniff_format(data)
     if file_type is None:
         raise UnsupportedMediaType(f"unrecognised mesh content; upload one of {', '.join(UPLOAD_FORMATS)}")
@@ -201,14 +226,15 @@ async def submit_invert(request: Request, idempotency_key: str | None = Header(N
     return await enqueue(request, "invert", options, idempotency_key, payload=data, extra=extra)
 
 
-@router.get("/jobs/{job_id}", response_model=JobInfo, summary="Job status, progress, timings and results")
+@router.get("/jobs/{job_id}", response_model=JobInfo, summary="Job status, progress, timings and results",
+            responses=_NO_JOB)
 async def get_job(request: Request, job_id: str) -> JobInfo:
     return await current_info(request, await load_job(request, job_id))
 
 
 @router.delete("/jobs/{job_id}", response_model=JobInfo, summary="Cancel a job",
-               responses={202: {"description": "Running: it stops at its next step"},
-                          409: {"description": "Already finished"}})
+               responses={202: {"description": "Running: it stops at its next step"}, **_NO_JOB,
+                          409: {"description": "Already finished (`job_finished`)"}})
 async def cancel_job(request: Request, job_id: str) -> JSONResponse:
     """A queued job is canceled at once and never runs (200); a running one stops at its next step (202)."""
     record = await load_job(request, job_id)
@@ -244,8 +270,7 @@ def _expired(record: JobRecord) -> ResultExpired:
 
 
 @router.get("/jobs/{job_id}/results/{k}", summary="Download shape k",
-            responses={200: {"content": {m: {} for m in MIME_TYPES.values()}},
-                       410: {"description": "Expired"}},
+            responses={200: {"content": {m: {} for m in MIME_TYPES.values()}}, **_RESULT_ERRORS},
             response_class=Response)
 async def get_result(request: Request, job_id: str, k: int,
                      format: ResultFormat | None = Query(None, description="Default: the job's format")
@@ -264,14 +289,14 @@ async def get_result(request: Request, job_id: str, k: int,
 
 
 @router.get("/jobs/{job_id}/result", summary="Download the first shape", response_class=Response,
-            responses={200: {"content": {m: {} for m in MIME_TYPES.values()}}})
+            responses={200: {"content": {m: {} for m in MIME_TYPES.values()}}, **_RESULT_ERRORS})
 async def get_first_result(request: Request, job_id: str,
                            format: ResultFormat | None = Query(None)) -> Response:
     return await get_result(request, job_id, 0, format)
 
 
 @router.get("/jobs/{job_id}/results/{k}/latent", summary="Shape code of shape k (.npz: z, offset)",
-            response_class=Response)
+            response_class=Response, responses={200: {"content": {"application/octet-stream": {}}}, **_RESULT_ERRORS})
 async def get_latent(request: Request, job_id: str, k: int) -> Response:
     record = await _finished_record(request, job_id, k)
     exists, data = await store_of(request).result_file(job_id, k, "latent")
@@ -291,7 +316,8 @@ def _sse(event: str, data: str, event_id: int | None = None) -> bytes:
 @router.get("/jobs/{job_id}/events", summary="Server-Sent Events: the job on every change",
             response_class=StreamingResponse,
             responses={200: {"content": {"text/event-stream": {}},
-                             "description": "`progress` events carry the JobInfo; `done` is the last."}})
+                             "description": "`progress` events carry the JobInfo; `done` is the last."},
+                       **_NO_JOB})
 async def job_events(request: Request, job_id: str) -> StreamingResponse:
     """Each change of the job (progress step, status) is one ``progress`` event whose data is the
     JobInfo JSON; the final state is sent as ``done`` and the stream ends."""

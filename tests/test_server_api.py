@@ -127,7 +127,7 @@ def test_invert_upload_checks(make_client: Any) -> None:
     assert params["file_type"] == "obj" and params["seed"] == 2 and params["filename"] == "tet.bin"
     assert_error(c.post("/v1/invert", files={"file": ("x.obj", b"\x00\x01garbage" * 10)}), 415,
                  "unsupported_media_type")
-    assert_error(c.post("/v1/invert", files={"file": ("x.obj", b"")}), 400, "bad_request")
+    assert_error(c.post("/v1/invert", files={"file": ("x.obj", b"")}), 422, "validation_error")  # minLength 1
     assert_error(c.post("/v1/invert", data={"seed": "1"}), 422, "validation_error")
     assert_error(c.post("/v1/invert", files={"file": ("x.obj", OBJ)}, data={"seed": "-1"}), 422,
                  "validation_error")
