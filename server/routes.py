@@ -111,11 +111,9 @@ async def with_model(request: Request, options: R) -> R:
 async def enqueue(request: Request, job_type: str, options: JobRequest, idempotency_key: str | None,
                   payload: bytes | None = None, extra: dict[str, Any] | None = None) -> JSONResponse:
     """Store the job and put it on its model's stream; 202 with its status URL (the same job on a replay).
-    ``options.model`` is resolved (:func:`with_model`)."""
+    ``options.model`` is resolved (:func:`with_model`); ``idempotency_key`` is checked by
+    :data:`IDEMPOTENCY_KEY`."""
     settings = settings_of(request)
-    key_ok = idempotency_key is None or (0 < len(idempotency_key) <= 255 and idempotency_key.isprintable())
-    if not key_ok:
-        raise BadRequest("Idempotency-Key must be 1-255 printable characters")
     extra = extra or {}
     fingerprint = request_fingerprint(job_type, {**options.model_dump(mode="json"), **extra}, payload)
     params = {**options.finalize().model_dump(mode="json"), **extra}

@@ -5,7 +5,7 @@ cancelled and downloaded). ``--checks all`` must pass: no 5xx, no undocumented s
 schema-valid request rejected, no schema-violating request accepted.
 
 Settings and the two documented exceptions are in tests/schemathesis/; runs are in docs/reliability.md. It
-takes about 7 minutes on 2 cores, so it runs only with ``WAVEDIFF_FUZZ=1`` (not yet in ``make test``).
+takes about 6 minutes on 2 cores, so it runs with ``WAVEDIFF_FUZZ=1`` and is not yet part of ``make test``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ SEED = "20261215"
 
 def test_schemathesis_finds_nothing(redis_binary: str, tiny_model: Path, tmp_path: Path) -> None:
     if os.environ.get("WAVEDIFF_FUZZ") != "1":
-        pytest.skip("set WAVEDIFF_FUZZ=1 to fuzz the API (about 7 minutes)")
+        pytest.skip("set WAVEDIFF_FUZZ=1 to fuzz the API (about 6 minutes)")
     binary = shutil.which("schemathesis", path=str(Path(sys.executable).parent))
     if binary is None:
         pytest.skip("schemathesis is not installed (pip install -e '.[dev]')")

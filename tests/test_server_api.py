@@ -229,3 +229,25 @@ def test_server_never_imports_torch_or_models() -> None:
             "print(bad); sys.exit(1 if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_what_fuzzing_found_stays_fixed(make_client: Any) -> None:
+    """Regressions from schemathesis --checks all (docs/reliability.md)."""
+    c = make_client()
+    for body in [{"steps": True}, {"n": "2"}, {"eta": False}, {"seed": "7"}]:  # JSON numbers only
+        assert_error(c.post("/v1/generate", json=body), 422, "validation_error")
+    for key in ["", "x" * 256, "tab\there"]:
+        assert_error(c.post("/v1/generate", json={}, headers={"Idempotency-Key": key}), 422, "validation_error")
+    resp = c.put("/v1/jobs/abcdefghijk")
+    assert resp.status_code == 405 and resp.headers["allow"] == "DELETE, GET"  # both routes of the path
+    # A form cannot send null: "null" and "" mean unset, and numbers in forms are strings.
+    resp = c.post("/v1/invert", files={"file": ("a.obj", OBJ)}, data={"refine_steps": "null", "sampler": "",
+                                                                     "steps": "3"})
+    assert resp.status_code == 202, resp.text
+    params = c.get(resp.headers["location"]).json()["params"]
+    assert params["refine_steps"] is None and params["sampler"] is None and params["steps"] == 3
+    schema = c.get("/openapi.json").json()
+    cancel = schema["paths"]["/v1/jobs/{job_id}"]["delete"]["responses"]
+    result = schema["paths"]["/v1/jobs/{job_id}/results/{k}"]["get"]["responses"]
+    assert {"404", "409"} <= set(cancel) and {"404", "409", "410"} <= set(result)
+    assert "upload" not in str(schema["components"]["schemas"].get("PartReplaceRequest", {}).get("properties", {}))

@@ -1,8 +1,9 @@
 """schemathesis hooks (``SCHEMATHESIS_HOOKS=tests/schemathesis/hooks.py``): realistic data where the schema
 cannot say it. JSON Schema has no relations between two values, and the API has two, stated in the field
 descriptions: a region box needs ``min < max`` on every axis, and a region job's ``delta_t`` must be smaller
-than its ``steps`` (unless ``mode`` is ``direct``). Generated cases that break them are dropped rather than
-sent as valid; cases that break the schema itself are still sent, and must be refused."""
+than its ``steps`` (unless ``mode`` is ``direct``). Generated cases are mapped onto those rules (corners
+ordered, ``delta_t`` below ``steps``) rather than sent as valid while breaking them; filtering them out
+instead leaves too few cases (hypothesis's filter_too_much). Everything else is sent as generated."""
 
 from __future__ import annotations
 
@@ -11,27 +12,34 @@ from typing import Any
 import schemathesis
 
 
-def _boxes_ordered(value: Any) -> bool:
-    if isinstance(value, dict):
-        box = value.get("min"), value.get("max")
-        if all(isinstance(c, list) and len(c) == 3 for c in box) and not all(
-                isinstance(a, int | float) and isinstance(b, int | float) and a < b for a, b in zip(*box, strict=True)):
-            return False
-        return all(_boxes_ordered(v) for v in value.values())
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _order_boxes(value: Any) -> Any:
+    """Every ``{"min": [x, y, z], "max": [x, y, z]}`` of numbers with its corners ordered per axis (an axis
+    with min == max is widened inside [-1, 1])."""
     if isinstance(value, list):
-        return all(_boxes_ordered(v) for v in value)
-    return True
-
-
-def _combines(body: Any) -> bool:
-    if not isinstance(body, dict) or body.get("mode") == "direct":
-        return True
-    delta_t, steps = body.get("delta_t", 10), body.get("steps")
-    numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (delta_t, steps))
-    return not numbers or delta_t < steps
+        return [_order_boxes(v) for v in value]
+    if not isinstance(value, dict):
+        return value
+    out = {k: _order_boxes(v) for k, v in value.items()}
+    lo, hi = out.get("min"), out.get("max")
+    if isinstance(lo, list) and isinstance(hi, list) and len(lo) == len(hi) == 3 and all(map(_number, lo + hi)):
+        pairs = [sorted((a, b)) for a, b in zip(lo, hi, strict=True)]
+        pairs = [(a, b) if a < b else ((a - 0.1, a) if a > -0.9 else (a, a + 0.1)) for a, b in pairs]
+        out["min"], out["max"] = [p[0] for p in pairs], [p[1] for p in pairs]
+    return out
 
 
 @schemathesis.hook
-def filter_case(context: Any, case: Any) -> bool:
+def map_case(context: Any, case: Any) -> Any:
     """Every phase's cases (the coverage phase's boundary values too, where ``min == max``)."""
-    return _boxes_ordered(case.body) and _combines(case.body)
+    body = case.body
+    if isinstance(body, dict):
+        body = _order_boxes(body)
+        steps, delta_t = body.get("steps"), body.get("delta_t", 10)
+        if body.get("mode") != "direct" and _number(steps) and _number(delta_t) and delta_t >= steps:
+            body["steps"] = min(1000, int(delta_t) + 1)
+        case.body = body
+    return case
