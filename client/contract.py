@@ -93,17 +93,12 @@ class _Strict(BaseModel):
     @classmethod
     def _json_numbers(cls, value: Any, info: ValidationInfo) -> Any:
         field = cls.model_fields.get(info.field_name or "")
-        if field is not None and _is_number_type(field.annotation) and not _accepts(field.annotation, value):
+        if field is not None and _is_number_type(field.annotation):
             problem = _number_problem(value, bool((info.context or {}).get("form")))
             if problem:
                 raise PydanticCustomError("number_type", "Input should be {problem}", {"problem": problem})
         return value
 
-
-def _accepts(annotation: Any, value: Any) -> bool:
-    """Whether the field also takes ``value``'s own type (a ``bool | int`` field, ``Literal`` strings)."""
-    kinds = {a for a in (annotation, *get_args(annotation)) if isinstance(a, type)}
-    return type(value) in kinds and type(value) not in (int, float, list, tuple)
 
 
 def is_model_name(name: str) -> bool:

@@ -15,6 +15,8 @@ from typing import Any
 
 import typer
 
+SHUTDOWN_GRACE_S = 5  # after a stop signal, how long open requests (event streams) may go on
+
 
 def register(app: typer.Typer) -> None:
     app.command("serve")(serve_cmd)
@@ -105,8 +107,6 @@ def serve_cmd(
     embedded = EmbeddedQueue(models=served or [None], device=device, n_workers=workers,
                              namespace=namespace or os.environ.get("WAVEDIFF_NAMESPACE") or "wavediff",
                              drain_timeout=drain_timeout, data_dir=Path(data_dir) if data_dir else None)
-    if data_dir:
-        Path(data_dir).mkdir(parents=True, exist_ok=True)
     # uvicorn re-raises the SIGTERM it handled once it has shut down; make that an exception so the
     # `finally` below still stops the embedded worker and redis-server (SIGINT already is one).
     signal.signal(signal.SIGTERM, _exit_cleanly)
@@ -143,6 +143,4 @@ def served_names(models: list[str], default_model: str | None) -> list[str]:
 def _exit_cleanly(signum: int, _frame: Any) -> None:
     raise SystemExit(0)
 
-
-SHUTDOWN_GRACE_S = 5  # after a stop signal, how long open requests (event streams) may go on
 

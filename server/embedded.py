@@ -69,6 +69,7 @@ class RedisServer:
         if self.workdir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="wavediff-redis-")
             self.workdir = Path(self._tmp.name)
+        self.workdir.mkdir(parents=True, exist_ok=True)
         self.port = self.port or free_port()
         persistence = ["--appendonly", "yes", "--appendfsync", "everysec"] if self.appendonly \
             else ["--appendonly", "no"]
@@ -181,8 +182,7 @@ class EmbeddedQueue:
         self._stopping = threading.Event()
         self._lock = threading.Lock()  # the supervisor never respawns once a stop has begun
         self._supervisor: threading.Thread | None = None
-        self._stop_deadline: float | None = None
-        self._signalled: set[int] = set()
+        self._stop_deadline: float | None = None  # set by the first begin_stop
 
     @property
     def url(self) -> str:
@@ -239,13 +239,13 @@ class EmbeddedQueue:
         drain clock; :meth:`stop` waits out the rest. Called as soon as serve is asked to stop, so the drain
         runs while the API closes its connections."""
         with self._lock:
-            if self._stop_deadline is None:
-                self._stop_deadline = time.monotonic() + self.drain_timeout + 5.0  # + the hand-back itself
-            self._stopping.set()
+            if self._stop_deadline is not None:  # once only: a second SIGTERM would abort the workers' drain
+                return
+            self._stop_deadline = time.monotonic() + self.drain_timeout + 5.0  # + the hand-back itself
+            self._stopping.set()  # the supervisor respawns nothing from now on
             for w in self.workers:
-                if w.poll() is None and w.pid not in self._signalled:  # a second SIGTERM would abort the drain
+                if w.poll() is None:
                     w.send_signal(signal.SIGTERM)
-                    self._signalled.add(w.pid)
 
     def stop(self) -> None:
         """Drain the workers (within ``drain_timeout`` of :meth:`begin_stop`, then SIGKILL), then stop Redis."""

@@ -39,6 +39,14 @@ def wait_until(predicate: Callable[[], object], timeout: float, what: str, inter
         time.sleep(interval)
 
 
+def browser_setup_missing(reason: str) -> None:
+    """Skip a test that needs the browser set-up (Chromium, the UI bundle); fail instead where it is required
+    (``WAVEDIFF_REQUIRE_BROWSER=1``, as ``make test`` sets it, since it installs both)."""
+    if os.environ.get("WAVEDIFF_REQUIRE_BROWSER") == "1":
+        pytest.fail(f"{reason} (WAVEDIFF_REQUIRE_BROWSER=1)")
+    pytest.skip(reason)
+
+
 def terminate(proc: subprocess.Popen[bytes], timeout: float) -> int:
     """SIGTERM ``proc``, SIGKILL it after ``timeout`` s; its exit code."""
     if proc.poll() is None:

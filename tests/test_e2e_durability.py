@@ -57,9 +57,10 @@ def _assert_all_succeeded(url: str, done: dict[str, Any]) -> None:
             assert http.get(f"/v1/jobs/{job_id}/result").content[:4] == b"glTF"
 
 
-def _redis_pid(serve: EmbeddedServe) -> int:
+def _redis_pid(serve: EmbeddedServe) -> int | None:
+    """The pid of serve's redis-server child; None while there is none."""
     out = subprocess.run(["pgrep", "-P", str(serve.proc.pid), "-f", "redis-server"], capture_output=True, text=True)
-    return int(out.stdout.split()[0])
+    return int(out.stdout.split()[0]) if out.stdout.split() else None
 
 
 def test_embedded_redis_killed_mid_run_is_restarted_and_loses_no_job(redis_binary: str, tiny_model: Path,
@@ -69,8 +70,9 @@ def test_embedded_redis_killed_mid_run_is_restarted_and_loses_no_job(redis_binar
         serve.wait_ready(workers=1)
         ids = _submit(serve.url, JOBS)
         old = _redis_pid(serve)
+        assert old is not None
         subprocess.run(["kill", "-9", str(old)], check=True)
-        wait_until(lambda: _redis_pid_or_none(serve) not in (None, old), 20, "serve to restart its redis-server")
+        wait_until(lambda: _redis_pid(serve) not in (None, old), 20, "serve to restart its redis-server")
         done = _final_states(serve.url, ids, timeout=240)
         _assert_all_succeeded(serve.url, done)
         assert "restarting it on its data" in serve.log_text()
@@ -79,19 +81,11 @@ def test_embedded_redis_killed_mid_run_is_restarted_and_loses_no_job(redis_binar
         serve.kill()
 
 
-def _redis_pid_or_none(serve: EmbeddedServe) -> int | None:
-    try:
-        return _redis_pid(serve)
-    except (IndexError, ValueError):
-        return None
-
-
 def test_a_deployment_s_redis_killed_and_restarted_on_its_append_only_file(tiny_model: Path, log_dir: Path,
                                                                              redis_binary: str, tmp_path: Path) -> None:
     """``--redis-url`` deployments (compose runs Redis with an append-only file): the same, with the API and
     worker apart."""
     redis = RedisServer(workdir=tmp_path / "redis", appendonly=True)
-    (tmp_path / "redis").mkdir()
     redis.start()
     stack = Stack(redis, tiny_model, log_dir)
     try:

@@ -18,7 +18,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
-from service_fixtures import EmbeddedServe
+from service_fixtures import EmbeddedServe, browser_setup_missing
 
 from wavediff.server.ui import bundle_missing
 
@@ -33,19 +33,13 @@ CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swi
 JOB_TIMEOUT_MS = 120_000
 
 
-def _unavailable(reason: str) -> None:
-    if os.environ.get("WAVEDIFF_REQUIRE_BROWSER") == "1":
-        pytest.fail(f"{reason} (WAVEDIFF_REQUIRE_BROWSER=1)")
-    pytest.skip(reason)
-
-
 @pytest.fixture(scope="module")
 def chromium() -> str:
     path = os.environ.get("WAVEDIFF_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
     if path is None:
-        _unavailable("no Chromium (apt-get install chromium)")
+        browser_setup_missing("no Chromium (apt-get install chromium)")
     if bundle_missing():
-        _unavailable(f"UI bundle not installed ({', '.join(bundle_missing())}): run scripts/build_ui.sh")
+        browser_setup_missing(f"UI bundle not installed ({', '.join(bundle_missing())}): run scripts/build_ui.sh")
     sync_api = pytest.importorskip("playwright.sync_api")
     assert sync_api is not None
     return str(path)

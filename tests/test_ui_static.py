@@ -6,7 +6,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
-import os
+import posixpath
 import re
 import warnings
 from collections.abc import Iterator
@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from service_fixtures import browser_setup_missing
 
 from wavediff.server import ui
 from wavediff.server.app import create_app
@@ -35,10 +36,7 @@ def client() -> Iterator[Any]:
 @pytest.fixture
 def bundle() -> None:
     if ui.bundle_missing():
-        message = f"UI bundle not installed ({', '.join(ui.bundle_missing())}): run scripts/build_ui.sh"
-        if os.environ.get("WAVEDIFF_REQUIRE_BROWSER") == "1":
-            pytest.fail(message)
-        pytest.skip(message)
+        browser_setup_missing(f"UI bundle not installed ({', '.join(ui.bundle_missing())}): run scripts/build_ui.sh")
 
 
 def test_the_page_allows_only_its_own_import_map_as_inline_script(client: Any, bundle: None) -> None:
@@ -102,14 +100,7 @@ def test_every_module_the_ui_imports_is_served(client: Any, bundle: None) -> Non
 
     def resolve(spec: str, base: str) -> str:
         if spec.startswith(("./", "../")):
-            parts = [*base.split("/")[:-1], *spec.split("/")]
-            out: list[str] = []
-            for p in parts:
-                if p == "..":
-                    out.pop()
-                elif p != ".":
-                    out.append(p)
-            return "/".join(out)
+            return posixpath.normpath(posixpath.join(posixpath.dirname(base), spec))
         prefix = max((k for k in imports if spec == k or (k.endswith("/") and spec.startswith(k))), key=len)
         return imports[prefix] + spec[len(prefix):]
 

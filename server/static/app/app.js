@@ -19,7 +19,6 @@ const state = {
   watch: null, // AbortController of the job being followed
   jobId: null,
   viewer: null,
-  shown: null, // URL of the GLB in the view
 };
 
 // --- errors and status -------------------------------------------------------------------------------
@@ -243,7 +242,6 @@ async function showShape(url, label) {
   try {
     const glb = await state.api.bytes(url);
     await viewer.show(glb, label);
-    state.shown = url;
   } catch (err) { showError(err); }
 }
 
