@@ -44,11 +44,13 @@ def api_stack() -> Iterator[tuple[str, str]]:
 
 @contextmanager
 def worker(redis_url: str, model: str | None, extra: Sequence[str], log: Path,
-           device: str = "cpu") -> Iterator[subprocess.Popen]:
-    """One worker process, yielded once it has its model loaded; terminated (drained) after."""
+           device: str = "cpu", nice: int = 0) -> Iterator[subprocess.Popen]:
+    """One worker process, yielded once it has its model loaded; terminated (drained) after. ``nice``
+    lowers its CPU priority (a deployment's choice for a CPU-bound worker beside its API)."""
+    prefix = ["nice", "-n", str(nice)] if nice else []
     with log.open("ab") as out:
-        proc = subprocess.Popen(worker_command(redis_url, model, device, list(extra)), cwd=RUN_DIR, stdout=out,
-                                stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(prefix + worker_command(redis_url, model, device, list(extra)), cwd=RUN_DIR,
+                                stdout=out, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + 600
         while ready_workers(redis_url) < 1:

@@ -243,6 +243,14 @@ class QueueFull(WavediffAPIError):
 
 
 @_register
+class RateLimited(QueueFull):
+    """Over this client's request rate; retry after ``retry_after`` seconds."""
+
+    error_type = "rate_limited"
+    status = 429
+
+
+@_register
 class InternalError(WavediffAPIError):
     """A bug: please report it."""
 
@@ -308,6 +316,22 @@ class MeshTooLarge(InvalidMesh):
 
     error_type = "mesh_too_large"
     status = 422
+
+
+@_register
+class MeshTooComplex(InvalidMesh):
+    """Converting the mesh needed more than the worker's time or memory budget for one upload."""
+
+    error_type = "mesh_too_complex"
+    status = 422
+
+
+@_register
+class JobTimeout(WavediffAPIError):
+    """The job ran past the worker's wall-clock limit per job."""
+
+    error_type = "job_timeout"
+    status = 504
 
 
 @_register

@@ -16,6 +16,29 @@ MIME_TYPES = {
     "off": "text/plain",
 }
 _OBJ_KEYWORDS = {"v", "f", "vn", "vt", "o", "g", "mtllib", "usemtl", "s", "l", "p"}
+_MAGIC = (  # what an upload that is no mesh usually is, for a message that names it
+    (b"PK\x03\x04", "a zip archive"), (b"\x1f\x8b", "a gzip file"), (b"\x89PNG", "a PNG image"),
+    (b"\xff\xd8\xff", "a JPEG image"), (b"%PDF", "a PDF document"), (b"Rar!", "a RAR archive"),
+    (b"7z\xbc\xaf", "a 7-Zip archive"), (b"\x7fELF", "an executable"), (b"BLENDER", "a .blend file"),
+    (b"Kaydara FBX", "an FBX file"),
+)
+
+
+def describe_content(data: bytes) -> str:
+    """What an unrecognised upload looks like, e.g. "a zip archive", for a 415 message."""
+    for magic, what in _MAGIC:
+        if data.startswith(magic):
+            return what
+    if not data:
+        return "empty"
+    if b"\0" not in data[:4096]:
+        return "text in no mesh format"
+    if len(data) >= 84:  # what a binary STL whose header lies looks like
+        n = int.from_bytes(data[80:84], "little")
+        return (f"binary data of no mesh format (read as a binary STL, its header declares {n:,} triangles, "
+                f"{84 + 50 * n:,} bytes, where the file has {len(data):,})")
+    return "binary data of no mesh format"
+
 
 
 def sniff_format(data: bytes) -> str | None:
@@ -23,6 +46,8 @@ def sniff_format(data: bytes) -> str | None:
     head = data[:512]
     if head[:4] == b"glTF":
         return "glb"
+    if any(head.startswith(magic) for magic, _ in _MAGIC):  # an archive of a mesh is not a mesh
+        return None
     stripped = head.lstrip(b"\xef\xbb\xbf \t\r\n")
     if stripped[:3] == b"ply":
         return "ply"

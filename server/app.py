@@ -44,10 +44,10 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.stopping = False  # set on a stop signal (cli.serve): event streams end, clients poll instead
     install_error_handlers(app)
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes + _MULTIPART_SLACK,
-                       path_prefixes=_submit_paths(["invert"]))
-    app.add_middleware(BodySizeLimit, max_bytes=json_body_limit(settings.max_upload_bytes) + _MULTIPART_SLACK,
-                       path_prefixes=_submit_paths(sorted(MANIPULATION_JOB_TYPES)))
+    app.add_middleware(BodySizeLimit, limits=[
+        (_submit_paths(["invert"]), settings.max_upload_bytes + _MULTIPART_SLACK),
+        (_submit_paths(sorted(MANIPULATION_JOB_TYPES)), json_body_limit(settings.max_upload_bytes) + _MULTIPART_SLACK),
+    ], idle_timeout=settings.body_idle_timeout_s)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["GET", "POST", "DELETE"],

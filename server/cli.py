@@ -63,6 +63,7 @@ def serve_cmd(
 
         from wavediff.server.app import create_app
         from wavediff.server.embedded import EmbeddedError, EmbeddedQueue, bundled_models
+        from wavediff.server.http_protocol import protocol_with
         from wavediff.server.settings import ServerSettings
     except ImportError as exc:  # the light install has the SDK only
         hint = f"the server needs its extras: pip install 'wavediff[server]' ({exc})"
@@ -82,7 +83,8 @@ def serve_cmd(
         # SHUTDOWN_GRACE_S of a stop, or one SSE client would hold the shutdown until its job ends
         app = create_app(settings)
         config = uvicorn.Config(app, host=host, port=port, log_level=log_level.lower(),
-                                timeout_keep_alive=30, timeout_graceful_shutdown=SHUTDOWN_GRACE_S)
+                                timeout_keep_alive=30, timeout_graceful_shutdown=SHUTDOWN_GRACE_S,
+                                http=protocol_with(settings.head_timeout_s))
 
         class Server(uvicorn.Server):
             """Tells serve of a stop signal at once (uvicorn's handler only sets a flag, and re-raises the

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import redis
 
-from wavediff.worker.protocol import DEFAULT_MODEL, Keys, decoded, model_name
+from wavediff.worker.protocol import DEFAULT_MODEL, Keys, decoded, die_with_parent, model_name
 
 log = logging.getLogger("wavediff.embedded")
 
@@ -113,16 +113,6 @@ class RedisServer:
             self._tmp.cleanup()
             self._tmp = None
             self.workdir = None
-
-
-def die_with_parent() -> None:
-    """In a child before exec (Linux): SIGTERM it when the process that started it dies, so that a serve
-    killed with SIGKILL leaves no worker or redis-server behind. Elsewhere a no-op."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
 
 
 def worker_command(redis_url: str, model: str | None = None, device: str = "cpu",

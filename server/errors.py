@@ -22,6 +22,7 @@ _HTTP_ERROR_TYPES = {
     401: "unauthorized",
     404: "not_found",
     405: "method_not_allowed",
+    408: "request_timeout",
     413: "payload_too_large",
     415: "unsupported_media_type",
     422: "validation_error",
@@ -92,14 +93,14 @@ async def _validation_error(_: Request, exc: Exception) -> JSONResponse:
 
 
 async def _redis_error(_: Request, exc: Exception) -> JSONResponse:
-    log.warning("redis unavailable: %s", exc)
-    return error_response(503, "redis_unavailable", f"the job store (Redis) is unavailable: {exc}",
+    log.warning("redis unavailable: %s: %s", type(exc).__name__, exc)
+    return error_response(503, "redis_unavailable", "the job store (Redis) is unavailable; retry shortly",
                           {"Retry-After": "2"})
 
 
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error", exc_info=exc)
-    return error_response(500, "internal_error", f"internal error ({type(exc).__name__}); see the server log")
+    return error_response(500, "internal_error", "internal error; it is in the server's log")
 
 
 def install_error_handlers(app: FastAPI) -> None:

@@ -18,6 +18,7 @@ from fastapi import APIRouter, Body, Depends, Header, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
 from wavediff.client.contract import (
@@ -43,10 +44,12 @@ from wavediff.client.errors import (
     UnsupportedMediaType,
 )
 from wavediff.client.formats import MIME_TYPES, UPLOAD_FORMATS, sniff_format
+from wavediff.client.mesh_check import check_mesh_file, unrecognised_message
 from wavediff.server.catalog import Catalog
 from wavediff.server.deps import load_job, require_api_key, settings_of, store_of
 from wavediff.server.errors import error_response
 from wavediff.server.limits import BodyTooLarge
+from wavediff.server.ratelimit import rate_limit
 from wavediff.server.sources import prepare_sources
 from wavediff.server.views import job_info, job_path
 from wavediff.worker.protocol import JobRecord, request_fingerprint
@@ -57,7 +60,8 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     for code, text, kind in [(400, "A body that is not JSON (or not multipart, for invert)", "bad_request"),
                              (401, "Missing or wrong API key", "unauthorized"),
                              (422, "Invalid request", "validation_error"),
-                             (429, "Queue full (see Retry-After)", "queue_full"),
+                             (429, "Queue full, or over the client's rate limit (see Retry-After)",
+                              "queue_full"),
                              (503, "Redis unavailable", "redis_unavailable")]
 }
 
@@ -75,9 +79,10 @@ _SUBMIT_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 # Mounted at /v1 and unversioned (app.py); one definition, so the aliases can never drift from /v1.
-submit_router = APIRouter(dependencies=[Depends(require_api_key)], responses={**_ERRORS, **_SUBMIT_RESPONSES})
-router = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)],
-                   responses={code: v for code, v in _ERRORS.items() if code in (401, 503)})
+submit_router = APIRouter(dependencies=[Depends(require_api_key), Depends(rate_limit)],
+                          responses={**_ERRORS, **_SUBMIT_RESPONSES})
+router = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key), Depends(rate_limit)],
+                   responses={code: v for code, v in _ERRORS.items() if code in (401, 429, 503)})
 
 # What the job routes answer besides success, per route.
 _NO_JOB: dict[int | str, dict[str, Any]] = {
@@ -141,7 +146,8 @@ _MANIPULATION_RESPONSES: dict[int | str, dict[str, Any]] = {
     413: {"description": "An inline mesh is over the upload limit"},
     415: {"description": "An inline mesh is not a mesh file"},
     422: {"description": "Invalid request (`validation_error`, `invalid_region`, `handle_without_latent`, "
-                          "`handle_model_mismatch`: a handle of another model, `model_required`)"},
+                          "`handle_model_mismatch`: a handle of another model, `model_required`, `invalid_mesh` / "
+                          "`mesh_too_large`: an inline mesh whose structure is inconsistent or too big)"},
 }
 
 
@@ -186,7 +192,10 @@ def _invert_openapi() -> dict[str, Any]:
 
 @submit_router.post("/invert", status_code=202, response_model=JobCreated, openapi_extra=_invert_openapi(),
              summary="Submit an invert job (multipart upload)",
-             responses={413: {"description": "Upload too large"}, 415: {"description": "Not a mesh file"}})
+             responses={413: {"description": "Upload too large"}, 415: {"description": "Not a mesh file"},
+                        422: {"description": "Invalid options (`validation_error`), or a file whose structure is "
+                                             "inconsistent (`invalid_mesh`) or declares too many faces "
+                                             "(`mesh_too_large`)"}})
 async def submit_invert(request: Request, idempotency_key: str | None = IDEMPOTENCY_KEY) -> JSONResponse:
     """Encode an uploaded mesh into the model's latent space and decode it back.
 
@@ -218,7 +227,8 @@ async def submit_invert(request: Request, idempotency_key: str | None = IDEMPOTE
                                        "type": "too_short"}])
     file_type = sniff_format(data)
     if file_type is None:
-        raise UnsupportedMediaType(f"unrecognised mesh content; upload one of {', '.join(UPLOAD_FORMATS)}")
+        raise UnsupportedMediaType(unrecognised_message(data))
+    await run_in_threadpool(check_mesh_file, data, file_type)  # a 32 MB glTF's JSON must not block the loop
     filename = (upload.filename or "upload")[-200:]
     extra = {"file_type": file_type, "filename": filename, "upload_bytes": len(data)}
     return await enqueue(request, "invert", options, idempotency_key, payload=data, extra=extra)

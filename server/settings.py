@@ -24,6 +24,10 @@ class ServerSettings:
     sse_poll_s: float = 0.25
     sse_keepalive_s: float = 15.0
     redis_timeout_s: float = 2.0  # a dead Redis answers 503 after this, not a hung request
+    body_idle_timeout_s: float = 30.0  # a request body that stops arriving this long gets a 408
+    rate_limit_per_s: float = 0.0  # requests per second per client on /v1 routes; 0 = off (server.ratelimit)
+    rate_limit_burst: int = 0  # bucket size; 0 = twice the rate
+    head_timeout_s: float = 10.0  # a request head must arrive within this (slowloris), see server.http_protocol
     # Models known before any worker announces one (names; `serve --model`): jobs for them are accepted
     # and wait. The default is the model of a job that names none; unset, see server.catalog.
     models: list[str] = field(default_factory=list)

@@ -33,7 +33,8 @@ from wavediff.client.errors import (
     UnsupportedMediaType,
     ValidationFailed,
 )
-from wavediff.client.formats import UPLOAD_FORMATS, sniff_format
+from wavediff.client.formats import sniff_format
+from wavediff.client.mesh_check import check_mesh_file, unrecognised_message
 from wavediff.server.limits import BodyTooLarge
 from wavediff.server.store import AsyncJobStore
 
@@ -88,8 +89,8 @@ def decode_mesh(text: str, name: str, max_bytes: int) -> tuple[bytes, str]:
         raise BadRequest(f"source {name!r}: the mesh is empty")
     file_type = sniff_format(data)
     if file_type is None:
-        raise UnsupportedMediaType(f"source {name!r}: unrecognised mesh content; send one of "
-                                   f"{', '.join(UPLOAD_FORMATS)}")
+        raise UnsupportedMediaType(unrecognised_message(data, prefix=f"source {name!r}: "))
+    check_mesh_file(data, file_type)
     return data, file_type
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import re
+import secrets
 import shutil
 import signal
 import subprocess
@@ -16,6 +17,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -268,3 +270,26 @@ def make_stack(redis_server: RedisServer, tiny_model: Path, log_dir: Path) -> It
     yield make
     for s in stacks:
         s.stop()
+
+
+@pytest.fixture
+def make_client(redis_server: RedisServer) -> Iterator[Callable[..., Any]]:
+    """``make(**settings)``: an in-process API (TestClient) on the private redis-server, in a fresh namespace."""
+    from fastapi.testclient import TestClient
+
+    from wavediff.server.app import create_app
+    from wavediff.server.settings import ServerSettings
+
+    clients: list[TestClient] = []
+
+    def make(**overrides: Any) -> TestClient:
+        settings = ServerSettings(**{"redis_url": redis_server.url, "namespace": f"t{secrets.token_hex(4)}",
+                                     **overrides})
+        client = TestClient(create_app(settings), raise_server_exceptions=False)
+        client.__enter__()
+        clients.append(client)
+        return client
+
+    yield make
+    for c in clients:
+        c.__exit__(None, None, None)

@@ -190,7 +190,7 @@ def test_a_non_mesh_upload_shows_the_415_message(browser: Browser, tmp_path: Pat
     page.click("#form-invert button[type=submit]")
     page.wait_for_selector("#error:not([hidden])")
     text = page.inner_text("#error")
-    assert text.startswith("415 unsupported_media_type") and "unrecognised mesh content" in text, text
+    assert text.startswith("415 unsupported_media_type") and "not a mesh" in text, text
     page.close()
 
 

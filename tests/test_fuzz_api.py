@@ -4,8 +4,9 @@ the job-id paths included, with stateful links (job ids from Location headers ge
 cancelled and downloaded). ``--checks all`` must pass: no 5xx, no undocumented status code or header, no
 schema-valid request rejected, no schema-violating request accepted.
 
-Settings and the two documented exceptions are in tests/schemathesis/; runs are in docs/reliability.md. It
-takes about 6 minutes on 2 cores, so it runs with ``WAVEDIFF_FUZZ=1`` and is not yet part of ``make test``.
+Settings and the two documented exceptions are in tests/schemathesis/; runs are in docs/reliability.md. The
+suite's bounded run draws 5 examples per operation and phase (``WAVEDIFF_FUZZ_EXAMPLES`` raises it; 12 took
+about 6 minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -23,11 +24,10 @@ pytest_plugins = ["service_fixtures"]
 pytestmark = pytest.mark.slow
 
 SEED = "20261215"
+EXAMPLES = os.environ.get("WAVEDIFF_FUZZ_EXAMPLES", "5")
 
 
 def test_schemathesis_finds_nothing(redis_binary: str, tiny_model: Path, tmp_path: Path) -> None:
-    if os.environ.get("WAVEDIFF_FUZZ") != "1":
-        pytest.skip("set WAVEDIFF_FUZZ=1 to fuzz the API (about 6 minutes)")
     binary = shutil.which("schemathesis", path=str(Path(sys.executable).parent))
     if binary is None:
         pytest.skip("schemathesis is not installed (pip install -e '.[dev]')")
@@ -37,7 +37,7 @@ def test_schemathesis_finds_nothing(redis_binary: str, tiny_model: Path, tmp_pat
         folder = REPO / "tests" / "schemathesis"
         run = subprocess.run(
             [binary, "--config-file", str(folder / "schemathesis.toml"), "run", f"{serve.url}/openapi.json",
-             "--checks", "all", "--exclude-checks", "use_after_free", "--seed", SEED, "--max-examples", "12",
+             "--checks", "all", "--exclude-checks", "use_after_free", "--seed", SEED, "--max-examples", EXAMPLES,
              "--workers", "2", "--request-timeout", "30", "--no-color"],
             env={**os.environ, "SCHEMATHESIS_HOOKS": str(folder / "hooks.py")}, capture_output=True, text=True,
             timeout=900)

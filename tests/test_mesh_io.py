@@ -46,8 +46,10 @@ def test_rejections() -> None:
         load_mesh(b"v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n")
     with pytest.raises(MeshTooLarge):
         load_mesh(export_mesh(trimesh.creation.icosphere(2), "obj"), max_faces=100)
-    with pytest.raises(InvalidMesh, match="unrecognised"):
+    with pytest.raises(InvalidMesh, match="binary data of no mesh format"):
         load_mesh(b"\x00\x01garbage" * 10)
+    with pytest.raises(InvalidMesh, match="text in no mesh format"):
+        load_mesh(b"hello, this is not a mesh\n" * 10)
 
 
 def test_real_furniture_loads(furniture_dir) -> None:

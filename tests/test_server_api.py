@@ -2,47 +2,25 @@
 
 from __future__ import annotations
 
-import secrets
 import subprocess
 import sys
 import warnings
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
 import redis
 
 from wavediff.client.contract import JOB_TYPES
-from wavediff.server.app import create_app
 from wavediff.server.embedded import free_port
-from wavediff.server.settings import ServerSettings
 from wavediff.worker.protocol import Keys
 from wavediff.worker.queue import JobQueue, StoredShape
 
 with warnings.catch_warnings():  # starlette's note about httpx versions is not ours to fix
     warnings.simplefilter("ignore")
-    from fastapi.testclient import TestClient
 
 pytest_plugins = ["service_fixtures"]
 
 OBJ = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
-
-
-@pytest.fixture
-def make_client(redis_server: Any) -> Iterator[Any]:
-    clients: list[TestClient] = []
-
-    def make(**overrides: Any) -> TestClient:
-        settings = ServerSettings(**{"redis_url": redis_server.url, "namespace": f"t{secrets.token_hex(4)}",
-                                     **overrides})
-        client = TestClient(create_app(settings), raise_server_exceptions=False)
-        client.__enter__()
-        clients.append(client)
-        return client
-
-    yield make
-    for c in clients:
-        c.__exit__(None, None, None)
 
 
 def assert_error(resp: Any, status: int, error_type: str) -> dict[str, str]:

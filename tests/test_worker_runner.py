@@ -49,7 +49,9 @@ def test_describe_error_keeps_the_models_error_type() -> None:
     errors = pytest.importorskip("wavediff.models.errors")
     assert describe_error(errors.MeshTooLarge("3M faces")) == ("mesh_too_large", "3M faces")
     assert describe_error(errors.Canceled("stop"))[0] == "canceled"
-    assert describe_error(ValueError("boom")) == ("internal_error", "ValueError: boom")
+    error_type, message = describe_error(ValueError("boom /srv/secret/path"))
+    assert error_type == "internal_error"
+    assert "boom" not in message and "ValueError" not in message and "log" in message  # the class goes to the log
 
 
 def test_a_seed_gives_the_same_shape_alone_or_in_a_batch(pipe: object) -> None:

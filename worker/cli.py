@@ -39,6 +39,16 @@ def worker_cmd(
     heartbeat_file: str | None = typer.Option(None, "--heartbeat-file", help="Touched on every heartbeat."),
     formats: str | None = typer.Option(None, "--formats", help="Formats stored per shape, comma-separated "
                                        "(default glb,obj,ply,stl,off); the job's own format always is."),
+    job_timeout: float | None = typer.Option(None, "--job-timeout", min=0, envvar="WAVEDIFF_JOB_TIMEOUT_S",
+                                             help="Wall-clock seconds a job may run (default 600; 0 = no limit)."),
+    mesh_timeout: float | None = typer.Option(None, "--mesh-timeout", min=0, envvar="WAVEDIFF_MESH_TIMEOUT_S",
+                                              help="Seconds to convert one uploaded mesh (default 120)."),
+    mesh_memory: float | None = typer.Option(None, "--mesh-memory-mb", min=0, envvar="WAVEDIFF_MESH_MEMORY_MB",
+                                             help="Memory budget of the upload sandbox in MB (default 4096; "
+                                                  "0 = no cap)."),
+    mesh_sandbox: bool | None = typer.Option(None, "--mesh-sandbox/--no-mesh-sandbox",
+                                             help="Convert uploads in a child process with those budgets "
+                                                  "(default on)."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
     """Consume jobs: generate and invert shapes, with dynamic batching of compatible jobs."""
@@ -52,7 +62,8 @@ def worker_cmd(
             max_wait_ms=max_wait_ms,
             namespace=namespace, heartbeat_ms=heartbeat_ms, reclaim_idle_ms=reclaim_idle_ms,
             max_deliveries=max_deliveries, result_ttl=result_ttl, drain_timeout_s=drain_timeout,
-            heartbeat_file=heartbeat_file, formats=formats)
+            heartbeat_file=heartbeat_file, formats=formats, job_timeout_s=job_timeout, mesh_timeout_s=mesh_timeout,
+            mesh_memory_mb=mesh_memory, mesh_sandbox=mesh_sandbox)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     raise typer.Exit(Worker(settings).run())

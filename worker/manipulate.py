@@ -28,6 +28,7 @@ from wavediff.client.contract import (
 )
 from wavediff.client.errors import HandleExpired
 from wavediff.client.formats import sniff_format
+from wavediff.worker.sandbox import VolumeFn, in_process_volume
 
 if TYPE_CHECKING:  # pragma: no cover
     from wavediff.models.inference.codes import ShapeCode
@@ -138,12 +139,12 @@ def _handle_code(pipe: Pipeline, name: str, handle: str, codes: dict[str, bytes 
 
 
 def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationRequest, steps: int,
-                codes: dict[str, bytes | None], payload: bytes | None, progress: ProgressFn) -> ShapeCode:
-    """The shape code of one source: a stored handle, a generated sample, or an inline mesh encoded as
-    invert encodes it (:func:`wavediff.models.inference.inversion.code_of_mesh`)."""
+                codes: dict[str, bytes | None], payload: bytes | None, progress: ProgressFn,
+                volume: VolumeFn = in_process_volume) -> ShapeCode:
+    """The shape code of one source: a stored handle, a generated sample, or an inline mesh converted by
+    ``volume`` and encoded as invert encodes it (:func:`wavediff.models.inference.inversion.code_of_mesh`)."""
     from wavediff.models.inference import manipulation
     from wavediff.models.inference.inversion import code_of_mesh
-    from wavediff.models.representation.mesh_io import load_normalized
 
     if isinstance(source, HandleSource):
         return _handle_code(pipe, name, source.handle, codes)
@@ -151,15 +152,16 @@ def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationReq
         return manipulation.code_of_seed(pipe, source.seed, request.run_sampler(), steps, progress=progress,
                                          use_noise=request.noise == "inverted")
     data, file_type = _mesh_bytes(name, source, payload)
-    code, _, _ = code_of_mesh(pipe, load_normalized(data, file_type=file_type),
-                              refine_steps_for(request.noise, source.refine_steps),
+    converted = volume(data, file_type, pipe.preset.resolution, pipe.preset.clip)
+    code, _, _ = code_of_mesh(pipe, converted, refine_steps_for(request.noise, source.refine_steps),
                               source.refine_target, seed=request.seed or 0, progress=progress,
                               with_noise=request.noise == "inverted", sampling_steps=steps)
     return code
 
 
 def resolve_sources(pipe: Pipeline, request: ManipulationRequest, steps: int, codes: dict[str, bytes | None],
-                    payload: bytes | None, clock: StageClock) -> dict[str, ShapeCode]:
+                    payload: bytes | None, clock: StageClock, volume: VolumeFn = in_process_volume
+                    ) -> dict[str, ShapeCode]:
     """``{"a": code_a, "b": code_b}``; the ``resolve`` stage (a repeated source is resolved once)."""
     sources = request.sources()
     out: dict[str, ShapeCode] = {}
@@ -168,7 +170,8 @@ def resolve_sources(pipe: Pipeline, request: ManipulationRequest, steps: int, co
         _check(clock, "resolve", i, len(sources))
         key = source.model_dump_json()
         if key not in seen:
-            seen[key] = source_code(pipe, name, source, request, steps, codes, payload, clock.as_stage("resolve"))
+            seen[key] = source_code(pipe, name, source, request, steps, codes, payload, clock.as_stage("resolve"),
+                                    volume)
         out[name] = seen[key]
     _check(clock, "resolve", len(sources), len(sources))
     return out
@@ -246,11 +249,12 @@ def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool, s
 
 
 def manipulate(pipe: Pipeline, request: ManipulationRequest, steps: int, codes: dict[str, bytes | None],
-               payload: bytes | None, progress: ProgressFn, max_batch: int = 8) -> tuple[list[Made], dict[str, float]]:
+               payload: bytes | None, progress: ProgressFn, max_batch: int = 8,
+               volume: VolumeFn = in_process_volume) -> tuple[list[Made], dict[str, float]]:
     """Run one manipulation job sampling with ``steps`` (decided from the model's card): its output shapes
-    and the seconds per stage."""
+    and the seconds per stage. Inline meshes are converted by ``volume``."""
     clock = StageClock(progress)
-    z = resolve_sources(pipe, request, steps, codes, payload, clock)
+    z = resolve_sources(pipe, request, steps, codes, payload, clock, volume)
     generated = _generated(pipe, request, z, steps, clock, max_batch)
     _check(clock, "encoding", 0, 1)
     own = _own_codes(pipe, [g for g, _ in generated], request.noise == "inverted", steps,

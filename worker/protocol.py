@@ -35,6 +35,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import signal
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path, PurePath
@@ -73,6 +75,10 @@ class Keys:
     def queued(self) -> str:
         """Every model's queued jobs: what the queue bound counts."""
         return f"{self.ns}:queued"
+
+    def rate(self, client: str) -> str:
+        """A client's token bucket (the API's rate limit)."""
+        return f"{self.ns}:rate:{client}"
 
     def queued_in(self, model: str) -> str:
         """One model's queued jobs: positions (jobs ahead on the same model) and depth per model."""
@@ -293,3 +299,13 @@ def env_value(name: str, default: Any) -> Any:
     if isinstance(default, float):
         return float(raw)
     return raw or None if default is None else raw
+
+
+def die_with_parent() -> None:
+    """In a child before exec (Linux): SIGTERM it when the process that started it dies, so that a serve
+    killed with SIGKILL leaves no worker or redis-server behind. Elsewhere a no-op."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)

@@ -8,6 +8,7 @@ manipulation types' numerical glue lives in :mod:`worker.manipulate`.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
@@ -25,6 +26,7 @@ from wavediff.client.contract import (
 from wavediff.client.formats import EXPORT_FORMATS
 from wavediff.worker.manipulate import ProgressFn, manipulate
 from wavediff.worker.queue import StoredShape
+from wavediff.worker.sandbox import VolumeFn, in_process_volume
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
@@ -41,6 +43,10 @@ class JobInput:
     params: dict[str, Any]
     payload: bytes | None = None
     latents: dict[str, bytes | None] = field(default_factory=dict)  # handle -> .npy bytes (None: expired)
+    deadline: float | None = None  # time.monotonic() by which the job must end (the worker's job timeout)
+
+    def time_left(self) -> float | None:
+        return None if self.deadline is None else max(0.01, self.deadline - time.monotonic())
 
 
 @dataclass
@@ -51,10 +57,12 @@ class JobOutput:
 
 @dataclass(frozen=True)
 class RunOptions:
-    """Worker-wide knobs a runner needs: shapes per sampling call and the formats to store."""
+    """Worker-wide knobs a runner needs: shapes per sampling call, the formats to store, and how an upload
+    becomes a TSDF (in this process, or in the worker's :class:`~wavediff.worker.sandbox.MeshSandbox`)."""
 
     max_batch: int = 8
     formats: tuple[str, ...] = EXPORT_FORMATS
+    mesh_volume: VolumeFn = in_process_volume
 
 
 RunFn = Callable[["Pipeline", list[JobInput], ProgressFn, RunOptions], list[JobOutput]]
@@ -115,12 +123,15 @@ def load_pipeline(model: str | Path | None, device: str = "cpu", detail_backend:
 
 
 def describe_error(exc: BaseException) -> tuple[str, str]:
-    """``(error_type, message)`` for a job failure: the numerical core's typed errors keep their
-    ``error_type``; anything else is an ``internal_error`` (a bug, logged with its traceback)."""
+    """``(error_type, message)`` for a job failure, written for the job's user: the typed errors keep their
+    ``error_type`` and message; anything else is an ``internal_error`` whose exception class and text go
+    to the worker's log (a bug, logged with its traceback by the caller), not to the user."""
     error_type = getattr(type(exc), "error_type", None)
     if isinstance(error_type, str):
         return error_type, str(exc) or type(exc).__name__
-    return "internal_error", f"{type(exc).__name__}: {exc}"
+    if isinstance(exc, MemoryError):
+        return "internal_error", "the worker ran out of memory running this job; try fewer shapes at once"
+    return "internal_error", "the worker hit an internal error running this job; it is in the worker's log"
 
 
 def export_shape(mesh: trimesh.Trimesh, primary: str, code: ShapeCode | None, meta: dict[str, Any],
@@ -183,15 +194,21 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
 
         raise InvalidMesh("the uploaded mesh is missing (it expired before the job ran)")
     from wavediff.models.inference.inversion import invert
+    from wavediff.models.progress import check_progress
 
     sampler, steps = pipe.card.sampling(request)
-    res = invert(pipe, job.payload, file_type=job.params.get("file_type"), seed=request.seed, sampler=sampler,
+    check_progress(progress, "encoding", 0, 1)
+    t0 = time.perf_counter()
+    volume = options.mesh_volume(job.payload, job.params.get("file_type"), pipe.preset.resolution, pipe.preset.clip,
+                                 timeout_s=job.time_left())
+    upload_s = time.perf_counter() - t0
+    res = invert(pipe, volume, seed=request.seed, sampler=sampler,
                  steps=steps, refine_steps=request.run_refine_steps(), refine_target=request.refine_target,
                  progress=progress, noise=request.noise)
     t0 = time.perf_counter()
-    meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise}
+    meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise, "input_faces": volume.faces}
     shape = export_shape(res.mesh, request.format, res.code, meta, options.formats)
-    timings = {**{k: float(v) for k, v in res.timings.items()}, "export": time.perf_counter() - t0}
+    timings = {"upload": upload_s, **{k: float(v) for k, v in res.timings.items()}, "export": time.perf_counter() - t0}
     return [JobOutput([shape], timings)]
 
 
@@ -205,7 +222,8 @@ def run_manipulation(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     request = job.request
     assert isinstance(request, ManipulationRequest)
     _, steps = pipe.card.sampling(request)
-    made, timings = manipulate(pipe, request, steps, job.latents, job.payload, progress, options.max_batch)
+    volume = functools.partial(options.mesh_volume, timeout_s=job.time_left())
+    made, timings = manipulate(pipe, request, steps, job.latents, job.payload, progress, options.max_batch, volume)
     t0 = time.perf_counter()
     shapes = [export_shape(m.mesh, request.format, m.code, m.meta, options.formats) for m in made]
     return [JobOutput(shapes, {**timings, "export": time.perf_counter() - t0})]

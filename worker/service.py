@@ -26,10 +26,11 @@ import redis
 from pydantic import ValidationError
 
 from wavediff.client.contract import JOB_TYPES, JobRequest, ModelCard, is_model_name
-from wavediff.client.errors import HandleModelMismatch, ResultTooLarge
+from wavediff.client.errors import HandleModelMismatch, JobTimeout, ResultTooLarge
 from wavediff.worker.protocol import JobRecord, Keys, model_name
 from wavediff.worker.queue import Delivery, JobQueue, fit_results
 from wavediff.worker.runner import RUNNERS, JobInput, JobOutput, JobRunner, RunOptions, describe_error, load_pipeline
+from wavediff.worker.sandbox import MeshSandbox, SandboxLimits, in_process_volume
 from wavediff.worker.settings import WorkerSettings
 
 log = logging.getLogger("wavediff.worker")
@@ -49,6 +50,7 @@ class Pending:
     problem: tuple[str, str] | None = None  # (error_type, message) when the job cannot run here
     done: bool = False  # canceled or vanished while running: no result is written for it
     started_at: float = 0.0
+    deadline: float | None = None  # time.monotonic() past which the job fails as job_timeout
 
     @property
     def job_id(self) -> str:
@@ -66,7 +68,10 @@ class Worker:
         # the stream is the model's, named before loading so that a loading worker shows its model
         self.model = self.card.name if self.card is not None else model_name(settings.model)
         self.queue = JobQueue(self.redis, Keys(settings.namespace), self.model)
-        self.options = RunOptions(settings.max_batch, tuple(settings.format_list))
+        self.sandbox = (MeshSandbox(SandboxLimits(settings.mesh_memory_mb, settings.mesh_timeout_s, settings.threads))
+                        if settings.mesh_sandbox else None)
+        self.options = RunOptions(settings.max_batch, tuple(settings.format_list),
+                                  self.sandbox.volume if self.sandbox else in_process_volume)
         self.state = "loading"
         self.jobs_done = 0
         self._stop = threading.Event()  # stop taking jobs
@@ -97,9 +102,14 @@ class Worker:
                 self.card = self.pipe.card
                 if self.card.name != self.model:  # model_name() and the loaded folder disagree: a bug
                     raise RuntimeError(f"loaded model {self.card.name!r}, expected {self.model!r}")
+            if self.sandbox is not None:
+                self.sandbox.start()
         except Exception as exc:  # no model, no worker: say why and exit non-zero
             error_type, message = describe_error(exc)
-            log.error("cannot load the model (%s): %s", error_type, message)
+            if error_type == "internal_error":
+                log.exception("cannot load the model")
+            else:
+                log.error("cannot load the model (%s): %s", error_type, message)
             self._hb_stop.set()
             self._safely(lambda: self.queue.deregister(self.id))
             return 2
@@ -157,6 +167,8 @@ class Worker:
             self._retry(functools.partial(self.queue.hand_back, p.d, self.id), "hand back")
             self._release(p.d)
         self._safely(lambda: self.queue.deregister(self.id))
+        if self.sandbox is not None:
+            self.sandbox.close()
         log.info("worker %s stopped after %d jobs", self.id, self.jobs_done)
 
     # -- heartbeat -----------------------------------------------------------------------------------
@@ -270,6 +282,8 @@ class Worker:
             if isinstance(outcome, int):
                 started.append(p)
                 p.started_at = time.time()
+                if self.settings.job_timeout_s > 0:
+                    p.deadline = time.monotonic() + self.settings.job_timeout_s
                 wait = max(0.0, p.started_at - p.record.created_at)
                 self._safely(functools.partial(self.queue.observe, "queue_wait_seconds", p.record.type, wait))
             else:
@@ -290,7 +304,7 @@ class Worker:
             assert p.request is not None  # a job without a request has a problem and never runs
             inputs.append(JobInput(p.job_id, p.request, p.record.params,
                                    self.queue.payload(p.job_id) if runner.uses_upload else None,
-                                   {h: self.queue.handle_latent(h) for h in p.request.handles()}))
+                                   {h: self.queue.handle_latent(h) for h in p.request.handles()}, p.deadline))
         size = sum(p.size for p in jobs)
         t0 = time.perf_counter()
         try:
@@ -348,9 +362,15 @@ class Worker:
                                                {"stage": stage, "step": int(step), "total": int(total)})
             except redis.RedisError:
                 return True  # progress is best effort; the result is written with retries
+            now = time.monotonic()
             for p in live:
                 flag = flags.get(p.job_id, "0")
-                if flag == "1":
+                if p.deadline is not None and now > p.deadline:
+                    message = (f"the job ran past this worker's limit of {self.settings.job_timeout_s:g} s per job "
+                               f"(stopped at {stage} step {step}/{total}); ask for fewer shapes or steps")
+                    self._end(p, functools.partial(self.queue.fail, p.d, self.id, JobTimeout.error_type, message))
+                    log.info("job %s timed out at %s step %d/%d", p.job_id, stage, step, total)
+                elif flag == "1":
                     self._end(p, functools.partial(self.queue.cancel_running, p.d, self.id))
                     log.info("job %s canceled at %s step %d/%d", p.job_id, stage, step, total)
                 elif flag == "gone":

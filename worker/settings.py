@@ -30,6 +30,10 @@ class WorkerSettings:
     drain_timeout_s: float = 60.0  # after SIGTERM, how long the current batch may run before hand-back
     heartbeat_file: str | None = None  # touched every heartbeat, for container health checks
     poll_ms: int = 1000  # blocking read time; bounds how fast a stop request is noticed
+    job_timeout_s: float = 600.0  # wall-clock limit per job from its start; 0 = none
+    mesh_sandbox: bool = True  # convert uploads in a child process with the two budgets below
+    mesh_timeout_s: float = 120.0  # per uploaded mesh (parse + TSDF); 0 = only the job timeout
+    mesh_memory_mb: float = 4096.0  # address space of the sandbox child; 0 = no cap
 
     @classmethod
     def from_env(cls, **overrides: Any) -> WorkerSettings:
@@ -45,6 +49,8 @@ class WorkerSettings:
             raise ValueError("reclaim_idle_ms must be at least 3x heartbeat_ms, or live jobs get reclaimed")
         if self.max_deliveries < 1:
             raise ValueError("max_deliveries must be at least 1")
+        if min(self.job_timeout_s, self.mesh_timeout_s, self.mesh_memory_mb) < 0:
+            raise ValueError("job_timeout_s, mesh_timeout_s and mesh_memory_mb must be >= 0 (0 = no limit)")
         if self.precision not in ("auto", "fp32", "bf16"):
             raise ValueError(f"precision must be auto, fp32 or bf16, not {self.precision!r}")
         unknown = set(self.format_list) - set(EXPORT_FORMATS)

@@ -21,6 +21,7 @@ from wavediff.models.inference.codes import ShapeCode
 from wavediff.models.inference.pipeline import Pipeline, check_noise_mode
 from wavediff.models.progress import ProgressFn, check_progress
 from wavediff.models.representation.mesh_io import load_normalized, normalize_mesh
+from wavediff.models.representation.upload import SURFACE_POINTS, MeshVolume
 
 REFINE_TARGETS = ("projections", "latent")
 
@@ -58,18 +59,18 @@ def refine_projections(pipe: Pipeline, coarse: torch.Tensor, z0: torch.Tensor, s
     return ShapeCode(base.z, offset.detach()[0].cpu().numpy()), losses
 
 
-def code_of_mesh(pipe: Pipeline, mesh: trimesh.Trimesh, refine_steps: int = 400,
+def code_of_mesh(pipe: Pipeline, mesh: trimesh.Trimesh | MeshVolume, refine_steps: int = 400,
                  refine_target: str = "projections", seed: int = 0, progress: ProgressFn | None = None,
                  with_noise: bool = True, sampling_steps: int | None = None) -> tuple[ShapeCode, list[float], dict]:
-    """A normalised mesh's code: z = Enc(C), then ``refine_steps`` of shape-guided refinement of
-    ``refine_target``, then (``with_noise``) its x_T by DDIM inversion under that code, in
+    """A normalised mesh's (or an upload's :class:`MeshVolume`'s) code: z = Enc(C), then ``refine_steps``
+    of shape-guided refinement of ``refine_target``, then (``with_noise``) its x_T by DDIM inversion under that code, in
     :meth:`Pipeline.noise_steps` of ``sampling_steps``; also the refinement losses and the seconds of
     each phase."""
     if refine_target not in REFINE_TARGETS:
         raise InvalidRequest(f"refine_target must be one of {REFINE_TARGETS}")
     t0 = time.perf_counter()
     check_progress(progress, "encoding", 0, 1)
-    coarse = pipe.coarse_of_mesh(mesh)
+    coarse = pipe.coarse_of_tsdf(mesh.tsdf) if isinstance(mesh, MeshVolume) else pipe.coarse_of_mesh(mesh)
     z = pipe.encode(coarse)
     timings = {"encoding": time.perf_counter() - t0}
     code, losses = ShapeCode(z[0].cpu().numpy()), []
@@ -109,20 +110,27 @@ def _refine(pipe: Pipeline, params: list[torch.Tensor], eps: Callable[[torch.Ten
     return losses
 
 
-def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh, file_type: str | None = None, seed: int = 0,
+def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type: str | None = None, seed: int = 0,
            sampler: str = "ddim", steps: int = 100, refine_steps: int = 400, refine_target: str = "projections",
            progress: ProgressFn | None = None, noise: str = "inverted") -> InversionResult:
     """Uploaded mesh → code (:func:`code_of_mesh`) → conditional sampling → mesh, with Chamfer.
 
     ``noise='inverted'`` samples by deterministic DDIM from the shape's own x_T (``sampler`` must
     then be ddim): the output is the input as the model can represent it. ``'seed'`` is the paper's
-    conditional sampling from the seed's noise, where only the code carries the shape."""
+    conditional sampling from the seed's noise, where only the code carries the shape.
+
+    A :class:`MeshVolume` (an upload already converted, e.g. in the worker's sandbox) skips parsing."""
     check_noise_mode(noise, sampler)
-    mesh_in = (normalize_mesh(mesh) if isinstance(mesh, trimesh.Trimesh)
-               else load_normalized(mesh, file_type=file_type))
+    if isinstance(mesh, MeshVolume):
+        mesh_in: trimesh.Trimesh | MeshVolume = mesh
+        surface = mesh.surface
+    else:
+        mesh_in = (normalize_mesh(mesh) if isinstance(mesh, trimesh.Trimesh)
+                   else load_normalized(mesh, file_type=file_type))
+        surface = sample_surface(mesh_in, SURFACE_POINTS, seed=0)
     code, losses, t = code_of_mesh(pipe, mesh_in, refine_steps, refine_target, seed, progress,
                                    sampling_steps=steps)
     shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code], use_noise=noise == "inverted")[0]
     t.update(shape.timings)
-    cd = chamfer_distance(sample_surface(mesh_in, 2048, seed=0), sample_surface(shape.mesh, 2048, seed=0))
+    cd = chamfer_distance(surface, sample_surface(shape.mesh, SURFACE_POINTS, seed=0))
     return InversionResult(shape.mesh, code, float(cd), t, losses)

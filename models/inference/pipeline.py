@@ -266,10 +266,16 @@ class Pipeline:
         """Normalised mesh → TSDF at the preset's grid → coarse volume (1,1,C,C,C), unscaled."""
         from wavediff.models.representation.tsdf import compute_tsdf
 
+        return self.coarse_of_tsdf(compute_tsdf(mesh, self.preset.resolution, self.preset.clip))
+
+    def coarse_of_tsdf(self, sdf: np.ndarray) -> torch.Tensor:
+        """A TSDF on the preset's grid → coarse volume (1,1,C,C,C), unscaled."""
         p = self.preset
-        sdf = compute_tsdf(mesh, p.resolution, p.clip)
+        if sdf.shape != (p.resolution,) * 3:
+            raise ValueError(f"a TSDF of shape {sdf.shape} does not fit this model's {p.resolution}³ grid")
         with torch.no_grad():
-            pyr = wavelet.decompose(torch.from_numpy(sdf)[None, None].to(self.device), p.levels, p.wavelet)
+            pyr = wavelet.decompose(torch.from_numpy(np.ascontiguousarray(sdf))[None, None].to(self.device),
+                                    p.levels, p.wavelet)
         return pyr.coarse
 
     # -- jobs -----------------------------------------------------------------------------------

@@ -7,15 +7,19 @@ Normalisation follows the authors' convention: centre on the bounding-box centre
 from __future__ import annotations
 
 import io
+import logging
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from wavediff.client.errors import InvalidMesh as ContractInvalidMesh
+from wavediff.client.errors import MeshTooLarge as ContractMeshTooLarge
 from wavediff.client.formats import EXPORT_FORMATS, MIME_TYPES, sniff_format
+from wavediff.client.mesh_check import ACCEPTED, DEFAULT_MAX_FACES, check_mesh_file, unrecognised_message
 from wavediff.models.errors import InvalidMesh, MeshTooLarge
 
-DEFAULT_MAX_FACES = 2_000_000
+log = logging.getLogger(__name__)
 
 
 def _to_single_mesh(loaded: object) -> trimesh.Trimesh:
@@ -38,14 +42,18 @@ def load_mesh(
 ) -> trimesh.Trimesh:
     """Read any format trimesh reads (scenes merged, node transforms applied) and validate it.
 
-    Raises :class:`InvalidMesh` (or :class:`MeshTooLarge`) with a message a user can act on.
+    Bytes are checked structurally first (:func:`check_mesh_file`), so a lying header is refused before
+    a parser allocates what it claims. Raises :class:`InvalidMesh` (or :class:`MeshTooLarge`) with a
+    message a user can act on; the parser's own exception goes to the log, not into the message.
     """
     try:
         if isinstance(source, bytes | bytearray):
-            file_type = file_type or sniff_format(bytes(source))
+            data = bytes(source)
+            file_type = file_type or sniff_format(data)
             if file_type is None:
-                raise InvalidMesh("unrecognised mesh file content (expected OBJ, OFF, PLY, STL, GLB or glTF)")
-            loaded = trimesh.load(io.BytesIO(bytes(source)), file_type=file_type, process=False, force=None)
+                raise InvalidMesh(unrecognised_message(data))
+            _check_structure(data, file_type, max_faces)
+            loaded = trimesh.load(io.BytesIO(data), file_type=file_type, process=False, force=None)
         else:
             path = Path(source)
             if not path.is_file():
@@ -53,11 +61,26 @@ def load_mesh(
             loaded = trimesh.load(str(path), file_type=file_type, process=False)
     except InvalidMesh:
         raise
+    except MemoryError:
+        raise  # the worker's memory guard reports it
     except Exception as exc:  # trimesh raises many unrelated types on malformed files
-        raise InvalidMesh(f"could not parse mesh: {type(exc).__name__}: {exc}") from exc
+        log.info("mesh parser failed: %s: %s", type(exc).__name__, exc)
+        kind = (file_type or Path(str(source)).suffix.lstrip(".") or "mesh").upper()
+        raise InvalidMesh(f"the file could not be read as {kind}: it is damaged, truncated, or uses a part of "
+                          f"the format that is not supported; {ACCEPTED}") from exc
     mesh = _to_single_mesh(loaded)
     validate_mesh(mesh, max_faces=max_faces)
     return mesh
+
+
+def _check_structure(data: bytes, file_type: str, max_faces: int) -> None:
+    """:func:`check_mesh_file`, raising this package's error classes (same wire ``error_type``)."""
+    try:
+        check_mesh_file(data, file_type, max_faces)
+    except ContractMeshTooLarge as exc:
+        raise MeshTooLarge(exc.message) from None
+    except ContractInvalidMesh as exc:
+        raise InvalidMesh(exc.message) from None
 
 
 def validate_mesh(mesh: trimesh.Trimesh, max_faces: int = DEFAULT_MAX_FACES) -> None:

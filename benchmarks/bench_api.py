@@ -1,0 +1,159 @@
+"""Open-loop load on the API while a worker runs real jobs: latency percentiles per route, errors, 429s.
+
+Requests leave on a fixed schedule (rate r: request i at t0 + i/r) whether or not earlier ones have
+answered, and each latency is measured from its scheduled time, so a stalled server shows up as latency
+instead of as a lower request rate (no coordinated omission). The mix is POST /v1/generate and
+GET /v1/jobs/{id} of jobs already submitted. Once the queue bound is reached, POST must answer 429 with
+Retry-After; those are counted apart from errors.
+
+    python benchmarks/bench_api.py --rate 200 --duration 60               # own redis + API + tiny worker
+    python benchmarks/bench_api.py --rate 200 --duration 60 --model chair # the bundled chair model's worker
+    python benchmarks/bench_api.py --url http://127.0.0.1:8000 ...        # an existing deployment
+    python benchmarks/bench_api.py --sweep 100,200,400,800 --duration 20  # the highest sustained rate
+    python benchmarks/bench_api.py --worker-nice 19 ...                   # the worker at low CPU priority
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import random
+import statistics
+import tempfile
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+TARGETS_MS = {"POST /v1/generate": 50.0, "GET /v1/jobs/{id}": 20.0}  # p99 targets
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {}
+    qs = statistics.quantiles(values, n=100, method="inclusive") if len(values) > 1 else [values[0]] * 99
+    return {"p50": qs[49], "p95": qs[94], "p99": qs[98], "max": max(values)}
+
+
+async def run_load(url: str, rate: float, duration: float, post_share: float, seed: int = 0,
+                   headers: dict[str, str] | None = None) -> dict[str, Any]:
+    """Fire ``rate`` requests/s for ``duration`` s; returns counts and latency percentiles (ms) per route."""
+    rng = random.Random(seed)
+    limits = httpx.Limits(max_connections=512, max_keepalive_connections=512)
+    job_ids: list[str] = []
+    lat: dict[str, list[float]] = {"POST /v1/generate": [], "GET /v1/jobs/{id}": []}
+    counts: dict[str, dict[str, int]] = {k: {} for k in lat}
+    retry_after_missing = 0
+    late_starts: list[float] = []
+    async with httpx.AsyncClient(base_url=url, timeout=30, limits=limits, headers=headers) as client:
+        while True:  # one id to poll from the start (the queue may still be full from an earlier rate)
+            seeded = await client.post("/v1/generate", json={"n": 1, "steps": 1})
+            if seeded.status_code == 202:
+                job_ids.append(seeded.json()["job_id"])
+                break
+            await asyncio.sleep(float(seeded.headers.get("retry-after", 1)))
+
+        async def one(i: int, scheduled: float) -> None:
+            nonlocal retry_after_missing
+            post = rng.random() < post_share
+            route = "POST /v1/generate" if post else "GET /v1/jobs/{id}"
+            late_starts.append(time.perf_counter() - scheduled)
+            try:
+                if post:
+                    resp = await client.post("/v1/generate", json={"n": 1, "steps": 1, "seed": i})
+                else:
+                    resp = await client.get(f"/v1/jobs/{rng.choice(job_ids)}")
+                code = str(resp.status_code)
+                if post and resp.status_code == 202:
+                    job_ids.append(resp.json()["job_id"])
+                if resp.status_code == 429 and "retry-after" not in resp.headers:
+                    retry_after_missing += 1
+            except httpx.HTTPError as exc:
+                code = type(exc).__name__
+            lat[route].append((time.perf_counter() - scheduled) * 1000)
+            counts[route][code] = counts[route].get(code, 0) + 1
+
+        tasks = []
+        t0 = time.perf_counter()
+        n = int(rate * duration)
+        for i in range(n):
+            scheduled = t0 + i / rate
+            delay = scheduled - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            tasks.append(asyncio.create_task(one(i, scheduled)))
+        await asyncio.gather(*tasks)
+        elapsed = time.perf_counter() - t0
+    report: dict[str, Any] = {"rate": rate, "duration_s": duration, "requests": n, "elapsed_s": round(elapsed, 2),
+                              "achieved_rate": round(n / elapsed, 1), "routes": {}}
+    for route, values in lat.items():
+        codes = counts[route]
+        errors = sum(v for k, v in codes.items() if not (k.startswith("2") or k == "429"))
+        report["routes"][route] = {"count": len(values), "codes": codes, "errors": errors,
+                                   "latency_ms": {k: round(v, 2) for k, v in _percentiles(values).items()},
+                                   "p99_target_ms": TARGETS_MS[route]}
+    report["429_without_retry_after"] = retry_after_missing
+    report["client_lag_ms_p99"] = round(_percentiles([x * 1000 for x in late_starts]).get("p99", 0.0), 2)
+    return report
+
+
+def _meets(report: dict[str, Any]) -> bool:
+    return all(r["errors"] == 0 and r["latency_ms"].get("p99", 1e9) <= r["p99_target_ms"]
+               for r in report["routes"].values()) and report["429_without_retry_after"] == 0
+
+
+def _print(report: dict[str, Any]) -> None:
+    print(f"rate {report['rate']:g}/s for {report['duration_s']:g} s: {report['requests']} requests, "
+          f"achieved {report['achieved_rate']}/s, client lag p99 {report['client_lag_ms_p99']} ms")
+    for route, r in report["routes"].items():
+        lat = r["latency_ms"]
+        print(f"  {route:20s} n={r['count']:5d} p50 {lat.get('p50', 0):7.2f}  p95 {lat.get('p95', 0):7.2f}  "
+              f"p99 {lat.get('p99', 0):7.2f} ms (target {r['p99_target_ms']:g})  codes {r['codes']}  "
+              f"errors {r['errors']}")
+    print(f"  429 without Retry-After: {report['429_without_retry_after']};  meets targets: {_meets(report)}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--url", help="an existing API; default: start redis + API + one worker here")
+    ap.add_argument("--model", default=None, help="the worker's model (default: a tiny random model)")
+    ap.add_argument("--rate", type=float, default=200.0)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--post-share", type=float, default=0.5, help="share of requests that are POST /v1/generate")
+    ap.add_argument("--sweep", default="", help="comma-separated rates: report each, then the highest that met")
+    ap.add_argument("--worker-nice", type=int, default=0,
+                    help="run the worker under nice N (a CPU-bound worker beside its API)")
+    ap.add_argument("--json", type=Path, help="write the reports here")
+    args = ap.parse_args()
+    rates = [float(r) for r in args.sweep.split(",") if r] or [args.rate]
+    with ExitStack() as stack:
+        url = args.url
+        if url is None:
+            from service_stack import api_stack, worker
+
+            redis_url, url = stack.enter_context(api_stack())
+            model = args.model
+            if model is None:
+                from wavediff.models.inference.pipeline import Pipeline
+
+                model = str(Path(tempfile.mkdtemp()) / "tiny")
+                Pipeline.random("tiny", seed=0).save(model)
+            log = Path(tempfile.gettempdir()) / "bench_api_worker.log"
+            stack.enter_context(worker(redis_url, model, ["--threads", "1"], log, nice=args.worker_nice))
+        reports = []
+        for rate in rates:
+            report = asyncio.run(run_load(url, rate, args.duration, args.post_share))
+            _print(report)
+            reports.append(report)
+        met = [r["rate"] for r in reports if _meets(r)]
+        if len(rates) > 1:
+            print(f"highest rate that met every target: {max(met) if met else 'none'}")
+        if args.json:
+            args.json.write_text(json.dumps(reports, indent=1))
+
+
+if __name__ == "__main__":
+    main()

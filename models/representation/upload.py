@@ -1,0 +1,36 @@
+"""An uploaded mesh file → what the networks need of it: its TSDF on the model's grid and a surface sample.
+
+This is the only stage whose cost an upload decides (parsing, then the distance field over every face),
+so it is one function of plain arrays, without torch: a worker can run it in a child process with a time
+and memory budget (:mod:`wavediff.worker.sandbox`) and get back a few megabytes, never the mesh.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SURFACE_POINTS = 2048  # what the inversion's Chamfer distance compares
+
+
+@dataclass(frozen=True)
+class MeshVolume:
+    """An upload, normalised (longest side spans [-0.9, 0.9]) and sampled on the model's grid."""
+
+    tsdf: np.ndarray  # (R, R, R) float32, 'ij' order on linspace(-1, 1, R)
+    surface: np.ndarray  # (SURFACE_POINTS, 3) float32 points on the normalised surface
+    faces: int  # of the uploaded mesh, for logs and job metadata
+
+
+def mesh_volume(data: bytes, file_type: str | None, resolution: int, clip: float,
+                max_faces: int | None = None) -> MeshVolume:
+    """Parse, validate and normalise ``data``, then its TSDF and surface sample (deterministic)."""
+    from wavediff.models.evaluation.sampling import sample_surface
+    from wavediff.models.representation.mesh_io import DEFAULT_MAX_FACES, load_normalized
+    from wavediff.models.representation.tsdf import compute_tsdf
+
+    mesh = load_normalized(data, file_type=file_type, max_faces=max_faces or DEFAULT_MAX_FACES)
+    sdf = compute_tsdf(mesh, resolution, clip).astype(np.float32, copy=False)
+    surface = np.asarray(sample_surface(mesh, SURFACE_POINTS, seed=0), dtype=np.float32)
+    return MeshVolume(sdf, surface, int(len(mesh.faces)))

@@ -1,0 +1,62 @@
+"""uvicorn's h11 protocol with a deadline for each request head (slowloris).
+
+uvicorn 0.57 closes a connection that is idle between requests (``timeout_keep_alive``), but not one that
+has sent part of a request head and then trickles or stops: such connections stay open for ever, and
+enough of them exhaust file descriptors. This subclass gives every request head ``head_timeout`` seconds
+from its first byte (from the connection's opening, for the first request) and closes the connection
+when it is not complete by then. Bodies are bounded by :class:`wavediff.server.limits.BodySizeLimit`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from uvicorn.protocols.http.h11_impl import H11Protocol
+
+DEFAULT_HEAD_TIMEOUT_S = 10.0
+
+
+class HeadTimeoutH11Protocol(H11Protocol):
+    head_timeout: float = DEFAULT_HEAD_TIMEOUT_S
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._head_timer: asyncio.TimerHandle | None = None
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._arm()
+
+    def data_received(self, data: bytes) -> None:
+        super().data_received(data)
+        if self._in_request():
+            self._disarm()
+        elif self._head_timer is None and not self.transport.is_closing():
+            self._arm()  # the first bytes of the next request head
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._disarm()
+        super().connection_lost(exc)
+
+    def _in_request(self) -> bool:
+        return self.cycle is not None and not self.cycle.response_complete
+
+    def _arm(self) -> None:
+        self._head_timer = self.loop.call_later(self.head_timeout, self._head_timed_out)
+
+    def _disarm(self) -> None:
+        if self._head_timer is not None:
+            self._head_timer.cancel()
+            self._head_timer = None
+
+    def _head_timed_out(self) -> None:
+        self._head_timer = None
+        if not self._in_request() and not self.transport.is_closing():
+            self.logger.info("closing a connection whose request head took over %g s", self.head_timeout)
+            self.transport.close()
+
+
+def protocol_with(head_timeout: float) -> type[HeadTimeoutH11Protocol]:
+    """The protocol class for ``uvicorn.Config(http=...)`` with this deadline."""
+    return type("HeadTimeoutH11Protocol", (HeadTimeoutH11Protocol,), {"head_timeout": head_timeout})
