@@ -2,8 +2,8 @@
 built to make a trusting parser allocate, loop or read outside the upload.
 
 :data:`HOSTILE` names each with what the service must answer: the HTTP status at submission, or
-``None`` where the file is well-formed enough to be accepted and must then end as a failed job with
-one of :data:`JOB_ERRORS`.
+``None`` where the file is well-formed enough to be accepted: its job then succeeds (the geometry is fine
+and nothing it references is read) or fails with one of :data:`JOB_ERRORS`.
 """
 
 from __future__ import annotations
@@ -167,7 +167,7 @@ def gltf_data_uri_lie() -> bytes:
 class Hostile:
     name: str  # upload file name (never trusted: content is sniffed)
     make: Callable[[], bytes]
-    status: int | None  # the HTTP answer at submission, or None: accepted, then a failed job
+    status: int | None  # the HTTP answer at submission, or None: accepted (202)
     error_type: str | None = None  # expected error_type, where one is certain
 
 
