@@ -84,6 +84,7 @@ def test_every_hostile_file(stack: Any, http: httpx.Client) -> None:
     soup = outcomes["triangle_soup.obj"]
     assert soup["status"] == "failed" and soup["error"]["error_type"] == "mesh_too_complex", soup
     assert outcomes["external_refs.obj"]["status"] == "succeeded"  # its geometry is fine; its references ignored
+    assert outcomes["latin1.obj"]["status"] == "succeeded"
     assert worker.alive() and stack.workers == [worker]
     assert _rss_mb(worker.pid) < rss_before + 300, (rss_before, _rss_mb(worker.pid))
     job = http.post("/v1/generate", json={"n": 1, "steps": 2}).json()["job_id"]  # and it still works
