@@ -41,16 +41,14 @@ from wavediff.client.errors import (
     QueueFull,
     ResultExpired,
     ResultNotFound,
-    UnsupportedMediaType,
 )
-from wavediff.client.formats import MIME_TYPES, UPLOAD_FORMATS, sniff_format
-from wavediff.client.mesh_check import check_mesh_file, unrecognised_message
+from wavediff.client.formats import MIME_TYPES, UPLOAD_FORMATS
 from wavediff.server.catalog import Catalog
 from wavediff.server.deps import load_job, require_api_key, settings_of, store_of
 from wavediff.server.errors import error_response
 from wavediff.server.limits import BodyTooLarge
 from wavediff.server.ratelimit import rate_limit
-from wavediff.server.sources import prepare_sources
+from wavediff.server.sources import mesh_file_type, prepare_sources
 from wavediff.server.views import job_info, job_path
 from wavediff.worker.protocol import JobRecord, request_fingerprint
 
@@ -225,10 +223,7 @@ async def submit_invert(request: Request, idempotency_key: str | None = IDEMPOTE
     if not data:
         raise RequestValidationError([{"loc": ("body", "file"), "msg": "the uploaded file is empty",
                                        "type": "too_short"}])
-    file_type = sniff_format(data)
-    if file_type is None:
-        raise UnsupportedMediaType(unrecognised_message(data))
-    await run_in_threadpool(check_mesh_file, data, file_type)  # a 32 MB glTF's JSON must not block the loop
+    file_type = await run_in_threadpool(mesh_file_type, data)  # a 32 MB glTF's JSON must not block the loop
     filename = (upload.filename or "upload")[-200:]
     extra = {"file_type": file_type, "filename": filename, "upload_bytes": len(data)}
     return await enqueue(request, "invert", options, idempotency_key, payload=data, extra=extra)

@@ -14,6 +14,8 @@ import binascii
 import hashlib
 import time
 
+from starlette.concurrency import run_in_threadpool
+
 from wavediff.client.contract import (
     HandleSource,
     JobStatus,
@@ -87,11 +89,18 @@ def decode_mesh(text: str, name: str, max_bytes: int) -> tuple[bytes, str]:
         raise BodyTooLarge(max_bytes)
     if not data:
         raise BadRequest(f"source {name!r}: the mesh is empty")
+    return data, mesh_file_type(data, prefix=f"source {name!r}: ")
+
+
+def mesh_file_type(data: bytes, prefix: str = "") -> str:
+    """The sniffed type of an uploaded mesh, once its structure has passed :func:`check_mesh_file`:
+    415 for what is no mesh, 413/422 for a file whose header lies or declares too much. Up to a second
+    for a large glTF's JSON, so callers run it in a thread."""
     file_type = sniff_format(data)
     if file_type is None:
-        raise UnsupportedMediaType(unrecognised_message(data, prefix=f"source {name!r}: "))
+        raise UnsupportedMediaType(unrecognised_message(data, prefix=prefix))
     check_mesh_file(data, file_type)
-    return data, file_type
+    return file_type
 
 
 async def prepare_sources(store: AsyncJobStore, options: ManipulationRequest, max_upload_bytes: int, model: str
@@ -105,7 +114,7 @@ async def prepare_sources(store: AsyncJobStore, options: ManipulationRequest, ma
         if isinstance(source, HandleSource):
             await check_handle(store, source.handle, model)
         elif isinstance(source, MeshSource):
-            data, file_type = decode_mesh(source.mesh, name, max_upload_bytes)
+            data, file_type = await run_in_threadpool(decode_mesh, source.mesh, name, max_upload_bytes)
             digest = hashlib.sha256(data).hexdigest()
             if digest not in refs:
                 refs[digest] = UploadRef(offset=len(blob), size=len(data), file_type=file_type)

@@ -43,6 +43,24 @@ def _card(raw: str | None) -> ModelCard | None:
         return None
 
 
+# The rate limit's token bucket (server.ratelimit). KEYS[1] the client's bucket; ARGV rate (tokens/s),
+# burst. Redis's own clock, so API hosts whose clocks disagree still share one bucket.
+TOKEN_BUCKET = """
+local now_t = redis.call('TIME')
+local now = tonumber(now_t[1]) * 1000 + math.floor(tonumber(now_t[2]) / 1000)
+local rate, burst = tonumber(ARGV[1]), tonumber(ARGV[2])
+local state = redis.call('HMGET', KEYS[1], 'tokens', 'ts')
+local tokens = tonumber(state[1]) or burst
+local ts = tonumber(state[2]) or now
+tokens = math.min(burst, tokens + math.max(0, now - ts) * rate / 1000)
+local wait_ms = 0
+if tokens >= 1 then tokens = tokens - 1 else wait_ms = math.ceil((1 - tokens) * 1000 / rate) end
+redis.call('HSET', KEYS[1], 'tokens', tostring(tokens), 'ts', now)
+redis.call('PEXPIRE', KEYS[1], math.ceil(burst * 1000 / rate) + 1000)
+return wait_ms
+"""
+
+
 class AsyncJobStore:
     """What the API does with Redis: submit, read, cancel, fetch results, observe the fleet."""
 
@@ -51,6 +69,11 @@ class AsyncJobStore:
         self.keys = keys or Keys()
         self._submit = client.register_script(SUBMIT_SCRIPT)
         self._cancel = client.register_script(CANCEL_SCRIPT)
+        self._token = client.register_script(TOKEN_BUCKET)
+
+    async def spend_token(self, client: str, rate: float, burst: int) -> int:
+        """Take one token of ``client``'s bucket: 0, or the milliseconds until one is there."""
+        return int(await self._token(keys=[self.keys.rate(client)], args=[rate, burst]))
 
     async def ping(self) -> bool:
         return bool(await self.redis.ping())

@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import io
 import json
+import re
 import struct
 import zipfile
 from collections.abc import Callable
@@ -18,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# What a message for users must not contain: exception class names, tracebacks, reprs of internals.
+RAW = re.compile(r"\b\w+(Error|Exception)\b|Traceback|NoneType|object is not|\bat 0x[0-9a-f]+")
 JOB_ERRORS = {"invalid_mesh", "mesh_too_large", "mesh_too_complex", "empty_surface", "job_timeout"}
 
 

@@ -15,12 +15,11 @@ from urllib.parse import urlparse
 
 import httpx
 import pytest
-from hostile_files import HOSTILE, JOB_ERRORS, obj_triangle_soup
+from hostile_files import HOSTILE, JOB_ERRORS, RAW, obj_triangle_soup
 
 pytest_plugins = ["service_fixtures"]
 pytestmark = pytest.mark.slow
 
-RAW = re.compile(r"\b\w+(Error|Exception)\b|Traceback|NoneType|object is not")
 HEAD_TIMEOUT_S = 2.0
 BUDGETS = ["--mesh-timeout", "3", "--mesh-memory-mb", "2048", "--job-timeout", "8"]
 

@@ -5,7 +5,6 @@ The same files through a real API, Redis and worker: ``tests/test_e2e_hostile.py
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 import textwrap
@@ -14,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import trimesh
-from hostile_files import HOSTILE, obj_external_references, obj_triangle_soup
+from hostile_files import HOSTILE, RAW, obj_external_references, obj_triangle_soup
 
 from wavediff.client.errors import InvalidMesh, MeshTooComplex, MeshTooLarge
 from wavediff.client.formats import sniff_format
@@ -22,9 +21,6 @@ from wavediff.client.mesh_check import check_mesh_file
 from wavediff.models.errors import InvalidMesh as CoreInvalidMesh
 from wavediff.models.representation.mesh_io import export_mesh, load_mesh
 from wavediff.worker.sandbox import MeshSandbox, SandboxLimits
-
-# What a message for users must not contain: exception class names, tracebacks, reprs of internals.
-RAW = re.compile(r"\b\w+(Error|Exception)\b|Traceback|NoneType|object is not|\bat 0x[0-9a-f]+")
 
 
 @pytest.mark.parametrize("hostile", [h for h in HOSTILE if h.status is not None], ids=lambda h: h.name)

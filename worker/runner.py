@@ -103,22 +103,22 @@ def model_folder(model: str | Path | None) -> Path:
 
 
 def load_pipeline(model: str | Path | None, device: str = "cpu", detail_backend: str = "torch",
-                  threads: int | None = None, precision: str = "auto") -> Pipeline:
+                  threads: int | None = None, precision: str = "auto", warm_tsdf: bool = True) -> Pipeline:
     """Load once per worker process (``model`` as :func:`model_folder` reads it). ``threads`` caps torch's
-    CPU threads (several workers on one host should share the cores, not oversubscribe them)."""
+    CPU threads (several workers on one host should share the cores, not oversubscribe them). ``warm_tsdf``
+    compiles the TSDF kernels here; a worker whose uploads are converted in its sandbox does not need them."""
+    from wavediff.models.representation import tsdf
+
     if threads:
         import torch
 
         torch.set_num_threads(threads)
-        import numba
-
-        most = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # numba.config sets it via globals()
-        numba.set_num_threads(min(threads, most))
+        tsdf.set_threads(threads)
     from wavediff.models.inference.pipeline import Pipeline
-    from wavediff.models.representation.tsdf import warm_up
 
     pipe = Pipeline.load(model_folder(model), device=device, detail_backend=detail_backend, precision=precision)
-    warm_up()  # compile (or load from numba's cache) the TSDF kernels now, not in the first invert job
+    if warm_tsdf:
+        tsdf.warm_up()  # compile (or load from numba's cache) the TSDF kernels now, not in the first invert job
     return pipe
 
 

@@ -47,14 +47,12 @@ def _child(conn: Connection, limits: SandboxLimits) -> None:
 
         cap = int(limits.memory_mb * 2**20)
         resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
-    if limits.threads:
-        import numba
-
-        numba.set_num_threads(min(limits.threads, numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
-    from wavediff.models.representation.tsdf import warm_up
+    from wavediff.models.representation import tsdf
     from wavediff.models.representation.upload import mesh_volume
 
-    warm_up()
+    if limits.threads:
+        tsdf.set_threads(limits.threads)
+    tsdf.warm_up()
     conn.send(("ready",))
     while True:
         try:

@@ -98,7 +98,7 @@ class Worker:
                 log.info("loading model %s on %s", self.settings.model or "(bundled)", self.settings.device)
                 settings = self.settings
                 self.pipe = load_pipeline(settings.model, settings.device, settings.detail_backend, settings.threads,
-                                          settings.precision)
+                                          settings.precision, warm_tsdf=self.sandbox is None)
                 self.card = self.pipe.card
                 if self.card.name != self.model:  # model_name() and the loaded folder disagree: a bug
                     raise RuntimeError(f"loaded model {self.card.name!r}, expected {self.model!r}")

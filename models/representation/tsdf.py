@@ -119,6 +119,14 @@ def compute_tsdf(mesh: trimesh.Trimesh, resolution: int = 256, clip: float = DEF
     return np.where(inside, -unsigned, unsigned).astype(np.float32)
 
 
+def set_threads(threads: int) -> None:
+    """Cap the numba kernels' threads (several processes on one host should share the cores)."""
+    import numba
+
+    most = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # numba.config sets it via globals()
+    numba.set_num_threads(min(threads, most))
+
+
 def warm_up() -> None:
     """Compile the numba kernels (or load them from numba's on-disk cache) on a tiny grid."""
     compute_tsdf(trimesh.creation.icosphere(1), 16)
