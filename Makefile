@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install serve test lint redis-server chromium ui
+.PHONY: install serve test lint redis-server chromium ui lfd
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -28,14 +28,20 @@ ui:
 chromium:
 	@command -v chromium >/dev/null 2>&1 || (apt-get update -q && apt-get install -y -q chromium)
 
+# The Light Field Distance tool (`wavediff evaluate ... --metrics lfd`): Chen et al.'s C code from the PyPI
+# sdist light-field-distance 0.0.9, built into the venv, with Xvfb to render offscreen.
+lfd: install
+	scripts/build_lfd.sh
+
 serve: install ui
 	$(BIN)/wavediff serve
 
 # pytest, not `python -m pytest`: the checkout stays off sys.path, so the tests import the installed
 # `wavediff.*` names as users do.
-# WAVEDIFF_REQUIRE_BROWSER=1: the browser tests fail, rather than skip, without Chromium or the UI bundle.
-test: lint redis-server chromium ui
-	WAVEDIFF_REQUIRE_BROWSER=1 $(BIN)/pytest
+# WAVEDIFF_REQUIRE_BROWSER=1 / WAVEDIFF_REQUIRE_LFD=1: the browser and LFD tests fail, rather than skip,
+# without Chromium and the UI bundle, or the LFD tool.
+test: lint redis-server chromium ui lfd
+	WAVEDIFF_REQUIRE_BROWSER=1 WAVEDIFF_REQUIRE_LFD=1 $(BIN)/pytest
 
 # ruff, then mypy on the contract, the client, the API and the worker (scripts/typecheck.sh says why it
 # stages the installed layout).

@@ -41,11 +41,11 @@ def wait_until(predicate: Callable[[], object], timeout: float, what: str, inter
         time.sleep(interval)
 
 
-def browser_setup_missing(reason: str) -> None:
-    """Skip a test that needs the browser set-up (Chromium, the UI bundle); fail instead where it is required
-    (``WAVEDIFF_REQUIRE_BROWSER=1``, as ``make test`` sets it, since it installs both)."""
-    if os.environ.get("WAVEDIFF_REQUIRE_BROWSER") == "1":
-        pytest.fail(f"{reason} (WAVEDIFF_REQUIRE_BROWSER=1)")
+def setup_missing(reason: str, flag: str = "WAVEDIFF_REQUIRE_BROWSER") -> None:
+    """Skip a test whose optional set-up is missing (Chromium and the UI bundle; the LFD tool); fail instead
+    where ``flag`` is 1, as ``make test`` sets it, since it installs them."""
+    if os.environ.get(flag) == "1":
+        pytest.fail(f"{reason} ({flag}=1)")
     pytest.skip(reason)
 
 

@@ -18,7 +18,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
-from service_fixtures import EmbeddedServe, browser_setup_missing
+from service_fixtures import EmbeddedServe, setup_missing
 
 from wavediff.server.ui import bundle_missing
 
@@ -37,9 +37,9 @@ JOB_TIMEOUT_MS = 120_000
 def chromium() -> str:
     path = os.environ.get("WAVEDIFF_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
     if path is None:
-        browser_setup_missing("no Chromium (apt-get install chromium)")
+        setup_missing("no Chromium (apt-get install chromium)")
     if bundle_missing():
-        browser_setup_missing(f"UI bundle not installed ({', '.join(bundle_missing())}): run scripts/build_ui.sh")
+        setup_missing(f"UI bundle not installed ({', '.join(bundle_missing())}): run scripts/build_ui.sh")
     sync_api = pytest.importorskip("playwright.sync_api")
     assert sync_api is not None
     return str(path)

@@ -357,8 +357,8 @@ def test_cli_generation_inversion_novelty(tmp_path: Path, small_meshes: list[tri
     assert w == 2 * 224 and h > 3 * 224
 
     res = runner.invoke(app, ["evaluate", "generation", "--generated", str(gen), "--reference", str(ref),
-                              "--metrics", "lfd"])
-    assert res.exit_code != 0
+                              "--metrics", "cd,ssim"])
+    assert res.exit_code != 0 and "ssim" in res.output
 
 
 FURNITURE = ("armchair", "bed_double_a", "cactus_large", "chair_desk_a", "lamp_standing", "mug_a")

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from service_fixtures import browser_setup_missing
+from service_fixtures import setup_missing
 
 from wavediff.server import ui
 from wavediff.server.app import create_app
@@ -36,7 +36,7 @@ def client() -> Iterator[Any]:
 @pytest.fixture
 def bundle() -> None:
     if ui.bundle_missing():
-        browser_setup_missing(f"UI bundle not installed ({', '.join(ui.bundle_missing())}): run scripts/build_ui.sh")
+        setup_missing(f"UI bundle not installed ({', '.join(ui.bundle_missing())}): run scripts/build_ui.sh")
 
 
 def test_the_page_allows_only_its_own_import_map_as_inline_script(client: Any, bundle: None) -> None:

@@ -1,4 +1,4 @@
-"""``wavediff evaluate``: generation (MMD/COV/1-NNA), inversion (CD/EMD) and novelty reports.
+"""``wavediff evaluate``: generation (MMD/COV/1-NNA), inversion (CD/EMD/LFD) and novelty reports.
 
 Each command reads folders of meshes (sampled) or point clouds (used as stored), prints a table in the
 paper's display units (CD × 10³, EMD × 10², COV and 1-NNA in %) and writes JSON in raw units (COV and
@@ -16,24 +16,37 @@ import typer
 
 if TYPE_CHECKING:
     from wavediff.models.evaluation.io import ShapeSet
+    from wavediff.models.evaluation.lfd import Descriptor
 
 app = typer.Typer(help="Measure generation, inversion and novelty (conventions: docs/evaluation.md).",
                   no_args_is_help=True)
 
-SCALE = {"CD": 1e3, "EMD": 1e2}  # display units of the tables (JSON stays raw)
-UNIT = {"CD": "x10^3", "EMD": "x10^2"}
+SCALE = {"CD": 1e3, "EMD": 1e2, "LFD": 1.0}  # display units of the tables (JSON stays raw)
+UNIT = {"CD": "x10^3", "EMD": "x10^2", "LFD": "raw"}
 CD_CONVENTION = "mean_i min_j |a_i-b_j|^2 + mean_j min_i |a_i-b_j|^2 (squared Euclidean, sum of both means)"
 EMD_CONVENTION = "exact: min over bijections of mean_i |a_i-b_phi(i)| (Euclidean), POT network simplex"
+LFD_CONVENTION = ("Chen et al. 2003: descriptors by 3DAlignment v1.8 (PyPI light-field-distance 0.0.9), "
+                  "matched as the original GroundTruth v1.8 does (min over 10x10 light fields and 60 rotations)")
 TIE_RULE = "argmin ties go to the lowest index; 1-NNA union ordered reference first, then generated"
 
 
-def _metric_list(text: str) -> list[str]:
+def _metric_list(text: str, allowed: tuple[str, ...] = ("cd", "emd", "lfd")) -> list[str]:
     chosen = [m.strip().lower() for m in text.split(",") if m.strip()]
-    bad = [m for m in chosen if m not in ("cd", "emd")]
+    bad = [m for m in chosen if m not in allowed]
     if bad or not chosen:
-        raise typer.BadParameter(f"unknown metric(s) {bad or text!r}; use cd, emd or cd,emd",
-                                 param_hint="--metrics")
+        raise typer.BadParameter(f"unknown metric(s) {bad or text!r}; use a comma-separated list of "
+                                 f"{', '.join(allowed)}", param_hint="--metrics")
     return list(dict.fromkeys(chosen))
+
+
+def _descriptors(shapes: ShapeSet, workers: int, progress: bool, hint: str) -> list[Descriptor]:
+    """LFD descriptors of a folder's meshes, with the tool's or the folder's problem as a usage error."""
+    from wavediff.models.evaluation.lfd import LFDUnavailable, describe_files
+
+    try:
+        return describe_files(shapes.paths, workers=workers, progress=progress)
+    except (LFDUnavailable, ValueError) as exc:
+        raise typer.BadParameter(str(exc), param_hint=hint) from exc
 
 
 def _normalize(text: str) -> str:
@@ -79,7 +92,8 @@ def generation_cmd(
     reference: Path = typer.Option(..., "--reference", exists=True, file_okay=False,
                                    help="Folder of reference (test-set) shapes."),
     points: int = POINTS,
-    metrics: str = typer.Option("cd", "--metrics", help="Comma-separated: cd, emd (EMD is ~1 s per pair)."),
+    metrics: str = typer.Option("cd", "--metrics", help="Comma-separated: cd, emd (EMD is ~1 s per pair), lfd "
+                                "(meshes only; 0.5 s per shape, then 2 ms per pair)."),
     normalize: str = NORMALIZE,
     seed: int = SEED,
     workers: int = WORKERS,
@@ -97,11 +111,19 @@ def generation_cmd(
     n_pairs = _pairs_estimate(len(gen), len(ref))
     typer.echo(f"{len(gen)} generated vs {len(ref)} reference, {gen.points.shape[1]}/{ref.points.shape[1]} "
                f"points, normalize={normalize}: {n_pairs} pairs per metric", err=True)
+    point_metrics = [m for m in chosen if m != "lfd"]
     try:
-        result = generation_metrics(gen.points, ref.points, chosen, normalize, workers=workers,
-                                    backend=backend, device=device, progress=progress)
+        result = generation_metrics(gen.points, ref.points, point_metrics, normalize, workers=workers,
+                                    backend=backend, device=device, progress=progress) if point_metrics else {}
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
+    if "lfd" in chosen:
+        from wavediff.models.evaluation.lfd import pairwise_lfd
+        from wavediff.models.evaluation.metrics import metrics_from_distances
+
+        dg = _descriptors(gen, workers, progress, "--generated")
+        dr = _descriptors(ref, workers, progress, "--reference")
+        result.update(metrics_from_distances(pairwise_lfd(dg, dr), pairwise_lfd(dg), pairwise_lfd(dr), "LFD"))
     names = [m.upper() for m in chosen]
     typer.echo(f"{'':<10}" + "".join(f"{f'{n} ({UNIT[n]})':>14}" for n in names))
     typer.echo(f"{'MMD':<10}" + "".join(f"{result[f'MMD-{n}'] * SCALE[n]:>14.4f}" for n in names))
@@ -111,7 +133,8 @@ def generation_cmd(
         "generated": str(generated), "reference": str(reference), "n_generated": len(gen),
         "n_reference": len(ref), "points": int(gen.points.shape[1]), "sampled_points": points,
         "normalize": normalize, "seed": seed, "metrics": names, "cd": CD_CONVENTION, "emd": EMD_CONVENTION,
-        "ties": TIE_RULE, "units": "MMD raw (CD in squared units); COV and 1-NNA fractions in [0, 1]",
+        "lfd": LFD_CONVENTION, "ties": TIE_RULE,
+        "units": "MMD raw (CD in squared units); COV and 1-NNA fractions in [0, 1]",
     }
     _write_json(json_out, {**result, "settings": settings})
 
@@ -122,14 +145,14 @@ def inversion_cmd(
     outputs: Path = typer.Option(..., "--outputs", exists=True, file_okay=False,
                                  help="Folder of reconstructions, paired with inputs by file stem."),
     points: int = POINTS,
-    metrics: str = typer.Option("cd,emd", "--metrics", help="Comma-separated: cd, emd."),
+    metrics: str = typer.Option("cd,emd", "--metrics", help="Comma-separated: cd, emd, lfd (meshes only)."),
     normalize: str = NORMALIZE,
     seed: int = SEED,
     workers: int = WORKERS,
     json_out: Path | None = typer.Option(None, "--json", dir_okay=False, help="Write the results here."),
     progress: bool = PROGRESS,
 ) -> None:
-    """CD and EMD between each input and its reconstruction (pairs by file stem)."""
+    """CD, EMD and LFD between each input and its reconstruction (pairs by file stem)."""
     import numpy as np
 
     from wavediff.models.evaluation.metrics import inversion_metrics
@@ -144,11 +167,22 @@ def inversion_cmd(
     if unmatched["inputs"] or unmatched["outputs"]:
         typer.echo(f"unpaired (skipped): {unmatched}", err=True)
     ia, ib = [a.names.index(n) for n in common], [b.names.index(n) for n in common]
+    point_metrics = [m for m in chosen if m != "lfd"]
     try:
-        per = inversion_metrics(a.points[ia], b.points[ib], chosen, normalize, workers=workers,
-                                progress=progress)
+        per = inversion_metrics(a.points[ia], b.points[ib], point_metrics, normalize, workers=workers,
+                                progress=progress) if point_metrics else {}
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
+    if "lfd" in chosen:
+        from wavediff.models.evaluation.io import ShapeSet as Shapes
+        from wavediff.models.evaluation.lfd import lfd_distance
+
+        def subset(s: ShapeSet, idx: list[int]) -> ShapeSet:
+            return Shapes(names=[s.names[i] for i in idx], paths=[s.paths[i] for i in idx], points=s.points[idx])
+
+        da = _descriptors(subset(a, ia), workers, progress, "--inputs")
+        db = _descriptors(subset(b, ib), workers, progress, "--outputs")
+        per["LFD"] = np.array([lfd_distance(x, y) for x, y in zip(da, db, strict=True)], dtype=np.float64)
     typer.echo(f"{len(common)} pairs, normalize={normalize}")
     typer.echo(f"{'':<12}{'mean':>12}{'median':>12}{'max':>12}")
     summary: dict[str, object] = {}
@@ -160,7 +194,7 @@ def inversion_cmd(
         summary[f"{name}-median"] = float(np.median(vals))
     settings = {"inputs": str(inputs), "outputs": str(outputs), "n_pairs": len(common), "points": points,
                 "normalize": normalize, "seed": seed, "cd": CD_CONVENTION, "emd": EMD_CONVENTION,
-                "units": "raw (CD in squared units)"}
+                "lfd": LFD_CONVENTION, "units": "raw (CD in squared units)"}
     per_shape = {n: {m: float(per[m][k]) for m in per} for k, n in enumerate(common)}
     _write_json(json_out, {**summary, "per_shape": per_shape, "unmatched": unmatched, "settings": settings})
 
@@ -170,6 +204,8 @@ def novelty_cmd(
     generated: Path = GENERATED,
     train: Path = typer.Option(..., "--train", exists=True, file_okay=False, help="Training-set folder."),
     out: Path = typer.Option(..., "--out", file_okay=False, help="Folder for novelty.json and the PNGs."),
+    metrics: str = typer.Option("cd", "--metrics", help="Comma-separated: cd, lfd (meshes only); the first "
+                                "fills the top-level report, each other gets its own block and PNGs."),
     points: int = POINTS,
     normalize: str = NORMALIZE,
     seed: int = SEED,
@@ -178,26 +214,38 @@ def novelty_cmd(
     device: str = DEVICE,
     progress: bool = PROGRESS,
 ) -> None:
-    """Nearest training shape (by CD) of each generated shape: histogram and percentile renders."""
-    from wavediff.models.evaluation.novelty import CD_SCALE, nearest_training, write_report
+    """Nearest training shape (by CD, LFD or both) of each generated shape: histogram and percentile renders."""
+    import numpy as np
 
-    normalize = _normalize(normalize)
+    from wavediff.models.evaluation.novelty import SCALE as NSCALE
+    from wavediff.models.evaluation.novelty import Novelty, nearest_of, nearest_training, write_report
+
+    chosen, normalize = _metric_list(metrics, ("cd", "lfd")), _normalize(normalize)
     gen = _load(generated, points, seed, "generated", workers, progress)
     tr = _load(train, points, seed, "train", workers, progress)
-    result = nearest_training(gen.points, tr.points, normalize, workers=workers, backend=backend,
-                              device=device, progress=progress)
+    results: dict[str, Novelty] = {}
+    for metric in chosen:
+        if metric == "cd":
+            results["CD"] = nearest_training(gen.points, tr.points, normalize, workers=workers, backend=backend,
+                                             device=device, progress=progress)
+        else:
+            from wavediff.models.evaluation.lfd import pairwise_lfd
+
+            results["LFD"] = nearest_of(pairwise_lfd(_descriptors(gen, workers, progress, "--generated"),
+                                                     _descriptors(tr, workers, progress, "--train")))
     settings = {"generated": str(generated), "train": str(train), "points": points, "normalize": normalize,
-                "seed": seed, "cd": CD_CONVENTION, "units": "CD raw (squared); PNGs show CD x 10^3"}
-    report = write_report(out, gen, tr, result, settings)
-    summary = report["summary"]
-    assert isinstance(summary, dict)
-    typer.echo(f"{len(gen)} generated vs {len(tr)} training shapes; nearest-training CD (x10^3):")
-    typer.echo("  " + "  ".join(f"{k} {float(summary[k]) * CD_SCALE:.4f}" for k in ("mean", "median", "p10",
-                                                                                   "p50", "p90")))
-    for p, g in result.picks.items():
-        typer.echo(f"  p{p}: {gen.names[g]} -> {tr.names[int(result.nearest[g])]} "
-                   f"(CD x10^3 {result.distance[g] * CD_SCALE:.4f})")
-    typer.echo(f"wrote {out / 'novelty.json'}, {out / 'histogram.png'}, {out / 'percentile_pairs.png'}")
+                "seed": seed, "metrics": list(results), "cd": CD_CONVENTION, "lfd": LFD_CONVENTION,
+                "units": "raw (CD squared); PNGs show CD x 10^3 and LFD raw"}
+    write_report(out, gen, tr, results, settings)
+    typer.echo(f"{len(gen)} generated vs {len(tr)} training shapes")
+    for metric, result in results.items():
+        scale = NSCALE[metric]
+        d = result.distance * scale
+        typer.echo(f"nearest-training {metric} ({UNIT[metric]}): mean {d.mean():.4f}  median {np.median(d):.4f}  "
+                   + "  ".join(f"p{p} {np.percentile(d, p):.4f}" for p in result.picks))
+        for p, g in result.picks.items():
+            typer.echo(f"  p{p}: {gen.names[g]} -> {tr.names[int(result.nearest[g])]} ({metric} {d[g]:.4f})")
+    typer.echo(f"wrote {out / 'novelty.json'} and its PNGs in {out}")
 
 
 if __name__ == "__main__":  # pragma: no cover
