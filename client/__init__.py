@@ -20,6 +20,7 @@ from wavediff.client.contract import (
     PartRegenerateRequest,
     PartReplaceRequest,
     Progress,
+    ReconstructRequest,
     ResultInfo,
 )
 from wavediff.client.errors import ERROR_CLASSES, WavediffAPIError
@@ -34,6 +35,7 @@ __all__ = [
     "GenerateRequest",
     "InterpolateRequest",
     "InvertRequest",
+    "ReconstructRequest",
     "Job",
     "JobCreated",
     "JobInfo",

@@ -212,6 +212,14 @@ class InvertRequest(NoiseChoice, JobRequest):
         return refine_steps_for(self.noise, self.refine_steps)
 
 
+class ReconstructRequest(NoiseChoice, JobRequest):
+    """Options of ``POST /v1/reconstruct`` (multipart form fields beside the uploaded point cloud or image)."""
+
+    seed: int = Field(0, ge=0, le=SEED_MAX)
+    sampler: Sampler | None = Field(None, description="Unset: ddim with noise='inverted', ddpm with 'seed'.")
+    steps: int | None = Field(None, ge=1, le=MAX_STEPS)
+
+
 # --- manipulation: sources, regions, and the four job types -------------------------------------------
 
 # A shape handle is "{job_id}.{k}": result k of a succeeded job, reusable while that result lives.
@@ -426,12 +434,13 @@ class PartRegenerateRequest(RegionRequest):
 JOB_TYPES: dict[str, type[JobRequest]] = {
     "generate": GenerateRequest,
     "invert": InvertRequest,
+    "reconstruct": ReconstructRequest,
     "interpolate": InterpolateRequest,
     "part-replace": PartReplaceRequest,
     "part-interpolate": PartInterpolateRequest,
     "part-regenerate": PartRegenerateRequest,
 }
-UPLOAD_JOB_TYPES = frozenset({"invert"})
+UPLOAD_JOB_TYPES = frozenset({"invert", "reconstruct"})
 MANIPULATION_JOB_TYPES = frozenset(k for k, v in JOB_TYPES.items() if issubclass(v, ManipulationRequest))
 
 class ErrorBody(BaseModel):
@@ -518,6 +527,8 @@ class ModelCard(BaseModel):
                                                       "default sampler).")
     detail_backend: str = "torch"
     precision: str = Field("fp32", description="fp32, or bf16 autocast of the network forwards.")
+    reconstruct: list[str] = Field(default_factory=list, description=(
+        "Input kinds POST /v1/reconstruct takes for this model: 'points' (a point cloud), 'image' (one view)."))
 
     @property
     def default_steps(self) -> int:

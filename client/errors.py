@@ -327,6 +327,22 @@ class MeshTooComplex(InvalidMesh):
 
 
 @_register
+class InvalidInput(WavediffAPIError):
+    """A reconstruction upload (point cloud or image) that cannot be used: too few points, NaN, no object..."""
+
+    error_type = "invalid_input"
+    status = 422
+
+
+@_register
+class ImageTooLarge(InvalidInput):
+    """An image with more pixels (or a longer side) than the limit."""
+
+    error_type = "image_too_large"
+    status = 422
+
+
+@_register
 class JobTimeout(WavediffAPIError):
     """The job ran past the worker's wall-clock limit per job."""
 

@@ -39,6 +39,7 @@ from wavediff.client.contract import (
     JobStatus,
     ModelInfo,
     ModelList,
+    ReconstructRequest,
     ResultInfo,
 )
 from wavediff.client.errors import (
@@ -168,11 +169,12 @@ def _headers(api_key: str | None, extra: dict[str, str] | None = None) -> dict[s
     return headers
 
 
-def _invert_form(mesh: MeshSource, options: InvertRequest, filename: str | None) -> tuple[dict, dict]:
-    if isinstance(mesh, bytes | bytearray):
-        data, name = bytes(mesh), filename or "upload"
+def _upload_form(upload: MeshSource, options: JobRequest, filename: str | None) -> tuple[dict, dict]:
+    """Multipart fields (the options) and the file of an upload job (invert, reconstruct)."""
+    if isinstance(upload, bytes | bytearray):
+        data, name = bytes(upload), filename or "upload"
     else:
-        path = Path(mesh)
+        path = Path(upload)
         data, name = path.read_bytes(), filename or path.name
     fields = {k: str(v) for k, v in options.model_dump(exclude_none=True).items()}
     return fields, {"file": (name, data, "application/octet-stream")}
@@ -385,10 +387,23 @@ class Client:
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
                            refine_target=refine_target, format=format, model=model)
-        data, files = _invert_form(mesh, _with_model(options, self.model), filename)
-        headers = _idempotency(idempotency_key)
-        resp = self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
-        return Job(self, JobCreated.model_validate(resp.json()).job_id, format)
+        return self._submit_upload("invert", mesh, options, filename, idempotency_key)
+
+    def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None, noise: str = "inverted",
+                    steps: int | None = None, format: str = "glb", filename: str | None = None,
+                    idempotency_key: str | None = None, model: str | None = None) -> Job:
+        """Upload a point cloud (PLY with vertices only, .xyz, .pts, .npy (N, 3)) or one image (PNG, JPEG) of
+        a shape, as a path or bytes, and queue its reconstruction: a mesh and a shape handle, as invert gives."""
+        options = _options(ReconstructRequest, seed=seed, sampler=sampler, noise=noise, steps=steps,
+                           format=format, model=model)
+        return self._submit_upload("reconstruct", source, options, filename, idempotency_key)
+
+    def _submit_upload(self, job_type: str, upload: MeshSource, options: JobRequest, filename: str | None,
+                       idempotency_key: str | None) -> Job:
+        data, files = _upload_form(upload, _with_model(options, self.model), filename)
+        resp = self._request("POST", f"/v1/{job_type}", data=data, files=files,
+                             headers=_idempotency(idempotency_key))
+        return Job(self, JobCreated.model_validate(resp.json()).job_id, options.format)
 
     # -- manipulation: sources are handles, Jobs, seeds or meshes (see the module docstring) -------------
     def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",
@@ -580,10 +595,22 @@ class AsyncClient:
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
                            refine_target=refine_target, format=format, model=model)
-        data, files = _invert_form(mesh, _with_model(options, self.model), filename)
-        headers = _idempotency(idempotency_key)
-        resp = await self._request("POST", "/v1/invert", data=data, files=files, headers=headers)
-        return AsyncJob(self, JobCreated.model_validate(resp.json()).job_id, format)
+        return await self._submit_upload("invert", mesh, options, filename, idempotency_key)
+
+    async def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None,
+                          noise: str = "inverted", steps: int | None = None, format: str = "glb",
+                          filename: str | None = None, idempotency_key: str | None = None,
+                          model: str | None = None) -> AsyncJob:
+        options = _options(ReconstructRequest, seed=seed, sampler=sampler, noise=noise, steps=steps,
+                           format=format, model=model)
+        return await self._submit_upload("reconstruct", source, options, filename, idempotency_key)
+
+    async def _submit_upload(self, job_type: str, upload: MeshSource, options: JobRequest, filename: str | None,
+                             idempotency_key: str | None) -> AsyncJob:
+        data, files = _upload_form(upload, _with_model(options, self.model), filename)
+        resp = await self._request("POST", f"/v1/{job_type}", data=data, files=files,
+                                   headers=_idempotency(idempotency_key))
+        return AsyncJob(self, JobCreated.model_validate(resp.json()).job_id, options.format)
 
     # -- manipulation: sources are handles, Jobs, seeds or meshes (see the module docstring) -------------
     async def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",

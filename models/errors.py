@@ -57,3 +57,9 @@ class InvalidRequest(WavediffError):
     """Options that the model or algorithm cannot honour (e.g. a sampler a job type does not support)."""
 
     error_type = "invalid_request"
+
+
+class InvalidInput(WavediffError):
+    """A reconstruction input (point cloud or image) the encoders cannot use (e.g. an image of plain background)."""
+
+    error_type = "invalid_input"

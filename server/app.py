@@ -12,7 +12,7 @@ import redis.asyncio as aioredis
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
-from wavediff.client.contract import API_VERSION, MANIPULATION_JOB_TYPES
+from wavediff.client.contract import API_VERSION, MANIPULATION_JOB_TYPES, UPLOAD_JOB_TYPES
 from wavediff.server import ops, routes, ui
 from wavediff.server.errors import install_error_handlers
 from wavediff.server.limits import BodySizeLimit
@@ -45,7 +45,7 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     app.state.stopping = False  # set on a stop signal (cli.serve): event streams end, clients poll instead
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, limits=[
-        (_submit_paths(["invert"]), settings.max_upload_bytes + _MULTIPART_SLACK),
+        (_submit_paths(sorted(UPLOAD_JOB_TYPES)), settings.max_upload_bytes + _MULTIPART_SLACK),
         (_submit_paths(sorted(MANIPULATION_JOB_TYPES)), json_body_limit(settings.max_upload_bytes) + _MULTIPART_SLACK),
     ], idle_timeout=settings.body_idle_timeout_s)
     if settings.cors_origins:

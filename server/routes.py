@@ -31,9 +31,11 @@ from wavediff.client.contract import (
     JobStatus,
     ManipulationRequest,
     ModelList,
+    ReconstructRequest,
 )
 from wavediff.client.errors import (
     BadRequest,
+    InvalidRequest,
     JobFinished,
     JobNotFound,
     JobNotReady,
@@ -43,6 +45,7 @@ from wavediff.client.errors import (
     ResultNotFound,
 )
 from wavediff.client.formats import MIME_TYPES, UPLOAD_FORMATS
+from wavediff.client.recon_inputs import ACCEPTED, check_recon_upload
 from wavediff.server.catalog import Catalog
 from wavediff.server.deps import load_job, require_api_key, settings_of, store_of
 from wavediff.server.errors import error_response
@@ -179,26 +182,18 @@ for _name, _model in JOB_TYPES.items():
         _json_submit_route(_name, _model)
 
 
-def _invert_openapi() -> dict[str, Any]:
-    schema = InvertRequest.model_json_schema()
-    schema["properties"] = {"file": {"type": "string", "format": "binary", "minLength": 1,
-                                     "description": f"mesh file: {', '.join(UPLOAD_FORMATS)}"},
+def _upload_openapi(options_model: type[JobRequest], what: str) -> dict[str, Any]:
+    schema = options_model.model_json_schema()
+    schema["properties"] = {"file": {"type": "string", "format": "binary", "minLength": 1, "description": what},
                             **schema.get("properties", {})}
     schema["required"] = ["file"]
     return {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": schema}}}}
 
 
-@submit_router.post("/invert", status_code=202, response_model=JobCreated, openapi_extra=_invert_openapi(),
-             summary="Submit an invert job (multipart upload)",
-             responses={413: {"description": "Upload too large"}, 415: {"description": "Not a mesh file"},
-                        422: {"description": "Invalid options (`validation_error`), or a file whose structure is "
-                                             "inconsistent (`invalid_mesh`) or declares too many faces "
-                                             "(`mesh_too_large`)"}})
-async def submit_invert(request: Request, idempotency_key: str | None = IDEMPOTENCY_KEY) -> JSONResponse:
-    """Encode an uploaded mesh into the model's latent space and decode it back.
-
-    The format is sniffed from the content, never trusted from the file name or Content-Type.
-    """
+async def read_upload(request: Request, options_model: type[R]) -> tuple[R, bytes, str]:
+    """``(options, file bytes, file name)`` of a multipart upload job: options from the form fields (strings,
+    an empty field or "null" meaning unset), the model resolved, the file within the upload limit (413)
+    and not empty (422)."""
     settings = settings_of(request)
     try:
         form = await request.form(max_files=1, max_fields=32)
@@ -209,10 +204,9 @@ async def submit_invert(request: Request, idempotency_key: str | None = IDEMPOTE
     upload = form.get("file")
     if not isinstance(upload, UploadFile):
         raise RequestValidationError([{"loc": ("body", "file"), "msg": "Field required", "type": "missing"}])
-    # A form cannot send a null: an empty field, or the text "null", means unset.
     fields = {k: v for k, v in form.multi_items() if k != "file" and isinstance(v, str) and v not in ("", "null")}
     try:
-        options = InvertRequest.model_validate(fields, context={"form": True})  # form fields are strings
+        options = options_model.model_validate(fields, context={"form": True})  # form fields are strings
     except ValidationError as exc:
         raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]) from exc
     options = await with_model(request, options)
@@ -223,10 +217,52 @@ async def submit_invert(request: Request, idempotency_key: str | None = IDEMPOTE
     if not data:
         raise RequestValidationError([{"loc": ("body", "file"), "msg": "the uploaded file is empty",
                                        "type": "too_short"}])
+    return options, data, (upload.filename or "upload")[-200:]
+
+
+@submit_router.post("/invert", status_code=202, response_model=JobCreated,
+             openapi_extra=_upload_openapi(InvertRequest, f"mesh file: {', '.join(UPLOAD_FORMATS)}"),
+             summary="Submit an invert job (multipart upload)",
+             responses={413: {"description": "Upload too large"}, 415: {"description": "Not a mesh file"},
+                        422: {"description": "Invalid options (`validation_error`), or a file whose structure is "
+                                             "inconsistent (`invalid_mesh`) or declares too many faces "
+                                             "(`mesh_too_large`)"}})
+async def submit_invert(request: Request, idempotency_key: str | None = IDEMPOTENCY_KEY) -> JSONResponse:
+    """Encode an uploaded mesh into the model's latent space and decode it back.
+
+    The format is sniffed from the content, never trusted from the file name or Content-Type.
+    """
+    options, data, filename = await read_upload(request, InvertRequest)
     file_type = await run_in_threadpool(mesh_file_type, data)  # a 32 MB glTF's JSON must not block the loop
-    filename = (upload.filename or "upload")[-200:]
     extra = {"file_type": file_type, "filename": filename, "upload_bytes": len(data)}
     return await enqueue(request, "invert", options, idempotency_key, payload=data, extra=extra)
+
+
+@submit_router.post("/reconstruct", status_code=202, response_model=JobCreated,
+             openapi_extra=_upload_openapi(ReconstructRequest, f"point cloud or image: {ACCEPTED}"),
+             summary="Submit a reconstruct job: a shape from a point cloud or one image (multipart upload)",
+             responses={413: {"description": "Upload too large"},
+                        415: {"description": "Neither a point cloud nor an image"},
+                        422: {"description": "Invalid options (`validation_error`); a point cloud with too few "
+                                             "or too many points, NaN coordinates or faces, or an image too small "
+                                             "(`invalid_input`) or too large (`image_too_large`); a model without "
+                                             "an encoder for this input kind (`invalid_request`)"}})
+async def submit_reconstruct(request: Request, idempotency_key: str | None = IDEMPOTENCY_KEY) -> JSONResponse:
+    """Map a point cloud (PLY with vertices only, .xyz, .pts, .npy) or one image (PNG, JPEG) of a shape onto
+    the model's latent space and generate it: a mesh and a shape handle, as invert gives.
+
+    The input is sniffed from its content and read through (every point) before the job is queued.
+    """
+    options, data, filename = await read_upload(request, ReconstructRequest)
+    found = await run_in_threadpool(check_recon_upload, data)
+    assert options.model is not None
+    card = (await store_of(request).model_cards()).get(options.model)
+    if card is not None and found.kind not in card.reconstruct:
+        have = ", ".join(card.reconstruct) or "none"
+        raise InvalidRequest(f"model {options.model!r} cannot reconstruct from "
+                             f"{'a point cloud' if found.kind == 'points' else 'an image'} (input kinds: {have})")
+    extra = {"input_kind": found.kind, "file_type": found.file_type, "filename": filename, "upload_bytes": len(data)}
+    return await enqueue(request, "reconstruct", options, idempotency_key, payload=data, extra=extra)
 
 
 @router.get("/jobs/{job_id}", response_model=JobInfo, summary="Job status, progress, timings and results",

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from wavediff.client import AsyncClient, Client, JobStatus
-from wavediff.client.errors import InvalidMesh, JobCanceled, JobNotFound, ResultNotFound
+from wavediff.client.errors import InvalidInput, InvalidMesh, JobCanceled, JobNotFound, ResultNotFound
 from wavediff.client.formats import sniff_format
 
 pytest_plugins = ["service_fixtures"]
@@ -88,6 +88,38 @@ def test_invert_an_uploaded_chair(client: Client, furniture_dir: Path, tmp_path:
     with pytest.raises(InvalidMesh, match="zero extent"):
         flat.wait(timeout=60, progress=False)
     assert flat.status().error.error_type == "invalid_mesh"  # type: ignore[union-attr]
+
+
+def test_reconstruct_from_points_and_an_image(client: Client, stack: Any) -> None:
+    """A point cloud and a rendered view through the API to a worker: meshes and shape handles that the
+    other jobs take; an image with no object fails with a reason."""
+    from PIL import Image
+
+    from wavediff.models.data.shapes.families import make_shape
+    from wavediff.models.evaluation.render import render_mesh
+    from wavediff.models.evaluation.sampling import sample_surface
+    from wavediff.models.representation.meshing import volume_to_mesh
+
+    chair = volume_to_mesh(make_shape("chair", 4).tsdf(32))
+    cloud = io.BytesIO()
+    np.save(cloud, sample_surface(chair, 2048, seed=0) + np.random.default_rng(0).normal(0, 0.01, (2048, 3)))
+    points = client.reconstruct(cloud.getvalue(), seed=2, steps=2)
+    view = io.BytesIO()
+    Image.fromarray(render_mesh(chair, 128, yaw_deg=70.0)).save(view, "PNG")
+    image = client.reconstruct(view.getvalue(), steps=2, format="ply")
+    for job, kind in ((points, "points"), (image, "image")):
+        info = job.wait(timeout=120, progress=False)
+        assert info.params["input_kind"] == kind and info.results[0].handle == f"{job.id}.0"
+        assert "encoding" in info.timings and np.load(io.BytesIO(job.latent(0)))["noise"].ndim == 4
+    assert len(points.mesh().faces) > 0 and sniff_format(image.result()) == "ply"
+    mix = client.interpolate(f"{points.id}.0", f"{image.id}.0", [0.0, 1.0], steps=2)
+    assert len(mix.wait(timeout=120, progress=False).results) == 2
+    blank = io.BytesIO()
+    Image.new("RGB", (64, 64), "white").save(blank, "PNG")
+    empty = client.reconstruct(blank.getvalue(), steps=1)
+    with pytest.raises(InvalidInput, match="no object found"):
+        empty.wait(timeout=60, progress=False)
+    assert client.models()[0].reconstruct == ["image", "points"]
 
 
 def test_sse_progress_arrives(client: Client) -> None:

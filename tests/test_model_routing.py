@@ -39,11 +39,11 @@ OBJ = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n
 REGION = [{"min": [-1, -1, -1], "max": [1, 0, 1]}]
 
 
-def card(name: str) -> ModelCard:
+def card(name: str, reconstruct: tuple[str, ...] = ()) -> ModelCard:
     return ModelCard(name=name, version="1", preset="tiny", category="chair", resolution=32, levels=1,
                      coarse_size=12, detail_size=20, has_encoder=True, has_detail=True,
                      samplers=["ddpm", "ddim", "dpmsolver"], default_sampler="ddim",
-                     sampler_steps={"ddpm": 100, "ddim": 4, "dpmsolver": 20})
+                     sampler_steps={"ddpm": 100, "ddim": 4, "dpmsolver": 20}, reconstruct=list(reconstruct))
 
 
 class Deployment:
@@ -61,9 +61,9 @@ class Deployment:
         q.ensure_group()
         return q
 
-    def worker(self, worker_id: str, model: str, state: str = "ready") -> None:
+    def worker(self, worker_id: str, model: str, state: str = "ready", reconstruct: tuple[str, ...] = ()) -> None:
         """A heartbeat of a worker of ``model`` (as the worker loop sends it)."""
-        c = card(model).model_dump_json()
+        c = card(model, reconstruct).model_dump_json()
         self.queue(model).heartbeat(worker_id, {"state": state, "device": "cpu", "card": c}, [], 60_000, card=c)
 
     def post(self, path: str, **body: Any) -> httpx.Response:
@@ -306,3 +306,28 @@ def test_the_async_client_s_default_model() -> None:
     asyncio.run(main())
     assert [json.loads(r.content).get("model") for r in seen[:2]] == ["tiny-b", "tiny-a"]
     assert b'name="model"\r\n\r\ntiny-a' in seen[2].content
+
+
+def test_reconstruct_needs_a_model_with_that_input_kind(deploy: Any) -> None:
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    d = deploy()
+    d.worker("wa", "tiny-a", reconstruct=("points",))
+    d.worker("wb", "tiny-b")  # an older model: no reconstruction encoders
+    buf = io.BytesIO()
+    np.save(buf, np.random.default_rng(0).uniform(-1, 1, (300, 3)))
+    png = io.BytesIO()
+    Image.new("RGB", (64, 64), "white").save(png, "PNG")
+    ok = d.api.post("/v1/reconstruct", files={"file": ("p.npy", buf.getvalue())}, data={"model": "tiny-a"})
+    assert ok.status_code == 202, ok.text
+    assert d.info(ok.json()["job_id"])["params"]["input_kind"] == "points"
+    no_image = d.api.post("/v1/reconstruct", files={"file": ("v.png", png.getvalue())}, data={"model": "tiny-a"})
+    assert_error(no_image, 422, "invalid_request")
+    assert "cannot reconstruct from an image (input kinds: points)" in no_image.json()["error"]
+    none = d.api.post("/v1/reconstruct", files={"file": ("p.npy", buf.getvalue())}, data={"model": "tiny-b"})
+    assert_error(none, 422, "invalid_request")
+    assert "(input kinds: none)" in none.json()["error"]
+    assert d.api.get("/v1/models").json()["models"][0]["reconstruct"] == ["points"]

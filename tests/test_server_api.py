@@ -120,6 +120,46 @@ def test_invert_upload_checks(make_client: Any) -> None:
     assert_error(chunked, 413, "payload_too_large")
 
 
+def test_reconstruct_upload_checks(make_client: Any) -> None:
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    def npy(a: np.ndarray) -> bytes:
+        buf = io.BytesIO()
+        np.save(buf, a)
+        return buf.getvalue()
+
+    def png(w: int, h: int) -> bytes:
+        buf = io.BytesIO()
+        Image.new("RGB", (w, h), "white").save(buf, "PNG")
+        return buf.getvalue()
+
+    c = make_client(max_upload_mb=1)
+    pts = np.random.default_rng(0).uniform(-1, 1, (400, 3))
+    ok = c.post("/v1/reconstruct", files={"file": ("cloud.bin", npy(pts))}, data={"seed": "4", "steps": "3"})
+    assert ok.status_code == 202, ok.text
+    params = c.get(ok.json()["status_url"]).json()["params"]
+    assert params["input_kind"] == "points" and params["file_type"] == "npy" and params["seed"] == 4
+    image = c.post("/reconstruct", files={"file": ("view", png(96, 64))})  # the unversioned alias too
+    assert image.status_code == 202 and c.get(image.json()["status_url"]).json()["params"]["file_type"] == "png"
+    assert_error(c.post("/v1/reconstruct", files={"file": ("x.glb", b"PK\x03\x04" + bytes(200))}), 415,
+                 "unsupported_media_type")
+    for bad in (npy(pts[:10]), npy(np.where(pts > 0.99, np.nan, pts))):
+        assert_error(c.post("/v1/reconstruct", files={"file": ("p", bad)}), 422, "invalid_input")
+    mesh = assert_error(c.post("/v1/reconstruct", files={"file": ("p", OBJ)}), 415, "unsupported_media_type")
+    assert "a mesh (OBJ): send meshes to /v1/invert" in mesh["error"]
+    assert_error(c.post("/v1/reconstruct", files={"file": ("p", png(8, 8))}), 422, "invalid_input")
+    lying = bytearray(png(64, 64))
+    lying[16:24] = (50_000).to_bytes(4, "big") * 2
+    assert_error(c.post("/v1/reconstruct", files={"file": ("p", bytes(lying))}), 422, "image_too_large")
+    assert_error(c.post("/v1/reconstruct", files={"file": ("p", b"")}), 422, "validation_error")
+    assert_error(c.post("/v1/reconstruct", files={"file": ("p", npy(pts))}, data={"sampler": "ddpm"}), 422,
+                 "validation_error")  # noise='inverted' needs ddim
+    assert_error(c.post("/v1/reconstruct", json={"seed": 1}), 422, "validation_error")  # no file field
+
+
 def test_queue_full_is_429_with_retry_after(make_client: Any) -> None:
     c = make_client(max_queue=2, retry_after_s=7)
     for _ in range(2):

@@ -22,6 +22,7 @@ from wavediff.client.contract import (
     JobRequest,
     ManipulationRequest,
     ModelCard,
+    ReconstructRequest,
 )
 from wavediff.client.formats import EXPORT_FORMATS
 from wavediff.worker.manipulate import ProgressFn, manipulate
@@ -212,6 +213,38 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     return [JobOutput([shape], timings)]
 
 
+# --- reconstruct -------------------------------------------------------------------------------------
+
+
+def run_reconstruct(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
+                    options: RunOptions) -> list[JobOutput]:
+    """A point cloud or one image → its input kind's encoder → the shape's code → a mesh (as invert)."""
+    (job,) = jobs
+    request = job.request
+    assert isinstance(request, ReconstructRequest)
+    from wavediff.models.errors import InvalidInput
+
+    if not job.payload:
+        raise InvalidInput("the upload is missing (it expired before the job ran)")
+    from wavediff.models.inference.reconstruct import reconstruct
+    from wavediff.models.progress import check_progress
+    from wavediff.models.representation.inputs import load_image, load_points
+
+    kind, file_type = str(job.params.get("input_kind")), str(job.params.get("file_type"))
+    check_progress(progress, "encoding", 0, 1)
+    t0 = time.perf_counter()
+    data = load_points(job.payload, file_type) if kind == "points" else load_image(job.payload)
+    upload_s = time.perf_counter() - t0
+    sampler, steps = pipe.card.sampling(request)
+    res = reconstruct(pipe, kind, data, seed=request.seed, sampler=sampler, steps=steps, noise=request.noise,
+                      progress=progress)
+    t0 = time.perf_counter()
+    meta = {"seed": request.seed, "noise": request.noise, "input_kind": kind, "input_format": file_type}
+    shape = export_shape(res.mesh, request.format, res.code, meta, options.formats)
+    timings = {"upload": upload_s, **{k: float(v) for k, v in res.timings.items()}, "export": time.perf_counter() - t0}
+    return [JobOutput([shape], timings)]
+
+
 # --- manipulation (interpolate, part-replace, part-interpolate, part-regenerate) ---------------------
 
 
@@ -232,6 +265,7 @@ def run_manipulation(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
 RUNNERS: dict[str, JobRunner] = {
     "generate": JobRunner(run_generate, batch_key=_generate_key),
     "invert": JobRunner(run_invert, uses_upload=True),
+    "reconstruct": JobRunner(run_reconstruct, uses_upload=True),
     # uses_upload: inline mesh sources live in the job's input blob
     **{name: JobRunner(run_manipulation, uses_upload=True) for name in sorted(MANIPULATION_JOB_TYPES)},
 }

@@ -148,11 +148,12 @@ def _background(size: int, background: tuple[int, int, int]) -> np.ndarray:
 def render_mesh(mesh: trimesh.Trimesh, size: int = 256, *, face_colors: np.ndarray | None = None,
                 color: tuple[float, float, float] = BASE_COLOR,
                 background: tuple[int, int, int] = BACKGROUND, fit: bool | None = None,
-                supersample: int = 2) -> np.ndarray:
+                supersample: int = 2, yaw_deg: float = YAW_DEG, pitch_deg: float = PITCH_DEG) -> np.ndarray:
     """Render ``mesh`` to an (size, size, 3) uint8 image.
 
     ``face_colors`` (F, 3) in [0, 1] or uint8 overrides the single ``color``; ``fit`` None fits the view to
-    the mesh only when it leaves [-1, 1]³; ``supersample`` renders k× larger and box-filters (anti-aliasing).
+    the mesh only when it leaves [-1, 1]³; ``supersample`` renders k× larger and box-filters (anti-aliasing);
+    ``yaw_deg``/``pitch_deg`` move the camera (azimuth from +z toward +x, elevation).
     """
     verts = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
@@ -160,7 +161,7 @@ def render_mesh(mesh: trimesh.Trimesh, size: int = 256, *, face_colors: np.ndarr
     img = _background(size * ss, background)
     if len(faces) == 0:
         return (_downsample(img, ss) * 255.0 + 0.5).astype(np.uint8)
-    view = _camera()
+    view = _camera(yaw_deg, pitch_deg)
     screen = _to_screen(verts, view, size * ss, fit)
     tri_world = verts[faces]
     normals = np.cross(tri_world[:, 1] - tri_world[:, 0], tri_world[:, 2] - tri_world[:, 0])

@@ -62,15 +62,27 @@ def refine_projections(pipe: Pipeline, coarse: torch.Tensor, z0: torch.Tensor, s
 def code_of_mesh(pipe: Pipeline, mesh: trimesh.Trimesh | MeshVolume, refine_steps: int = 400,
                  refine_target: str = "projections", seed: int = 0, progress: ProgressFn | None = None,
                  with_noise: bool = True, sampling_steps: int | None = None) -> tuple[ShapeCode, list[float], dict]:
-    """A normalised mesh's (or an upload's :class:`MeshVolume`'s) code: z = Enc(C), then ``refine_steps``
-    of shape-guided refinement of ``refine_target``, then (``with_noise``) its x_T by DDIM inversion under that code, in
-    :meth:`Pipeline.noise_steps` of ``sampling_steps``; also the refinement losses and the seconds of
-    each phase."""
-    if refine_target not in REFINE_TARGETS:
-        raise InvalidRequest(f"refine_target must be one of {REFINE_TARGETS}")
+    """A normalised mesh's (or an upload's :class:`MeshVolume`'s) code: its coarse volume C, then
+    :func:`code_of_coarse`; also the refinement losses and the seconds of each phase."""
     t0 = time.perf_counter()
     check_progress(progress, "encoding", 0, 1)
     coarse = pipe.coarse_of_tsdf(mesh.tsdf) if isinstance(mesh, MeshVolume) else pipe.coarse_of_mesh(mesh)
+    spent = time.perf_counter() - t0
+    code, losses, timings = code_of_coarse(pipe, coarse, refine_steps, refine_target, seed, progress, with_noise,
+                                           sampling_steps)
+    timings["encoding"] += spent
+    return code, losses, timings
+
+
+def code_of_coarse(pipe: Pipeline, coarse: torch.Tensor, refine_steps: int = 400, refine_target: str = "projections",
+                   seed: int = 0, progress: ProgressFn | None = None, with_noise: bool = True,
+                   sampling_steps: int | None = None) -> tuple[ShapeCode, list[float], dict]:
+    """The code of an unscaled coarse volume (1,1,C,C,C): z = Enc(C), then ``refine_steps`` of shape-guided
+    refinement of ``refine_target``, then (``with_noise``) its x_T by DDIM inversion under that code, in
+    :meth:`Pipeline.noise_steps` of ``sampling_steps``."""
+    if refine_target not in REFINE_TARGETS:
+        raise InvalidRequest(f"refine_target must be one of {REFINE_TARGETS}")
+    t0 = time.perf_counter()
     z = pipe.encode(coarse)
     timings = {"encoding": time.perf_counter() - t0}
     code, losses = ShapeCode(z[0].cpu().numpy()), []

@@ -71,8 +71,9 @@ class Pipeline:
 
     def __init__(self, preset: Preset, nets: dict[str, nn.Module], device: str = "cpu",
                  detail_backend: str = "torch", name: str | None = None, source: Path | None = None,
-                 precision: str = "auto"):
+                 precision: str = "auto", recon: dict[str, nn.Module] | None = None):
         self.preset = preset
+        self.recon = {k: v.to(device).eval() for k, v in (recon or {}).items()}  # input kind → encoder
         self.device = device
         # auto: the model's measured default (Preset.default_precision) where bf16 is fast, else fp32
         self.precision = precision = resolve_precision(precision, device, auto=preset.default_precision)
@@ -105,9 +106,11 @@ class Pipeline:
              precision: str = "auto") -> Pipeline:
         """Load a checkpoint folder (``None`` = the bundled model)."""
         path = Path(path) if path is not None else BUNDLED
+        from wavediff.models.nn.recon import load_recon
+
         preset, nets = load_checkpoint(path, device=device)
         return cls(preset, nets, device=device, detail_backend=detail_backend, name=path.name, source=path,
-                   precision=precision)
+                   precision=precision, recon=load_recon(path, device))
 
     @classmethod
     def random(cls, preset: str | Preset = "tiny", seed: int = 0, device: str = "cpu") -> Pipeline:
@@ -121,10 +124,18 @@ class Pipeline:
                 for prm in module.parameters():
                     if prm.dim() > 1 and not prm.any():
                         prm.normal_(0.0, 0.02)
-        return cls(p, nets, device=device, name=f"random-{p.name}")
+        from wavediff.models.nn.recon import KINDS, ReconConfig, build_encoder
+
+        recon = {k: build_encoder(ReconConfig(k, p.coarse_size, width=4)) for k in KINDS}
+        return cls(p, nets, device=device, name=f"random-{p.name}", recon=recon)
 
     def save(self, path: str | Path, half: bool = False) -> Path:
-        return save_checkpoint(path, self.preset, self.nets, half=half)
+        from wavediff.models.nn.recon import save_recon
+
+        folder = save_checkpoint(path, self.preset, self.nets, half=half)
+        for net in self.recon.values():
+            save_recon(folder, net)
+        return folder
 
     @property
     def card(self) -> ModelCard:
@@ -135,7 +146,8 @@ class Pipeline:
                          detail_size=p.detail_size, has_encoder="encoder" in self.nets,
                          has_detail="detail" in self.nets, samplers=list(SAMPLERS),
                          default_sampler=p.default_sampler, sampler_steps=self.sampler_steps,
-                         detail_backend=self.detail_backend, precision=self.precision)
+                         detail_backend=self.detail_backend, precision=self.precision,
+                         reconstruct=sorted(self.recon) if "encoder" in self.nets else [])
 
     @property
     def sampler_steps(self) -> dict[str, int]:

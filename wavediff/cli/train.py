@@ -91,3 +91,51 @@ def export_cmd(generator: Path = typer.Option(..., "--generator", exists=True, f
 
     typer.echo(json.dumps(export_model(generator, detail, out, weights=weights, half=half, category=category,
                                        version=version)))
+
+
+@app.command("recon-data")
+def recon_data_cmd(data: Path = _DATA, out: Path = typer.Option(..., "--out", file_okay=False),
+                   points: int = typer.Option(8192, "--points", min=256, help="Surface points stored per shape."),
+                   views: int = typer.Option(8, "--views", min=1, help="Renders per shape at random views."),
+                   seed: int = 0, workers: int = typer.Option(1, "--workers", min=1)) -> None:
+    """Points and renders of a prepared procedural set, beside its coarse volumes (reconstruction training)."""
+    from wavediff.models.training.recon_data import build_recon_set
+
+    meta = build_recon_set(data, out, points, views, seed=seed, workers=workers)
+    typer.echo(json.dumps({k: v for k, v in meta.items() if k != "ids"} | {"shapes": len(meta["ids"])}))
+
+
+@app.command("recon")
+def recon_cmd(kind: str = typer.Option(..., "--kind", help="points or image."),
+              data: Path = typer.Option(..., "--data", exists=True, file_okay=False,
+                                        help="A folder made by `wavediff train recon-data`."),
+              model: Path = typer.Option(..., "--model", exists=True, file_okay=False,
+                                         help="The model folder whose coarse volumes the encoder predicts."),
+              out: Path = typer.Option(Path("runs/recon"), "--out"),
+              val_data: Path | None = typer.Option(None, "--val-data", exists=True, file_okay=False),
+              steps: int = typer.Option(2000, "--steps", min=1), batch_size: int = typer.Option(16, "--batch-size"),
+              lr: float = typer.Option(1e-3, "--lr"), width: int = typer.Option(8, "--width", min=1),
+              ckpt_every: int = typer.Option(200, "--ckpt-every", min=1),
+              noise_max: float = typer.Option(0.01, "--noise-max", help="Largest point jitter σ (× 1.8 × extent)."),
+              seed: int = 0, threads: int = _THREADS, precision: str = _PRECISION, resume: bool = _RESUME) -> None:
+    """Train a reconstruction encoder: a point cloud or one image → the model's coarse volume."""
+    from wavediff.models.nn.recon import KINDS
+    from wavediff.models.training.recon import ReconTrainConfig, ReconTrainer
+
+    if kind not in KINDS:
+        raise typer.BadParameter(f"{kind!r} is not one of {', '.join(KINDS)}", param_hint="--kind")
+    cfg = ReconTrainConfig(kind=kind, data=str(data), model=str(model), out=str(out),
+                           val_data=str(val_data) if val_data else None, steps=steps, batch_size=batch_size, lr=lr,
+                           width=width, ckpt_every=ckpt_every, noise_max=noise_max, seed=seed, threads=threads,
+                           precision=precision)
+    typer.echo(json.dumps(ReconTrainer(cfg, resume=resume).train()))
+
+
+@app.command("recon-export")
+def recon_export_cmd(run: Path = typer.Option(..., "--run", exists=True, file_okay=False),
+                     model: Path = typer.Option(..., "--model", exists=True, file_okay=False),
+                     weights: str = typer.Option("auto", "--weights", help="auto, ema or raw.")) -> None:
+    """Put a trained reconstruction encoder into a model folder (``recon_<kind>.safetensors``)."""
+    from wavediff.models.training.recon import export_encoder
+
+    typer.echo(json.dumps(export_encoder(run, model, weights)))
