@@ -16,6 +16,7 @@ from typing import Any
 import typer
 
 SHUTDOWN_GRACE_S = 5  # after a stop signal, how long open requests (event streams) may go on
+WORKER_NICE = 10  # embedded workers' niceness (docs/reliability.md, Load: the API's p99 with and without)
 
 
 def register(app: typer.Typer) -> None:
@@ -55,6 +56,12 @@ def serve_cmd(
         None, "--data-dir", envvar="WAVEDIFF_DATA_DIR",
         help="Embedded: Redis's directory (its append-only file), kept across restarts of serve. Default: a "
              "temp dir removed at exit."),
+    worker_nice: int = typer.Option(
+        WORKER_NICE, "--worker-nice", min=0, max=19, envvar="WAVEDIFF_WORKER_NICE",
+        help="Embedded: the workers' CPU niceness, so the API answers first on a busy host (0: none)."),
+    http_parser: str = typer.Option(
+        "auto", "--http-parser", envvar="WAVEDIFF_HTTP_PARSER",
+        help="auto (httptools where installed, else h11), httptools or h11."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
     """Serve the HTTP API (the browser UI at /, API docs at /docs)."""
@@ -63,12 +70,14 @@ def serve_cmd(
 
         from wavediff.server.app import create_app
         from wavediff.server.embedded import EmbeddedError, EmbeddedQueue, bundled_models
-        from wavediff.server.http_protocol import protocol_with
+        from wavediff.server.http_protocol import PARSERS, protocol_with
         from wavediff.server.settings import ServerSettings
     except ImportError as exc:  # the light install has the SDK only
         hint = f"the server needs its extras: pip install 'wavediff[server]' ({exc})"
         raise typer.BadParameter(hint) from exc
 
+    if http_parser not in PARSERS:
+        raise typer.BadParameter(f"{http_parser!r} is not one of {', '.join(PARSERS)}", param_hint="--http-parser")
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     served = [m for m in model if m] or ([] if redis_url else bundled_models())  # an empty WAVEDIFF_MODEL: none
     names = served_names(served, default_model)
@@ -84,7 +93,7 @@ def serve_cmd(
         app = create_app(settings)
         config = uvicorn.Config(app, host=host, port=port, log_level=log_level.lower(),
                                 timeout_keep_alive=30, timeout_graceful_shutdown=SHUTDOWN_GRACE_S,
-                                http=protocol_with(settings.head_timeout_s))
+                                http=protocol_with(settings.head_timeout_s, http_parser))
 
         class Server(uvicorn.Server):
             """Tells serve of a stop signal at once (uvicorn's handler only sets a flag, and re-raises the
@@ -108,7 +117,8 @@ def serve_cmd(
     typer.echo(f"no --redis-url: starting an embedded redis-server and workers (loading {loading}...)")
     embedded = EmbeddedQueue(models=served or [None], device=device, n_workers=workers,
                              namespace=namespace or os.environ.get("WAVEDIFF_NAMESPACE") or "wavediff",
-                             drain_timeout=drain_timeout, data_dir=Path(data_dir) if data_dir else None)
+                             drain_timeout=drain_timeout, data_dir=Path(data_dir) if data_dir else None,
+                             worker_nice=worker_nice)
     # uvicorn re-raises the SIGTERM it handled once it has shut down; make that an exception so the
     # `finally` below still stops the embedded worker and redis-server (SIGINT already is one).
     signal.signal(signal.SIGTERM, _exit_cleanly)

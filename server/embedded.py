@@ -156,13 +156,16 @@ class EmbeddedQueue:
     is a redis-server that dies (on the same port and append-only file); a worker that exits during
     start-up (missing model, bad device) aborts the whole thing with its message. ``drain_timeout``: after
     :meth:`begin_stop`, how long workers may finish or hand back their jobs before they are killed.
-    ``data_dir``: Redis's directory (default: a temp dir removed at stop).
+    ``data_dir``: Redis's directory (default: a temp dir removed at stop). ``worker_nice``: the workers'
+    CPU niceness, so that on a shared host the API (which answers in milliseconds) is scheduled before
+    the workers' sampling (which takes seconds either way); see docs/reliability.md, Load.
     """
 
     def __init__(self, models: Sequence[str | None] = (None,), device: str = "cpu", n_workers: int = 1,
                  worker_args: Sequence[str] = (), namespace: str = "wavediff", drain_timeout: float = 60.0,
-                 data_dir: Path | None = None) -> None:
+                 data_dir: Path | None = None, worker_nice: int = 0) -> None:
         self.redis = RedisServer(workdir=data_dir, appendonly=True)
+        self.worker_nice = worker_nice
         self.models, self.device, self.n_workers = list(models), device, n_workers
         self.drain_timeout = drain_timeout
         self.worker_args = [*worker_args, "--namespace", namespace, "--drain-timeout", f"{drain_timeout:g}"]
@@ -180,7 +183,12 @@ class EmbeddedQueue:
 
     def _spawn(self, model: str | None) -> subprocess.Popen[bytes]:
         cmd = worker_command(self.url, model, self.device, self.worker_args)
-        return subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=die_with_parent)
+        return subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=self._child_setup)
+
+    def _child_setup(self) -> None:
+        die_with_parent()
+        if self.worker_nice:
+            os.nice(self.worker_nice)
 
     def _all_ready(self) -> bool:
         return all(ready_workers(self.url, self.namespace, model_name(m)) >= self.n_workers for m in self.models)

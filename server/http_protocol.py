@@ -1,10 +1,14 @@
-"""uvicorn's h11 protocol with a deadline for each request head (slowloris).
+"""uvicorn's HTTP protocols with a deadline for each request head (slowloris).
 
 uvicorn 0.57 closes a connection that is idle between requests (``timeout_keep_alive``), but not one that
 has sent part of a request head and then trickles or stops: such connections stay open for ever, and
-enough of them exhaust file descriptors. This subclass gives every request head ``head_timeout`` seconds
+enough of them exhaust file descriptors. The mixin gives every request head ``head_timeout`` seconds
 from its first byte (from the connection's opening, for the first request) and closes the connection
 when it is not complete by then. Bodies are bounded by :class:`wavediff.server.limits.BodySizeLimit`.
+
+Both of uvicorn's parsers get it: httptools (C, the default where installed: it answers small requests
+in about half the CPU time of h11, ``benchmarks/bench_api.py``) and h11 (pure Python, the fallback).
+The mixin uses only what both protocol classes share: ``cycle``, ``transport``, ``loop`` and ``logger``.
 """
 
 from __future__ import annotations
@@ -15,21 +19,28 @@ from typing import Any
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 DEFAULT_HEAD_TIMEOUT_S = 10.0
+PARSERS = ("auto", "httptools", "h11")
 
 
-class HeadTimeoutH11Protocol(H11Protocol):
+class HeadTimeout:
+    """Mixin for a uvicorn HTTP protocol class (listed first among the bases)."""
+
     head_timeout: float = DEFAULT_HEAD_TIMEOUT_S
+    cycle: Any
+    transport: Any
+    loop: Any
+    logger: Any
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._head_timer: asyncio.TimerHandle | None = None
 
-    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-        super().connection_made(transport)
+    def connection_made(self, transport: asyncio.Transport) -> None:
+        super().connection_made(transport)  # type: ignore[misc]
         self._arm()
 
     def data_received(self, data: bytes) -> None:
-        super().data_received(data)
+        super().data_received(data)  # type: ignore[misc]
         if self._in_request():
             self._disarm()
         elif self._head_timer is None and not self.transport.is_closing():
@@ -37,7 +48,7 @@ class HeadTimeoutH11Protocol(H11Protocol):
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
-        super().connection_lost(exc)
+        super().connection_lost(exc)  # type: ignore[misc]
 
     def _in_request(self) -> bool:
         return self.cycle is not None and not self.cycle.response_complete
@@ -57,6 +68,20 @@ class HeadTimeoutH11Protocol(H11Protocol):
             self.transport.close()
 
 
-def protocol_with(head_timeout: float) -> type[HeadTimeoutH11Protocol]:
-    """The protocol class for ``uvicorn.Config(http=...)`` with this deadline."""
-    return type("HeadTimeoutH11Protocol", (HeadTimeoutH11Protocol,), {"head_timeout": head_timeout})
+def httptools_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("httptools") is not None
+
+
+def protocol_with(head_timeout: float, parser: str = "auto") -> type:
+    """The protocol class for ``uvicorn.Config(http=...)`` with this deadline: httptools where installed
+    (``auto``), else h11."""
+    if parser not in PARSERS:
+        raise ValueError(f"parser must be one of {PARSERS}")
+    base: type = H11Protocol
+    if parser == "httptools" or (parser == "auto" and httptools_available()):
+        from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+        base = HttpToolsProtocol
+    return type(f"HeadTimeout{base.__name__}", (HeadTimeout, base), {"head_timeout": head_timeout})

@@ -228,7 +228,8 @@ def _fit_text(draw: ImageDraw.ImageDraw, text: str, font: ImageFont.FreeTypeFont
 
 def render_grid(meshes: Sequence[trimesh.Trimesh | np.ndarray], cols: int, size: int = 192,
                 labels: Sequence[str] | None = None) -> np.ndarray:
-    """Tile renders row-major into one image; point arrays are drawn as point clouds.
+    """Tile renders row-major into one image; (N, 3) point arrays are drawn as point clouds, and (H, W, 3)
+    uint8 arrays are images, resized into their tile.
 
     With ``labels`` each tile gets a text strip below it (text longer than the tile is cut with '…').
     """
@@ -242,7 +243,12 @@ def render_grid(meshes: Sequence[trimesh.Trimesh | np.ndarray], cols: int, size:
     canvas = np.full((rows * tile_h, cols * size, 3), 255, dtype=np.uint8)
     for k, item in enumerate(meshes):
         r, c = divmod(k, cols)
-        tile = render_points(item, size) if isinstance(item, np.ndarray) else render_mesh(item, size)
+        if isinstance(item, np.ndarray) and item.ndim == 3:
+            tile = np.asarray(Image.fromarray(item[..., :3].astype(np.uint8)).resize((size, size), Image.BILINEAR))
+        elif isinstance(item, np.ndarray):
+            tile = render_points(item, size)
+        else:
+            tile = render_mesh(item, size)
         canvas[r * tile_h: r * tile_h + size, c * size: (c + 1) * size] = tile
     if labels is not None:
         image = Image.fromarray(canvas)
