@@ -11,6 +11,7 @@ Retry-After; those are counted apart from errors.
     python benchmarks/bench_api.py --url http://127.0.0.1:8000 ...        # an existing deployment
     python benchmarks/bench_api.py --sweep 100,200,400,800 --duration 20  # the highest sustained rate
     python benchmarks/bench_api.py --worker-nice 19 ...                   # the worker at low CPU priority
+    python benchmarks/bench_api.py --http-parser httptools,h11 ...         # both of uvicorn's parsers in turn
 """
 
 from __future__ import annotations
@@ -39,8 +40,9 @@ def _percentiles(values: list[float]) -> dict[str, float]:
 
 
 async def run_load(url: str, rate: float, duration: float, post_share: float, seed: int = 0,
-                   headers: dict[str, str] | None = None) -> dict[str, Any]:
-    """Fire ``rate`` requests/s for ``duration`` s; returns counts and latency percentiles (ms) per route."""
+                   headers: dict[str, str] | None = None, warmup: float = 0.0) -> dict[str, Any]:
+    """Fire ``rate`` requests/s for ``warmup`` + ``duration`` s; returns counts and latency percentiles (ms)
+    per route of the last ``duration`` s (the warm-up's requests are sent on the same schedule, not counted)."""
     rng = random.Random(seed)
     limits = httpx.Limits(max_connections=512, max_keepalive_connections=512)
     job_ids: list[str] = []
@@ -56,11 +58,14 @@ async def run_load(url: str, rate: float, duration: float, post_share: float, se
                 break
             await asyncio.sleep(float(seeded.headers.get("retry-after", 1)))
 
+        n_warm = int(rate * warmup)
+
         async def one(i: int, scheduled: float) -> None:
             nonlocal retry_after_missing
             post = rng.random() < post_share
             route = "POST /v1/generate" if post else "GET /v1/jobs/{id}"
-            late_starts.append(time.perf_counter() - scheduled)
+            if i >= n_warm:
+                late_starts.append(time.perf_counter() - scheduled)
             try:
                 if post:
                     resp = await client.post("/v1/generate", json={"n": 1, "steps": 1, "seed": i})
@@ -73,21 +78,24 @@ async def run_load(url: str, rate: float, duration: float, post_share: float, se
                     retry_after_missing += 1
             except httpx.HTTPError as exc:
                 code = type(exc).__name__
+            if i < n_warm:
+                return
             lat[route].append((time.perf_counter() - scheduled) * 1000)
             counts[route][code] = counts[route].get(code, 0) + 1
 
         tasks = []
         t0 = time.perf_counter()
         n = int(rate * duration)
-        for i in range(n):
+        for i in range(n_warm + n):
             scheduled = t0 + i / rate
             delay = scheduled - time.perf_counter()
             if delay > 0:
                 await asyncio.sleep(delay)
             tasks.append(asyncio.create_task(one(i, scheduled)))
         await asyncio.gather(*tasks)
-        elapsed = time.perf_counter() - t0
-    report: dict[str, Any] = {"rate": rate, "duration_s": duration, "requests": n, "elapsed_s": round(elapsed, 2),
+        elapsed = time.perf_counter() - t0 - warmup
+    report: dict[str, Any] = {"rate": rate, "duration_s": duration, "warmup_s": warmup, "requests": n,
+                              "elapsed_s": round(elapsed, 2),
                               "achieved_rate": round(n / elapsed, 1), "routes": {}}
     for route, values in lat.items():
         codes = counts[route]
@@ -123,18 +131,30 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=200.0)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--post-share", type=float, default=0.5, help="share of requests that are POST /v1/generate")
+    ap.add_argument("--warmup", type=float, default=10.0,
+                    help="seconds of load before the measured --duration (sent, not counted)")
     ap.add_argument("--sweep", default="", help="comma-separated rates: report each, then the highest that met")
     ap.add_argument("--worker-nice", type=int, default=0,
                     help="run the worker under nice N (a CPU-bound worker beside its API)")
+    ap.add_argument("--http-parser", default="h11",
+                    help="the API's parser (h11, httptools); comma-separated: one full run per parser")
     ap.add_argument("--json", type=Path, help="write the reports here")
     args = ap.parse_args()
+    reports = []
+    for parser in args.http_parser.split(","):
+        reports += run_stack(args, parser)
+    if args.json:
+        args.json.write_text(json.dumps(reports, indent=1))
+
+
+def run_stack(args: argparse.Namespace, parser: str) -> list[dict[str, Any]]:
     rates = [float(r) for r in args.sweep.split(",") if r] or [args.rate]
     with ExitStack() as stack:
         url = args.url
         if url is None:
             from service_stack import api_stack, worker
 
-            redis_url, url = stack.enter_context(api_stack())
+            redis_url, url = stack.enter_context(api_stack(["--http-parser", parser]))
             model = args.model
             if model is None:
                 from wavediff.models.inference.pipeline import Pipeline
@@ -145,14 +165,15 @@ def main() -> None:
             stack.enter_context(worker(redis_url, model, ["--threads", "1"], log, nice=args.worker_nice))
         reports = []
         for rate in rates:
-            report = asyncio.run(run_load(url, rate, args.duration, args.post_share))
+            report = asyncio.run(run_load(url, rate, args.duration, args.post_share, warmup=args.warmup))
+            report.update(http_parser=parser, worker_nice=args.worker_nice)
+            print(f"API parser {parser}, worker nice {args.worker_nice}:")
             _print(report)
             reports.append(report)
         met = [r["rate"] for r in reports if _meets(r)]
         if len(rates) > 1:
             print(f"highest rate that met every target: {max(met) if met else 'none'}")
-        if args.json:
-            args.json.write_text(json.dumps(reports, indent=1))
+        return reports
 
 
 if __name__ == "__main__":

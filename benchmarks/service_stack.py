@@ -20,12 +20,13 @@ RUN_DIR = tempfile.gettempdir()
 
 
 @contextmanager
-def api_stack() -> Iterator[tuple[str, str]]:
-    """``(redis_url, api_url)`` of a private redis-server and an API answering /healthz; torn down after."""
+def api_stack(api_args: Sequence[str] = ()) -> Iterator[tuple[str, str]]:
+    """``(redis_url, api_url)`` of a private redis-server and an API answering /healthz; torn down after.
+    ``api_args`` go to ``wavediff serve`` (e.g. ``--http-parser h11``)."""
     redis = RedisServer().start()
     port = free_port()
     api = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--redis-url", redis.url, "--port", str(port),
-                            "--log-level", "warning"], cwd=RUN_DIR, stdout=subprocess.DEVNULL,
+                            "--log-level", "warning", *api_args], cwd=RUN_DIR, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
     api_url = f"http://127.0.0.1:{port}"
     try:

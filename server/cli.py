@@ -6,6 +6,7 @@ Imports nothing heavy at module level, so ``wavediff --help`` stays instant.
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import os
 import signal
@@ -16,7 +17,7 @@ from typing import Any
 import typer
 
 SHUTDOWN_GRACE_S = 5  # after a stop signal, how long open requests (event streams) may go on
-WORKER_NICE = 10  # embedded workers' niceness (docs/reliability.md, Load: the API's p99 with and without)
+WORKER_NICE = 19  # embedded workers' niceness (docs/reliability.md, Load: the API's p99 with and without)
 
 
 def register(app: typer.Typer) -> None:
@@ -60,8 +61,8 @@ def serve_cmd(
         WORKER_NICE, "--worker-nice", min=0, max=19, envvar="WAVEDIFF_WORKER_NICE",
         help="Embedded: the workers' CPU niceness, so the API answers first on a busy host (0: none)."),
     http_parser: str = typer.Option(
-        "auto", "--http-parser", envvar="WAVEDIFF_HTTP_PARSER",
-        help="auto (httptools where installed, else h11), httptools or h11."),
+        "h11", "--http-parser", envvar="WAVEDIFF_HTTP_PARSER",
+        help="uvicorn's HTTP parser: h11, or httptools (pip install httptools)."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
     """Serve the HTTP API (the browser UI at /, API docs at /docs)."""
@@ -78,6 +79,8 @@ def serve_cmd(
 
     if http_parser not in PARSERS:
         raise typer.BadParameter(f"{http_parser!r} is not one of {', '.join(PARSERS)}", param_hint="--http-parser")
+    if http_parser == "httptools" and importlib.util.find_spec("httptools") is None:
+        raise typer.BadParameter("httptools is not installed (pip install httptools)", param_hint="--http-parser")
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     served = [m for m in model if m] or ([] if redis_url else bundled_models())  # an empty WAVEDIFF_MODEL: none
     names = served_names(served, default_model)

@@ -6,9 +6,11 @@ enough of them exhaust file descriptors. The mixin gives every request head ``he
 from its first byte (from the connection's opening, for the first request) and closes the connection
 when it is not complete by then. Bodies are bounded by :class:`wavediff.server.limits.BodySizeLimit`.
 
-Both of uvicorn's parsers get it: httptools (C, the default where installed: it answers small requests
-in about half the CPU time of h11, ``benchmarks/bench_api.py``) and h11 (pure Python, the fallback).
-The mixin uses only what both protocol classes share: ``cycle``, ``transport``, ``loop`` and ``logger``.
+Both of uvicorn's parsers get it: h11 (pure Python, the default) and httptools (C, where installed:
+``serve --http-parser httptools``). At 200 requests/s on this project's 2-core machine the two gave the same
+latencies within the spread between runs (``docs/reliability.md``, Load), so the default stays the one that
+needs nothing installed. The mixin uses only what both protocol classes share: ``cycle``, ``transport``,
+``loop`` and ``logger``.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 DEFAULT_HEAD_TIMEOUT_S = 10.0
-PARSERS = ("auto", "httptools", "h11")
+PARSERS = ("h11", "httptools")
 
 
 class HeadTimeout:
@@ -68,19 +70,12 @@ class HeadTimeout:
             self.transport.close()
 
 
-def httptools_available() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("httptools") is not None
-
-
-def protocol_with(head_timeout: float, parser: str = "auto") -> type:
-    """The protocol class for ``uvicorn.Config(http=...)`` with this deadline: httptools where installed
-    (``auto``), else h11."""
+def protocol_with(head_timeout: float, parser: str = "h11") -> type:
+    """The protocol class for ``uvicorn.Config(http=...)`` with this deadline, on ``parser``'s protocol."""
     if parser not in PARSERS:
         raise ValueError(f"parser must be one of {PARSERS}")
     base: type = H11Protocol
-    if parser == "httptools" or (parser == "auto" and httptools_available()):
+    if parser == "httptools":
         from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
         base = HttpToolsProtocol

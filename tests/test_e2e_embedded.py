@@ -28,10 +28,20 @@ def _stop(serve: EmbeddedServe) -> str:
     return serve.log_text()
 
 
+def _command_and_nice(pid: int) -> tuple[str, int]:
+    """A process's command line and niceness (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(), int(fields[16])
+
+
 def test_embedded_serve_runs_jobs_and_cleans_up(redis_binary: str, tiny_model: Path, tmp_path: Path) -> None:
     serve = EmbeddedServe(tmp_path, "--model", str(tiny_model))
     try:
         serve.wait_ready(workers=1)
+        kids = [_command_and_nice(pid) for pid in _children(serve.proc.pid)]
+        workers = [nice for cmd, nice in kids if "-m wavediff.worker" in cmd]
+        assert workers == [19], kids  # serve's workers yield the CPU to its API (--worker-nice 19)
+        assert all(nice == 0 for cmd, nice in kids if "redis-server" in cmd)
         with Client(serve.url) as c:
             info = c.generate(seed=3, steps=1).wait(timeout=120, progress=False)
             assert info.status is JobStatus.succeeded and info.model == "tiny"

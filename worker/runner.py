@@ -206,11 +206,8 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     res = invert(pipe, volume, seed=request.seed, sampler=sampler,
                  steps=steps, refine_steps=request.run_refine_steps(), refine_target=request.refine_target,
                  progress=progress, noise=request.noise)
-    t0 = time.perf_counter()
     meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise, "input_faces": volume.faces}
-    shape = export_shape(res.mesh, request.format, res.code, meta, options.formats)
-    timings = {"upload": upload_s, **{k: float(v) for k, v in res.timings.items()}, "export": time.perf_counter() - t0}
-    return [JobOutput([shape], timings)]
+    return _one_shape(res.mesh, res.code, request, meta, options, {"upload": upload_s, **res.timings})
 
 
 # --- reconstruct -------------------------------------------------------------------------------------
@@ -238,11 +235,16 @@ def run_reconstruct(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     sampler, steps = pipe.card.sampling(request)
     res = reconstruct(pipe, kind, data, seed=request.seed, sampler=sampler, steps=steps, noise=request.noise,
                       progress=progress)
-    t0 = time.perf_counter()
     meta = {"seed": request.seed, "noise": request.noise, "input_kind": kind, "input_format": file_type}
-    shape = export_shape(res.mesh, request.format, res.code, meta, options.formats)
-    timings = {"upload": upload_s, **{k: float(v) for k, v in res.timings.items()}, "export": time.perf_counter() - t0}
-    return [JobOutput([shape], timings)]
+    return _one_shape(res.mesh, res.code, request, meta, options, {"upload": upload_s, **res.timings})
+
+
+def _one_shape(mesh: trimesh.Trimesh, code: ShapeCode, request: JobRequest, meta: dict[str, Any],
+               options: RunOptions, timings: dict[str, float]) -> list[JobOutput]:
+    """The output of a one-shape job (invert, reconstruct): the shape exported, and its timings."""
+    t0 = time.perf_counter()
+    shape = export_shape(mesh, request.format, code, meta, options.formats)
+    return [JobOutput([shape], {**{k: float(v) for k, v in timings.items()}, "export": time.perf_counter() - t0})]
 
 
 # --- manipulation (interpolate, part-replace, part-interpolate, part-regenerate) ---------------------
