@@ -10,14 +10,16 @@ Inputs, per shape:
 - the chairs of ``../shared/meshes/furniture`` (real game assets, never trained on): 2048 points sampled
   from the mesh, and its render at yaw 30° pitch 20°.
 
-Routes, each scored against the ground-truth mesh:
-- **service** (the default job): Ĉ by the encoder, code z = Enc(Ĉ) with x_T by DDIM inversion, DDIM back
-  (``--steps``, 50);
-- **decode**: Ĉ straight through the detail predictor and the inverse pyramid (no diffusion);
-- **paper**: z = Enc(Ĉ) only, sampled by DDPM from the seed's noise (``noise='seed'``), the paper's route;
+Routes (the job's ``noise``), each scored against the ground-truth mesh:
+- **none** (the default): Ĉ by the encoder straight through the detail predictor and the inverse pyramid;
+- **inverted**: code z = Enc(Ĉ) with x_T by DDIM inversion, DDIM back (``--steps``, 50), as invert does;
+- **seed**: z = Enc(Ĉ) only, sampled by DDPM from the seed's noise, the paper's route;
 - **oracle z**: the ground truth's own z = Enc(C) from seed noise: the best the paper's route could do with
   this model's codes (how weakly they steer);
 - **invert GT** (upper bound): the ground-truth mesh through ``/v1/invert``'s path (DDIM 50).
+
+``--timing K`` instead times the job's work in process (encoder, code, x_T, decoding or sampling, marching
+cubes) for routes none and inverted, on K held-out chairs after one warm-up, and prints medians.
 
 Metrics: CD ×10³ (16384 points per surface, meshes normalised to [-0.9, 0.9], as the inversion tables),
 EMD ×10² (1024 points, exact) and LFD (``--lfd``, Chen et al.'s descriptors; docs/evaluation.md).
@@ -36,7 +38,7 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
 VIEWS = {"view_30_20": (30.0, 20.0), "view_135_60": (135.0, 60.0)}
-ROUTES = ("service", "decode", "paper", "oracle_z", "invert_gt")
+ROUTES = ("none", "inverted", "seed", "oracle_z", "invert_gt")
 
 
 def scores(pred: object, gt: object, lfd_of: dict | None) -> dict[str, float]:
@@ -66,8 +68,12 @@ def main() -> None:
     ap.add_argument("--real", action=argparse.BooleanOptionalAction, default=True)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--strip", type=Path, help="PNG: inputs, reconstructions, ground truth")
+    ap.add_argument("--timing", type=int, default=0, help="only time K reconstructions per route and input kind")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.timing:
+        timing(args.model, args.timing, args.steps)
+        return
 
     from wavediff.models.data.dataset import CoefficientDataset
     from wavediff.models.data.shapes.families import make_shape
@@ -76,7 +82,7 @@ def main() -> None:
     from wavediff.models.inference.codes import ShapeCode
     from wavediff.models.inference.inversion import invert
     from wavediff.models.inference.pipeline import Pipeline
-    from wavediff.models.inference.reconstruct import predict_coarse, reconstruct
+    from wavediff.models.inference.reconstruct import reconstruct
     from wavediff.models.representation.mesh_io import load_normalized
     from wavediff.models.representation.meshing import volume_to_mesh
     from wavediff.models.training.recon_data import parse_id
@@ -93,14 +99,12 @@ def main() -> None:
         lfd_env = {"describe": lambda m: lfd.describe(m.vertices, m.faces, env, tool)}
 
     def run(kind: str, data: np.ndarray, gt: object, seed: int) -> dict[str, dict[str, float]]:
-        t0 = time.perf_counter()
-        res = reconstruct(pipe, kind, data, seed=seed, steps=args.steps)
-        out = {"service": {**scores(res.mesh, gt, lfd_env), "s": time.perf_counter() - t0}}
-        coarse = predict_coarse(pipe, kind, data)
-        out["decode"] = scores(volume_to_mesh(pipe.decode(coarse * pipe.preset.coarse_scale)[0]), gt, lfd_env)
-        z = pipe.encode(coarse)
-        paper = pipe.generate([seed], "ddpm", args.steps, codes=[ShapeCode(z[0].cpu().numpy())])[0]
-        out["paper"] = scores(paper.mesh, gt, lfd_env)
+        out = {}
+        for noise, sampler in (("none", "ddim"), ("inverted", "ddim"), ("seed", "ddpm")):
+            t0 = time.perf_counter()
+            res = reconstruct(pipe, kind, data, seed=seed, sampler=sampler, steps=args.steps, noise=noise)
+            seconds = time.perf_counter() - t0
+            out[noise] = {**scores(res.mesh, gt, lfd_env), "s": seconds}
         return out
 
     rows: list[dict[str, object]] = []
@@ -124,12 +128,15 @@ def main() -> None:
         row["oracle_z"] = scores(oracle.mesh, gt, lfd_env)
         t0 = time.perf_counter()
         inv = invert(pipe, gt, seed=i, sampler="ddim", steps=args.steps, refine_steps=0)
-        row["invert_gt"] = {**scores(inv.mesh, gt, lfd_env), "s": time.perf_counter() - t0}
+        seconds = time.perf_counter() - t0
+        row["invert_gt"] = {**scores(inv.mesh, gt, lfd_env), "s": seconds}
         rows.append(row)
         if i < 4:
-            res_p = reconstruct(pipe, "points", inputs["points_noisy"][1], seed=i, steps=args.steps).mesh
-            res_i = reconstruct(pipe, "image", inputs["view_135_60"][1], seed=i, steps=args.steps).mesh
-            strip.append(([inputs["points_noisy"][1], res_p, inputs["view_135_60"][1], res_i, gt], ds.ids[i]))
+            tiles: list[object] = []
+            for name in ("points_noisy", *VIEWS):
+                tiles += [inputs[name][1], reconstruct(pipe, inputs[name][0], inputs[name][1], seed=i,
+                                                       steps=args.steps).mesh]
+            strip.append(([*tiles, gt], ds.ids[i]))
         print(json.dumps({k: v for k, v in row.items()}, default=float)[:400], flush=True)
     if args.real and FURNITURE.is_dir():
         for path in sorted(FURNITURE.glob("*chair*.glb")):
@@ -152,11 +159,37 @@ def main() -> None:
         from wavediff.models.evaluation.render import render_grid, save_png
 
         items, labels = [], []
-        for (pts, rp, img, ri, gt), name in strip:
-            items += [pts, rp, img, ri, gt]
-            labels += [f"{name}: noisy points", "from points", "view 135/60", "from the image", "ground truth"]
-        grid = render_grid(items, cols=5, size=160, labels=labels)
+        for tiles, name in strip:
+            items += tiles
+            labels += [f"{name}: noisy points", "from the points", "view 30/20", "from this view", "view 135/60",
+                       "from this view", "ground truth"]
+        grid = render_grid(items, cols=7, size=150, labels=labels)
         save_png(grid, args.strip)
+
+
+def timing(model: str, k: int, steps: int) -> None:
+    import statistics
+
+    from wavediff.models.data.shapes.families import make_shape
+    from wavediff.models.evaluation import sample_surface
+    from wavediff.models.evaluation.render import render_mesh
+    from wavediff.models.inference.pipeline import Pipeline
+    from wavediff.models.inference.reconstruct import reconstruct
+    from wavediff.models.representation.meshing import volume_to_mesh
+
+    pipe = Pipeline.load(model)
+    seconds: dict[tuple[str, str], list[float]] = {}
+    for i in range(k + 1):
+        gt = volume_to_mesh(make_shape("chair", 100_000 + i).tsdf(pipe.preset.resolution))
+        for kind, data in (("points", sample_surface(gt, 2048, seed=i)),
+                           ("image", render_mesh(gt, 128, yaw_deg=30.0, pitch_deg=20.0))):
+            for noise in ("none", "inverted"):
+                t0 = time.perf_counter()
+                reconstruct(pipe, kind, data, steps=steps, noise=noise)
+                if i:  # the first shape warms up
+                    seconds.setdefault((kind, noise), []).append(time.perf_counter() - t0)
+    for (kind, noise), v in seconds.items():
+        print(f"{kind:7s} noise={noise:9s} median {statistics.median(v):.2f} s ({min(v):.2f}-{max(v):.2f}, n={len(v)})")
 
 
 def summarise(rows: list[dict[str, object]]) -> dict[str, object]:

@@ -176,14 +176,14 @@ class NoiseChoice(_Strict):
     @model_validator(mode="after")
     def _deterministic(self) -> NoiseChoice:
         sampler = getattr(self, "sampler", None)
-        if self.noise == "inverted" and sampler not in (None, "ddim"):
-            raise ValueError(f"noise='inverted' needs the deterministic sampler 'ddim', not {sampler!r}; "
+        if self.noise != "seed" and sampler not in (None, "ddim"):
+            raise ValueError(f"noise={self.noise!r} needs the deterministic sampler 'ddim', not {sampler!r}; "
                              "leave sampler unset, or send noise='seed'")
         return self
 
     def run_sampler(self) -> str:
-        """The sampler this job runs: the named one, else ddim (inverted noise) or ddpm (the paper's)."""
-        return getattr(self, "sampler", None) or ("ddim" if self.noise == "inverted" else "ddpm")
+        """The sampler this job runs: the named one, else ddim (a shape's own x_T) or ddpm (the paper's)."""
+        return getattr(self, "sampler", None) or ("ddpm" if self.noise == "seed" else "ddim")
 
 
 def refine_steps_for(noise: str, requested: int | None) -> int:
@@ -212,9 +212,17 @@ class InvertRequest(NoiseChoice, JobRequest):
         return refine_steps_for(self.noise, self.refine_steps)
 
 
+ReconstructNoise = Literal["none", "inverted", "seed"]
+
+
 class ReconstructRequest(NoiseChoice, JobRequest):
     """Options of ``POST /v1/reconstruct`` (multipart form fields beside the uploaded point cloud or image)."""
 
+    noise: ReconstructNoise = Field("none", description=(  # type: ignore[assignment]
+        "none (the default, the most faithful measured): the encoder's coarse volume goes straight to the "
+        "detail predictor, no sampling; inverted: sampled back by DDIM from its own x_T, as invert does; "
+        "seed: the paper's route, only the code z = Enc(C) carries the shape from the seed's noise. Every "
+        "result's handle holds z and x_T, so it interpolates and part-edits like an inverted shape's."))
     seed: int = Field(0, ge=0, le=SEED_MAX)
     sampler: Sampler | None = Field(None, description="Unset: ddim with noise='inverted', ddpm with 'seed'.")
     steps: int | None = Field(None, ge=1, le=MAX_STEPS)

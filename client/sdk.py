@@ -389,7 +389,7 @@ class Client:
                            refine_target=refine_target, format=format, model=model)
         return self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
-    def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None, noise: str = "inverted",
+    def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None, noise: str = "none",
                     steps: int | None = None, format: str = "glb", filename: str | None = None,
                     idempotency_key: str | None = None, model: str | None = None) -> Job:
         """Upload a point cloud (PLY with vertices only, .xyz, .pts, .npy (N, 3)) or one image (PNG, JPEG) of
@@ -598,7 +598,7 @@ class AsyncClient:
         return await self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
     async def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None,
-                          noise: str = "inverted", steps: int | None = None, format: str = "glb",
+                          noise: str = "none", steps: int | None = None, format: str = "glb",
                           filename: str | None = None, idempotency_key: str | None = None,
                           model: str | None = None) -> AsyncJob:
         options = _options(ReconstructRequest, seed=seed, sampler=sampler, noise=noise, steps=steps,

@@ -59,8 +59,13 @@ def test_reconstruct_from_points_and_an_image(pipe: Pipeline) -> None:
     moved = predict_coarse(pipe, "points", pts * 3.0 + 5.0)  # normalised like a mesh: pose-free frame
     assert torch.allclose(shuffled[0, 0], torch.from_numpy(res.coarse), atol=1e-5)
     assert torch.allclose(moved[0, 0], torch.from_numpy(res.coarse), atol=1e-4)
+    assert set(res.timings) >= {"encoding", "noise", "detail", "meshing"} and "sampling" not in res.timings
+    inverted = reconstruct(pipe, "points", pts, seed=3, steps=2, noise="inverted")  # sampled back from x_T
+    assert np.array_equal(inverted.code.noise, res.code.noise) and "sampling" in inverted.timings
     seeded = reconstruct(pipe, "points", pts, seed=3, sampler="ddpm", steps=2, noise="seed")
     assert seeded.code.noise is None  # the paper's route: only z carries the shape
+    with pytest.raises(InvalidRequest, match="deterministic sampler 'ddim'"):
+        reconstruct(pipe, "points", pts, sampler="ddpm", steps=2)
     import trimesh
 
     img = render_mesh(trimesh.creation.box((0.6, 1.2, 0.4)), 96)

@@ -1,10 +1,12 @@
 """Reconstruction (paper §5.4): a point cloud or one image → Ĉ by its input kind's encoder → the shape's
 code, as an uploaded mesh gets it (z = Enc(Ĉ), x_T by DDIM inversion) → conditional sampling → a mesh.
 
-``noise='inverted'`` (the default) samples by deterministic DDIM from Ĉ's own x_T, so the output is Ĉ as
-the model represents it. ``noise='seed'`` is the paper's route: only z = Enc(Ĉ) carries the shape and
+``noise='none'`` (the default) decodes Ĉ directly (detail predictor, inverse pyramid): the most faithful
+route measured (``docs/reconstruction.md``). ``noise='inverted'`` samples back by deterministic DDIM from
+Ĉ's own x_T, as invert does. ``noise='seed'`` is the paper's route: only z = Enc(Ĉ) carries the shape and
 sampling starts from the seed's noise; with the bundled models' weakly steering codes that lands near
-some chair rather than this one (measured in ``docs/reconstruction.md``).
+some chair rather than this one. With 'none' and 'inverted' the code keeps Ĉ's x_T (DDIM inversion), so
+the result is a handle that manipulation jobs start from, like an inverted shape's.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from wavediff.models.inference.inversion import code_of_coarse
 from wavediff.models.inference.pipeline import Pipeline, check_noise_mode
 from wavediff.models.progress import ProgressFn, check_progress
 from wavediff.models.representation.inputs import normalize_cloud, prepare_image
+from wavediff.models.representation.meshing import volume_to_mesh
 
 
 @dataclass
@@ -56,16 +59,30 @@ def predict_coarse(pipe: Pipeline, kind: str, data: np.ndarray) -> torch.Tensor:
 
 
 def reconstruct(pipe: Pipeline, kind: str, data: np.ndarray, seed: int = 0, sampler: str = "ddim", steps: int = 50,
-                noise: str = "inverted", progress: ProgressFn | None = None) -> ReconstructionResult:
+                noise: str = "none", progress: ProgressFn | None = None) -> ReconstructionResult:
     """Points or an image → mesh and code (see the module docstring)."""
-    check_noise_mode(noise, sampler)
+    if noise != "none":
+        check_noise_mode(noise, sampler)
+    elif sampler != "ddim":
+        raise InvalidRequest(f"noise='none' keeps x_T for the deterministic sampler 'ddim', not {sampler!r}")
     check_progress(progress, "encoding", 0, 1)
     t0 = time.perf_counter()
     coarse = predict_coarse(pipe, kind, data)
     spent = time.perf_counter() - t0
     code, _, timings = code_of_coarse(pipe, coarse, refine_steps=0, progress=progress,
-                                      with_noise=noise == "inverted", sampling_steps=steps)
+                                      with_noise=noise != "seed", sampling_steps=steps)
     timings["encoding"] += spent
-    shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code], use_noise=noise == "inverted")[0]
-    timings.update(shape.timings)
-    return ReconstructionResult(shape.mesh, code, coarse[0, 0].cpu().numpy(), timings)
+    if noise == "none":
+        t0 = time.perf_counter()
+        check_progress(progress, "detail", 0, 1)
+        volume = pipe.decode(coarse * pipe.preset.coarse_scale)[0]
+        t1 = time.perf_counter()
+        check_progress(progress, "meshing", 0, 1)
+        mesh = volume_to_mesh(volume)
+        timings.update(detail=t1 - t0, meshing=time.perf_counter() - t1)
+    else:
+        shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code],
+                              use_noise=noise == "inverted")[0]
+        mesh = shape.mesh
+        timings.update(shape.timings)
+    return ReconstructionResult(mesh, code, coarse[0, 0].cpu().numpy(), timings)

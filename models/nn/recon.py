@@ -25,7 +25,6 @@ from torch import nn
 
 KINDS = ("points", "image")
 GRID = 32  # density grid of the point encoder
-IMAGE_SIZE = 64  # side of the (cropped, resized) input image
 
 
 @dataclass(frozen=True)
@@ -139,13 +138,15 @@ def encoder_files(folder: Path, kind: str) -> tuple[Path, Path]:
     return folder / f"recon_{kind}.safetensors", folder / f"recon_{kind}.json"
 
 
-def save_recon(folder: str | Path, net: nn.Module, meta: dict[str, object] | None = None) -> None:
-    """Write an encoder (its ``cfg`` in the JSON's ``net``, beside any training ``meta``) into a model folder."""
+def save_recon(folder: str | Path, net: nn.Module, meta: dict[str, object] | None = None,
+               half: bool = False) -> None:
+    """Write an encoder (its ``cfg`` in the JSON's ``net``, beside any training ``meta``) into a model folder;
+    ``half`` stores float16 (loaded back as float32), as the bundled models' other networks are."""
     from wavediff.models.nn.checkpoint import save_state
 
     cfg = net.cfg  # type: ignore[attr-defined]
     weights, config = encoder_files(Path(folder), cfg.kind)
-    save_state(net, weights)
+    save_state(net, weights, half=half)
     config.write_text(json.dumps({**(meta or {}), "net": cfg.to_dict()}, indent=1))
 
 

@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from wavediff.models.nn.recon import IMAGE_SIZE
-
 HALF_EXTENT = 0.9
+IMAGE_SIZE = 64  # side of the image encoder's input (ImageEncoder: 64 → 4 in four stride-2 steps)
 FOREGROUND_THRESHOLD = 0.06  # |grey − background| above this is the object
 
 

@@ -199,9 +199,10 @@ class ReconTrainer:
         return {"step": self.step, "out": str(self.out)}
 
 
-def export_encoder(run: str | Path, model: str | Path, weights: str = "auto") -> dict[str, object]:
+def export_encoder(run: str | Path, model: str | Path, weights: str = "auto", half: bool = True) -> dict[str, object]:
     """Copy a run's raw or EMA weights (``auto``: the lower last held-out loss) into ``model`` as
-    ``recon_<kind>.safetensors`` with its config and measured loss in ``recon_<kind>.json``."""
+    ``recon_<kind>.safetensors`` (float16 unless ``half`` is off) with its config and measured loss in
+    ``recon_<kind>.json``."""
     run, model = Path(run), Path(model)
     cfg = json.loads((run / "latest" / "config.json").read_text())
     with open(run / "log.csv") as fh:
@@ -212,5 +213,5 @@ def export_encoder(run: str | Path, model: str | Path, weights: str = "auto") ->
     load_state(net, run / "latest" / ("ema.safetensors" if weights == "ema" else "net.safetensors"))
     meta = {"weights": weights, "steps": int(last["step"]), "val_loss": float(last[f"val_{weights}"] or "nan"),
             "train": cfg["train"]}
-    save_recon(model, net, meta)
+    save_recon(model, net, meta, half=half)
     return {**meta, "net": cfg["net"]}
