@@ -224,8 +224,9 @@ class ReconstructRequest(NoiseChoice, JobRequest):
         "seed: the paper's route, only the code z = Enc(C) carries the shape from the seed's noise. Every "
         "result's handle holds z and x_T, so it interpolates and part-edits like an inverted shape's."))
     seed: int = Field(0, ge=0, le=SEED_MAX)
-    sampler: Sampler | None = Field(None, description="Unset: ddim with noise='inverted', ddpm with 'seed'.")
-    steps: int | None = Field(None, ge=1, le=MAX_STEPS)
+    sampler: Sampler | None = Field(None, description="Unset: ddim with noise 'none' or 'inverted', ddpm with 'seed'.")
+    steps: int | None = Field(None, ge=1, le=MAX_STEPS, description=(
+        "Sampling steps, and at most 50 of them for x_T's DDIM inversion (unset: the sampler's default)."))
 
 
 # --- manipulation: sources, regions, and the four job types -------------------------------------------

@@ -4,6 +4,7 @@ Pillow, and the inputs as the encoders see them."""
 from __future__ import annotations
 
 import io
+import re
 import struct
 
 import numpy as np
@@ -110,7 +111,7 @@ def test_images_are_checked_from_their_headers() -> None:
     (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "a mesh (OBJ): send meshes to /v1/invert"),
 ])
 def test_other_files_are_415(data: bytes, what: str) -> None:
-    with pytest.raises(UnsupportedMediaType, match=what):
+    with pytest.raises(UnsupportedMediaType, match=re.escape(what)):
         check_recon_upload(data)
 
 
