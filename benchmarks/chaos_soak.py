@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import base64
 import json
+import math
 import random
 import subprocess
 import sys
@@ -27,18 +28,25 @@ import httpx
 from wavediff.server.embedded import RedisServer, free_port, ready_workers, worker_command
 
 TET = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
+# 512 points on a unit sphere as .xyz text, for the reconstruct jobs of the mix
+CLOUD = "".join(f"{x:.5f} {y:.5f} {z:.5f}\n" for x, y, z in (
+    (math.sin(a) * math.cos(b), math.sin(a) * math.sin(b), math.cos(a))
+    for a, b in ((math.acos(1 - 2 * (k + 0.5) / 512), math.pi * (1 + 5 ** 0.5) * k) for k in range(512)))).encode()
 FINAL = {"succeeded", "failed", "canceled"}
 STALL_S = 120.0  # no job finished for this long while some are not final: those are stuck
 
 
 def _job(rng: random.Random) -> tuple[str, dict[str, Any]]:
-    """One request of the mix: generate, invert (multipart), interpolate, part_replace, part_regenerate."""
-    kind = rng.choice(["generate", "generate", "invert", "interpolate", "part_replace", "part_regenerate"])
+    """One request of the mix: generate, invert and reconstruct (multipart), interpolate, part_replace,
+    part_regenerate."""
+    kind = rng.choice(["generate", "generate", "invert", "reconstruct", "interpolate", "part_replace",
+                       "part_regenerate"])
     seed = rng.randrange(10**6)
     region = [{"min": [-1, -1, -1], "max": [0, 1, 1]}]
     bodies: dict[str, dict[str, Any]] = {
         "generate": {"n": rng.randint(1, 4), "steps": 2, "seed": seed},
         "invert": {"steps": "2", "refine_steps": "0", "seed": str(seed)},
+        "reconstruct": {"steps": "2", "seed": str(seed)},
         "interpolate": {"a": {"seed": seed}, "b": {"mesh": base64.b64encode(TET).decode()}, "alphas": [0.5],
                         "steps": 2},
         "part_replace": {"a": {"seed": seed}, "b": {"seed": seed + 1}, "region": region, "steps": 20, "delta_t": 10},
@@ -50,6 +58,8 @@ def _job(rng: random.Random) -> tuple[str, dict[str, Any]]:
 def _submit(http: httpx.Client, kind: str, body: dict[str, Any]) -> httpx.Response:
     if kind == "invert":
         return http.post("/v1/invert", files={"file": ("t.obj", TET)}, data=body)
+    if kind == "reconstruct":
+        return http.post("/v1/reconstruct", files={"file": ("sphere.xyz", CLOUD)}, data=body)
     return http.post(f"/v1/{kind.replace('_', '-')}", json=body)
 
 
@@ -92,6 +102,7 @@ def soak(minutes: float, n_workers: int, rate: float, kill_every: float, seed: i
     fleet = Fleet(redis.url, str(model), work, n_workers)
     url = f"http://127.0.0.1:{port}"
     accepted: dict[str, str] = {}
+    accepted_at: dict[str, float] = {}  # seconds after the start, to place a lost or stuck job among the events
     refused: Counter[str] = Counter()
     events: list[str] = []
     try:
@@ -112,6 +123,7 @@ def soak(minutes: float, n_workers: int, rate: float, kill_every: float, seed: i
                     resp = _submit(http, kind, body)
                     if resp.status_code == 202:
                         accepted[resp.json()["job_id"]] = kind
+                        accepted_at[resp.json()["job_id"]] = round(time.monotonic() - t0, 2)
                     else:
                         refused[f"{resp.status_code} {resp.json().get('error_type')}"] += 1
                 except httpx.HTTPError as exc:
@@ -136,6 +148,7 @@ def soak(minutes: float, n_workers: int, rate: float, kill_every: float, seed: i
             # let the backlog drain with the workers left alone; a job is stuck once nothing has finished
             # for STALL_S while it is still not final
             pending = set(accepted)
+            last_seen: dict[str, str] = {}  # the last non-final status of each pending job
             last_progress = time.monotonic()
             while pending and time.monotonic() - last_progress < STALL_S:
                 for job_id in list(pending):
@@ -151,6 +164,8 @@ def soak(minutes: float, n_workers: int, rate: float, kill_every: float, seed: i
                         outcome[job_id] = r.json()
                         pending.discard(job_id)
                         last_progress = time.monotonic()
+                    elif r.status_code == 200:
+                        last_seen[job_id] = r.json()["status"]
                 time.sleep(1.0)
             drain_s = time.monotonic() - t0 - submitted_s
     finally:
@@ -166,7 +181,11 @@ def soak(minutes: float, n_workers: int, rate: float, kill_every: float, seed: i
             "redis_restarts": sum("redis" in e for e in events), "accepted": len(accepted),
             "refused": dict(refused), "by_type": dict(Counter(accepted.values())),
             "succeeded": statuses["succeeded"], "failed": statuses["failed"], "failed_reasons": dict(reasons),
-            "canceled": statuses["canceled"], "lost": statuses["lost"], "stuck": len(pending), "events": events,
+            "canceled": statuses["canceled"], "lost": statuses["lost"], "stuck": len(pending),
+            "lost_jobs": [{"id": j, "type": accepted[j], "accepted_at_s": accepted_at[j]}
+                          for j, o in outcome.items() if o is None],
+            "stuck_jobs": [{"id": j, "type": accepted[j], "accepted_at_s": accepted_at[j],
+                            "status": last_seen.get(j)} for j in sorted(pending)], "events": events,
             "logs": str(work)}
 
 

@@ -331,3 +331,24 @@ def test_reconstruct_needs_a_model_with_that_input_kind(deploy: Any) -> None:
     assert_error(none, 422, "invalid_request")
     assert "(input kinds: none)" in none.json()["error"]
     assert d.api.get("/v1/models").json()["models"][0]["reconstruct"] == ["points"]
+
+
+def test_a_redis_error_between_taking_and_buffering_a_job_does_not_strand_it(deploy: Any, redis_server: Any) -> None:
+    """The chaos soak's stuck job: Redis died after a worker read an entry and before it buffered the job. The
+    entry must leave the worker's heartbeat, so that it goes idle and is reclaimed, not stay queued for ever."""
+    from unittest import mock
+
+    from wavediff.worker.service import Worker
+    from wavediff.worker.settings import WorkerSettings
+
+    d = deploy(models=["tiny-a"])
+    job = d.post("/v1/generate", seed=1, model="tiny-a").json()["job_id"]
+    settings = WorkerSettings(redis_url=redis_server.url, namespace=d.settings.namespace, poll_ms=100).validated()
+    worker = Worker(settings, pipeline=SimpleNamespace(card=card("tiny-a")))
+    worker.queue.ensure_group()
+    with mock.patch.object(worker.queue, "get", side_effect=redis.ConnectionError("Connection reset by peer")):
+        assert worker._turn(0.01) == 0.02  # the loop backs off
+    assert worker._held == {} and not worker._buffer  # no longer heartbeaten: reclaimable once idle
+    pending = d.redis.xpending(d.keys.stream("tiny-a"), "workers")
+    assert pending["pending"] == 1 and d.info(job)["status"] == "queued"
+    assert [x.job_id for x in worker.queue.reclaim(worker.id, min_idle_ms=0)] == [job]

@@ -119,18 +119,7 @@ class Worker:
                  self.settings.max_batch)
         backoff = 0.2
         while not self._stop.is_set():
-            try:
-                self._tick()
-                backoff = 0.2
-            except redis.RedisError as exc:
-                log.warning("redis unavailable (%s); retrying in %.1fs", exc, backoff)
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2, 5.0)
-            except Exception:  # a bug outside any job: keep serving
-                log.exception("worker loop error; continuing")
-                self._forget_in_flight()
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2, 5.0)
+            backoff = self._turn(backoff)
         self.state = "stopping"
         self._shutdown()
         self._hb_stop.set()
@@ -191,6 +180,22 @@ class Worker:
             return
         if self.settings.heartbeat_file:
             Path(self.settings.heartbeat_file).touch()
+
+    def _turn(self, backoff: float) -> float:
+        """One turn of the loop; returns the next back-off. After any error, entries taken but not yet
+        buffered or finished are no longer heartbeaten, so they go idle and are reclaimed: a Redis outage
+        between reading an entry and buffering it must not leave that job queued for ever under a live
+        worker (found by the 25-minute chaos soak)."""
+        try:
+            self._tick()
+            return 0.2
+        except redis.RedisError as exc:
+            log.warning("redis unavailable (%s); retrying in %.1fs", exc, backoff)
+        except Exception:  # a bug outside any job: keep serving
+            log.exception("worker loop error; continuing")
+        self._forget_in_flight()
+        self._stop.wait(backoff)
+        return min(backoff * 2, 5.0)
 
     # -- taking jobs ---------------------------------------------------------------------------------
     def _tick(self) -> None:
