@@ -32,8 +32,7 @@ def pypi_route(tool: object, env: dict[str, str], a: object, b: object) -> int:
     assert isinstance(tool, lfd.LFDTool)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        for name in lfd.DATA_FILES:
-            (work / name).symlink_to(tool.home / name)
+        lfd.stage(work, tool)
         for stem, mesh in (("a", a), ("b", b)):
             lfd._write_obj(work / f"{stem}.obj", mesh.vertices, mesh.faces)  # type: ignore[attr-defined]
             subprocess.run([str(tool.home / "3DAlignment"), stem], cwd=work, env=env, check=True,

@@ -6,6 +6,8 @@ worker agree on what an upload is, from its bytes rather than its file name.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 UPLOAD_FORMATS = ("glb", "gltf", "obj", "off", "ply", "stl")
 EXPORT_FORMATS = ("glb", "obj", "ply", "stl", "off")
 MIME_TYPES = {
@@ -69,3 +71,44 @@ def sniff_format(data: bytes) -> str | None:
         if tokens[0] in _OBJ_KEYWORDS:
             return "obj"
     return None
+
+
+PLY_HEADER_LIMIT = 1 << 16  # a PLY header longer than this is refused, before any parser reads the body
+
+
+@dataclass(frozen=True)
+class PlyHeader:
+    """A PLY header as declared: format, elements in order with their counts and properties, and where the
+    body starts. Each property is the tokens after ``property``: ``("float", "x")`` or
+    ``("list", "uchar", "int", "vertex_indices")``."""
+
+    format: str
+    elements: list[tuple[str, int, list[tuple[str, ...]]]]
+    body: int
+
+    def count(self, element: str) -> int:
+        return next((n for name, n, _ in self.elements if name == element), 0)
+
+
+def ply_header(data: bytes) -> PlyHeader:
+    """Read a PLY header (the mesh check and the point-cloud reader share it); ValueError, with a message for
+    users, when it has no ``end_header`` within :data:`PLY_HEADER_LIMIT` bytes or a count is not a number."""
+    end = data.find(b"end_header", 0, PLY_HEADER_LIMIT)
+    if end < 0:
+        raise ValueError("the PLY file has no 'end_header' line in its first 64 KB")
+    newline = data.find(b"\n", end)
+    fmt = ""
+    elements: list[tuple[str, int, list[tuple[str, ...]]]] = []
+    for line in data[:end].decode("latin-1").split("\n"):
+        tokens = line.split()
+        if not tokens:
+            continue
+        if tokens[0] == "format" and len(tokens) > 1:
+            fmt = tokens[1]
+        elif tokens[0] == "element" and len(tokens) == 3:
+            if not tokens[2].isdigit():
+                raise ValueError(f"the PLY header's element count {tokens[2]!r} is not a number")
+            elements.append((tokens[1], int(tokens[2]), []))
+        elif tokens[0] == "property" and elements and len(tokens) >= 3:
+            elements[-1][2].append(tuple(tokens[1:]))
+    return PlyHeader(fmt, elements, len(data) if newline < 0 else newline + 1)

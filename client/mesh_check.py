@@ -15,7 +15,7 @@ import struct
 from typing import Any
 
 from wavediff.client.errors import InvalidMesh, MeshTooLarge
-from wavediff.client.formats import describe_content
+from wavediff.client.formats import describe_content, ply_header
 
 DEFAULT_MAX_FACES = 2_000_000
 MAX_SCENE_DEPTH = 64  # node nesting; real files stay in single digits
@@ -70,31 +70,13 @@ _PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort"
 
 
 def _check_ply(data: bytes, max_faces: int) -> None:
-    end = data.find(b"end_header", 0, 65536)
-    if end < 0:
-        raise InvalidMesh("the PLY file has no 'end_header' line in its first 64 KB")
-    header = data[:end].decode("latin-1").split("\n")
-    body = len(data) - data.find(b"\n", end) - 1
-    fmt = ""
-    counts: dict[str, int] = {}  # element name -> declared count
-    rows: dict[str, int] = {}  # element name -> fewest bytes per row (binary)
-    name = ""
-    for line in header:
-        tokens = line.split()
-        if not tokens:
-            continue
-        if tokens[0] == "format" and len(tokens) > 1:
-            fmt = tokens[1]
-        elif tokens[0] == "element" and len(tokens) == 3:
-            if not tokens[2].isdigit():
-                raise InvalidMesh(f"the PLY header's element count {tokens[2]!r} is not a number")
-            name = tokens[1]
-            counts[name], rows[name] = int(tokens[2]), 0
-        elif tokens[0] == "property" and name and len(tokens) >= 3:
-            if tokens[1] == "list" and len(tokens) >= 5:  # count byte(s) + at least one index per row
-                rows[name] += _PLY_SIZES.get(tokens[2], 1) + _PLY_SIZES.get(tokens[3], 1)
-            else:
-                rows[name] += _PLY_SIZES.get(tokens[1], 1)
+    try:
+        header = ply_header(data)
+    except ValueError as exc:
+        raise InvalidMesh(str(exc)) from exc
+    body, fmt = len(data) - header.body, header.format
+    counts = {name: n for name, n, _ in header.elements}  # element name -> declared count
+    rows = {name: sum(_row_bytes(p) for p in props) for name, _, props in header.elements}  # fewest bytes/row
     if counts.get("face", 0) > max_faces:
         raise _too_many("faces", counts["face"], max_faces)
     if fmt.startswith("binary"):
@@ -103,10 +85,17 @@ def _check_ply(data: bytes, max_faces: int) -> None:
             raise InvalidMesh(f"the PLY header declares {_counts_text(counts)}, which need at least {need:,} bytes, "
                               f"but the file holds {body:,}: it is truncated or its header is wrong")
     elif fmt == "ascii":
-        total, lines = sum(counts.values()), data.count(b"\n", end)
+        total, lines = sum(counts.values()), data.count(b"\n", header.body - 1)
         if total > lines + 1:
             raise InvalidMesh(f"the PLY header declares {_counts_text(counts)} ({total:,} rows) but the file has "
                               f"{lines:,} lines after its header: it is truncated or its header is wrong")
+
+
+def _row_bytes(prop: tuple[str, ...]) -> int:
+    """Fewest bytes a binary row spends on one property: a list holds its count and at least one index."""
+    if prop[0] == "list" and len(prop) >= 4:
+        return _PLY_SIZES.get(prop[1], 1) + _PLY_SIZES.get(prop[2], 1)
+    return _PLY_SIZES.get(prop[0], 1)
 
 
 _PLURALS = {"vertex": "vertices", "face": "faces"}

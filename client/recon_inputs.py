@@ -18,7 +18,7 @@ from array import array
 from dataclasses import dataclass
 
 from wavediff.client.errors import ImageTooLarge, InvalidInput, UnsupportedMediaType
-from wavediff.client.formats import describe_content, sniff_format
+from wavediff.client.formats import describe_content, ply_header, sniff_format
 
 POINT_FORMATS = ("ply", "xyz", "pts", "npy")
 IMAGE_FORMATS = ("png", "jpeg")
@@ -197,43 +197,21 @@ def _read_npy(data: bytes) -> array:
     return flat
 
 
-def _ply_header(data: bytes) -> tuple[str, list[tuple[str, int, list[tuple[str, str]]]], int]:
-    """(format, [(element, count, [(property type, name)])], body offset)."""
-    end = data.find(b"end_header")
-    if end < 0 or end > 1 << 16:
-        raise InvalidInput("the PLY file has no end_header within its first 64 KiB")
-    newline = data.find(b"\n", end)
-    offset = len(data) if newline < 0 else newline + 1
-    fmt = ""
-    elements: list[tuple[str, int, list[tuple[str, str]]]] = []
-    for line in data[:end].decode("latin-1").splitlines()[1:]:
-        tokens = line.split()
-        if not tokens or tokens[0] in ("comment", "obj_info"):
-            continue
-        if tokens[0] == "format" and len(tokens) >= 2:
-            fmt = tokens[1]
-        elif tokens[0] == "element" and len(tokens) == 3 and tokens[2].isdigit():
-            elements.append((tokens[1], int(tokens[2]), []))
-        elif tokens[0] == "property" and elements:
-            if len(tokens) >= 5 and tokens[1] == "list":
-                elements[-1][2].append(("list", tokens[-1]))
-            elif len(tokens) == 3:
-                elements[-1][2].append((tokens[1], tokens[2]))
-    return fmt, elements, offset
-
-
 def _read_ply(data: bytes) -> array:
-    fmt, elements, offset = _ply_header(data)
+    try:
+        header = ply_header(data)
+    except ValueError as exc:
+        raise InvalidInput(str(exc)) from exc
+    fmt, offset = header.format, header.body
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise InvalidInput(f"the PLY format {fmt!r} is not ascii, binary_little_endian or binary_big_endian")
-    counts = {name: n for name, n, _ in elements}
-    if counts.get("face", 0) > 0:
-        raise InvalidInput(f"the PLY has {counts['face']:,} faces: it is a mesh; send meshes to /v1/invert, or "
-                           "a PLY with vertices only here")
-    if not elements or elements[0][0] != "vertex":
+    if header.count("face") > 0:
+        raise InvalidInput(f"the PLY has {header.count('face'):,} faces: it is a mesh; send meshes to /v1/invert, "
+                           "or a PLY with vertices only here")
+    if not header.elements or header.elements[0][0] != "vertex":
         raise InvalidInput("the PLY has no vertex element first")
-    _, n, props = elements[0]
-    names = [name for _, name in props]
+    _, n, props = header.elements[0]
+    names = [p[-1] for p in props]
     if not {"x", "y", "z"} <= set(names):
         raise InvalidInput("the PLY's vertices have no x, y and z properties")
     if n > MAX_POINTS:
@@ -251,9 +229,9 @@ def _read_ply(data: bytes) -> array:
             except (IndexError, ValueError) as exc:
                 raise InvalidInput(f"vertex {k} of the ASCII PLY is not a row of {len(names)} numbers") from exc
         return out
-    if any(t == "list" or t not in _PLY_TYPES for t, _ in props):
+    if any(p[0] == "list" or p[0] not in _PLY_TYPES for p in props):
         raise InvalidInput("the PLY's vertex element has a list or unknown property type")
-    row = ("<" if fmt == "binary_little_endian" else ">") + "".join(_PLY_TYPES[t] for t, _ in props)
+    row = ("<" if fmt == "binary_little_endian" else ">") + "".join(_PLY_TYPES[p[0]] for p in props)
     size = struct.calcsize(row)
     if len(data) - offset < n * size:
         raise InvalidInput(f"the PLY declares {n:,} vertices of {size} bytes but holds {len(data) - offset:,} bytes")

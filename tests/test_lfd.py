@@ -95,8 +95,7 @@ def test_matcher_equals_the_pypi_binary_except_its_missing_eccentricity(
     and nonzero on a shape against itself, which is the defect the real matcher fixes."""
     names = ["box", "box_rot", "chair", "table"]
     with lfd.virtual_display() as env:
-        for name in lfd.DATA_FILES:
-            (tmp_path / name).symlink_to(tool.home / name)
+        lfd.stage(tmp_path, tool)
         for n in names:
             lfd._write_obj(tmp_path / f"{n}.obj", shapes[n].vertices, shapes[n].faces)
             subprocess.run([str(tool.home / "3DAlignment"), n], cwd=tmp_path, env=env, check=True,

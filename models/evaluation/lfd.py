@@ -121,6 +121,13 @@ def virtual_display(timeout_s: float = 15.0) -> Iterator[dict[str, str]]:
             proc.wait()
 
 
+def stage(work: Path, tool: LFDTool) -> None:
+    """Link the tool's camera set and tables into ``work``: it reads them from, and writes its ``all_*``
+    files into, its working folder, so every run gets a folder of its own."""
+    for name in DATA_FILES:
+        (work / name).symlink_to(tool.home / name)
+
+
 def _write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
     """Plain ``v``/``f`` OBJ, the subset the tool's reader parses (1-based indices)."""
     with open(path, "w") as fh:
@@ -145,8 +152,7 @@ def describe(vertices: np.ndarray, faces: np.ndarray, env: dict[str, str], tool:
         raise ValueError("LFD needs a non-empty triangle mesh with finite vertices")
     with tempfile.TemporaryDirectory(prefix="lfd-") as tmp:
         work = Path(tmp)
-        for name in DATA_FILES:  # the tool reads its camera set from, and writes all_* files into, its cwd
-            (work / name).symlink_to(tool.home / name)
+        stage(work, tool)
         _write_obj(work / "m.obj", vertices, faces)
         run = subprocess.run([str(tool.home / "3DAlignment"), "m"], cwd=work, env=env, capture_output=True,
                              timeout=timeout_s, check=False)

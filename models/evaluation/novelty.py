@@ -21,7 +21,6 @@ from wavediff.models.evaluation.sampling import NormalizeMode, normalize_points
 PERCENTILES = (10, 50, 90)
 SCALE = {"CD": 1e3, "LFD": 1.0}  # tables and plots show CD × 10³ and LFD as the tool gives it; JSON keeps raw
 LABEL = {"CD": "CD x 10^3 (squared distances, sum of both directions)", "LFD": "LFD (Chen et al. 2003)"}
-CD_SCALE = SCALE["CD"]
 
 
 @dataclass

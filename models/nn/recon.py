@@ -53,7 +53,7 @@ class _Res(nn.Module):
 
 
 def points_to_grid(points: torch.Tensor, grid: int = GRID) -> torch.Tensor:
-    """(B, N, 3) points in [-1, 1]³ → (B, 1, g, g, g) trilinear density, mean 1 over occupied mass.
+    """(B, N, 3) points in [-1, 1]³ → (B, 1, g, g, g) trilinear density, total mass g³/8 whatever N.
 
     Axis order matches the TSDF ('ij': x, y, z → volume axes 0, 1, 2); points outside are clamped."""
     b, n, _ = points.shape

@@ -39,12 +39,12 @@ def _metric_list(text: str, allowed: tuple[str, ...] = ("cd", "emd", "lfd")) -> 
     return list(dict.fromkeys(chosen))
 
 
-def _descriptors(shapes: ShapeSet, workers: int, progress: bool, hint: str) -> list[Descriptor]:
-    """LFD descriptors of a folder's meshes, with the tool's or the folder's problem as a usage error."""
+def _descriptors(paths: list[Path], workers: int, progress: bool, hint: str) -> list[Descriptor]:
+    """LFD descriptors of mesh files, with the tool's or the files' problem as a usage error."""
     from wavediff.models.evaluation.lfd import LFDUnavailable, describe_files
 
     try:
-        return describe_files(shapes.paths, workers=workers, progress=progress)
+        return describe_files(paths, workers=workers, progress=progress)
     except (LFDUnavailable, ValueError) as exc:
         raise typer.BadParameter(str(exc), param_hint=hint) from exc
 
@@ -121,8 +121,8 @@ def generation_cmd(
         from wavediff.models.evaluation.lfd import pairwise_lfd
         from wavediff.models.evaluation.metrics import metrics_from_distances
 
-        dg = _descriptors(gen, workers, progress, "--generated")
-        dr = _descriptors(ref, workers, progress, "--reference")
+        dg = _descriptors(gen.paths, workers, progress, "--generated")
+        dr = _descriptors(ref.paths, workers, progress, "--reference")
         result.update(metrics_from_distances(pairwise_lfd(dg, dr), pairwise_lfd(dg), pairwise_lfd(dr), "LFD"))
     names = [m.upper() for m in chosen]
     typer.echo(f"{'':<10}" + "".join(f"{f'{n} ({UNIT[n]})':>14}" for n in names))
@@ -174,14 +174,10 @@ def inversion_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     if "lfd" in chosen:
-        from wavediff.models.evaluation.io import ShapeSet as Shapes
         from wavediff.models.evaluation.lfd import lfd_distance
 
-        def subset(s: ShapeSet, idx: list[int]) -> ShapeSet:
-            return Shapes(names=[s.names[i] for i in idx], paths=[s.paths[i] for i in idx], points=s.points[idx])
-
-        da = _descriptors(subset(a, ia), workers, progress, "--inputs")
-        db = _descriptors(subset(b, ib), workers, progress, "--outputs")
+        da = _descriptors([a.paths[i] for i in ia], workers, progress, "--inputs")
+        db = _descriptors([b.paths[i] for i in ib], workers, progress, "--outputs")
         per["LFD"] = np.array([lfd_distance(x, y) for x, y in zip(da, db, strict=True)], dtype=np.float64)
     typer.echo(f"{len(common)} pairs, normalize={normalize}")
     typer.echo(f"{'':<12}{'mean':>12}{'median':>12}{'max':>12}")
@@ -217,7 +213,6 @@ def novelty_cmd(
     """Nearest training shape (by CD, LFD or both) of each generated shape: histogram and percentile renders."""
     import numpy as np
 
-    from wavediff.models.evaluation.novelty import SCALE as NSCALE
     from wavediff.models.evaluation.novelty import Novelty, nearest_of, nearest_training, write_report
 
     chosen, normalize = _metric_list(metrics, ("cd", "lfd")), _normalize(normalize)
@@ -231,16 +226,15 @@ def novelty_cmd(
         else:
             from wavediff.models.evaluation.lfd import pairwise_lfd
 
-            results["LFD"] = nearest_of(pairwise_lfd(_descriptors(gen, workers, progress, "--generated"),
-                                                     _descriptors(tr, workers, progress, "--train")))
+            results["LFD"] = nearest_of(pairwise_lfd(_descriptors(gen.paths, workers, progress, "--generated"),
+                                                     _descriptors(tr.paths, workers, progress, "--train")))
     settings = {"generated": str(generated), "train": str(train), "points": points, "normalize": normalize,
                 "seed": seed, "metrics": list(results), "cd": CD_CONVENTION, "lfd": LFD_CONVENTION,
                 "units": "raw (CD squared); PNGs show CD x 10^3 and LFD raw"}
     write_report(out, gen, tr, results, settings)
     typer.echo(f"{len(gen)} generated vs {len(tr)} training shapes")
     for metric, result in results.items():
-        scale = NSCALE[metric]
-        d = result.distance * scale
+        d = result.distance * SCALE[metric]
         typer.echo(f"nearest-training {metric} ({UNIT[metric]}): mean {d.mean():.4f}  median {np.median(d):.4f}  "
                    + "  ".join(f"p{p} {np.percentile(d, p):.4f}" for p in result.picks))
         for p, g in result.picks.items():
