@@ -16,6 +16,8 @@ faithful inversion), of:
 - **decoder**: the mesh's own coarse volume C through the detail predictor and the inverse pyramid;
 - **inverted, DDIM k**: the invert job (code = Enc(C), x_T by DDIM inversion in k steps, DDIM sampling back
   in k steps, refine_steps 0): k = 50 is the service's default; more steps make the inversion more exact.
+  Meshed with the model's ``join_gaps`` (``--join-gaps`` overrides it); where that is above 0, the column
+  ``ddimk_zero_level`` is the same sample at the zero level set.
 
 with the seconds of each inversion in this process (the service adds upload, queueing and GLB encoding).
 """
@@ -81,12 +83,16 @@ def main() -> None:
                     help="Surface points per CD (the job's own CD, also recorded, uses 2048: a floor ~8x higher).")
     ap.add_argument("--also-preset", default=None,
                     help="Also the representation column at this preset's grid (e.g. paper: 256³, J=3).")
+    ap.add_argument("--join-gaps", type=float, default=None,
+                    help="Meshing's join_gaps for the inversion rows (default: the model's; 0: the zero level set).")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     global POINTS
     POINTS = args.points
     torch.set_num_threads(args.threads)
     pipe = Pipeline.load(args.model)
+    if args.join_gaps is not None:
+        pipe.join_gaps = args.join_gaps
     paths = sorted(FURNITURE.glob(args.meshes))
     if not paths:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")
@@ -103,10 +109,14 @@ def main() -> None:
             res = invert(pipe, mesh, steps=k, refine_steps=0)
             row[f"ddim{k}_s"] = time.perf_counter() - t0
             row[f"ddim{k}"], row[f"ddim{k}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer
+            row[f"ddim{k}_iso_level"] = res.mesh.metadata.get("iso_level", 0.0)
+            if pipe.join_gaps > 0 and res.coarse is not None:  # the same sample at the zero level set
+                plain = volume_to_mesh(pipe.decode(torch.from_numpy(res.coarse)[None, None])[0])
+                row[f"ddim{k}_zero_level"] = cd_x1e3(mesh, plain)
         rows.append(row)
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
-            *[f"ddim{k}" for k in steps]]
+            *[c for k in steps for c in (f"ddim{k}", f"ddim{k}_zero_level") if c in rows[0]]]
     summary = {c: {"mean": statistics.mean(r[c] for r in rows), "median": statistics.median(r[c] for r in rows),
                    "worst": max(r[c] for r in rows)} for c in cols}
     print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s (DDIM {k})" for k in steps) + " |")
@@ -118,7 +128,8 @@ def main() -> None:
         print(f"| **{stat}** | " + " | ".join(f"{summary[c][stat]:.2f}" for c in cols) + " |" + " |" * len(steps))
     if args.json:
         args.json.write_text(json.dumps({"model": pipe.name, "version": pipe.preset.version,
-                                         "precision": pipe.precision, "threads": args.threads, "points": POINTS,
+                                         "precision": pipe.precision, "join_gaps": pipe.join_gaps,
+                                         "threads": args.threads, "points": POINTS,
                                          "rows": rows, "summary": summary}, indent=1))
 
 

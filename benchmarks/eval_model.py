@@ -3,13 +3,15 @@
     .venv/bin/python benchmarks/eval_model.py [--model PATH] [--n 200] [--sweep-n 40] \
         [--sweep ddpm:100,ddim:50,dpmsolver:20,dpmsolver:10] [--json OUT] [--gallery docs/gallery.png]
 
-Rows: the default sampler on ``--n`` shapes; the same samples decoded without the detail predictor (the
-paper's Table 2 ablation); the training set against the held-out set (the ceiling); and a sampler sweep on
-``--sweep-n`` shapes with seconds per shape. Held-out shapes are procedural seeds 100000+ (never trained
-on), training shapes seeds 0+, both meshed from their exact TSDF at the model's grid. CD only: exact EMD
-costs ~1 s per pair on this CPU (see docs/evaluation.md), i.e. hours for these set sizes. Each row also
-gives the share of shapes that are one connected piece, strictly and ignoring pieces under ``--min-area`` of
-the surface (models/evaluation/connectivity.py).
+Rows: the default sampler on ``--n`` shapes, meshed with the model's ``join_gaps`` and, where that is not 0,
+with the plain zero level set (``--join-sweep``: with each of those values); the same samples decoded
+without the detail predictor (the paper's Table 2 ablation); the training set against the held-out set (the
+ceiling); and a sampler sweep on ``--sweep-n`` shapes (``--sweep-only``: that alone) with seconds per shape.
+Held-out shapes are procedural seeds 100000+ (never trained on), training shapes seeds 0+, both meshed from
+their exact TSDF at the model's grid. CD only: exact EMD costs ~1 s per pair on this CPU (see
+docs/evaluation.md), i.e. hours for these set sizes. Each row also gives the share of shapes that are one
+connected piece, strictly and ignoring pieces under ``--min-area`` of the surface
+(models/evaluation/connectivity.py).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -61,21 +64,27 @@ def points_of(meshes: list, seeds: list[int] | range, n_points: int) -> np.ndarr
 
 
 def generate_points(pipe: Pipeline, seeds: list[int], sampler: str, steps: int, n_points: int, batch: int,
-                    keep_no_detail: bool = False) -> tuple[np.ndarray, np.ndarray | None, float, list, list]:
-    pts, pts_nd, meshes, meshes_nd = [], [], [], []
-    t0 = time.perf_counter()
+                    keep_no_detail: bool = False) -> tuple[np.ndarray, float, list, dict[str, list]]:
+    """Points and meshes of generated shapes, seconds per shape, and with ``keep_no_detail`` the same
+    coarse volumes decoded two more ways: ``plain`` (the zero level set, join_gaps 0) and ``no_detail``
+    (without the detail predictor, joined as the served shapes are), and their ``volumes``."""
+    pts, meshes, more = [], [], {"plain": [], "no_detail": [], "volumes": []}
+    seconds = 0.0  # pipe.generate only: the served work, not this benchmark's extra decodes
     for i in range(0, len(seeds), batch):
-        for shape in pipe.generate(seeds[i:i + batch], sampler, steps):
+        t0 = time.perf_counter()
+        shapes = pipe.generate(seeds[i:i + batch], sampler, steps)
+        seconds += time.perf_counter() - t0
+        for shape in shapes:
             pts.append(sample_surface(shape.mesh, n_points, seed=shape.seed))
             meshes.append(shape.mesh)
             if keep_no_detail:
                 import torch
 
-                vol = pipe.decode(torch.from_numpy(shape.coarse)[None, None], use_detail=False)[0]
-                meshes_nd.append(volume_to_mesh(vol))
-                pts_nd.append(sample_surface(meshes_nd[-1], n_points, seed=shape.seed))
-    seconds = (time.perf_counter() - t0) / len(seeds)
-    return np.stack(pts), (np.stack(pts_nd) if keep_no_detail else None), seconds, meshes, meshes_nd
+                coarse = torch.from_numpy(shape.coarse)[None, None]
+                more["volumes"].append(pipe.decode(coarse)[0])
+                more["plain"].append(volume_to_mesh(more["volumes"][-1]))
+                more["no_detail"].append(pipe.mesh(pipe.decode(coarse, use_detail=False)[0]))
+    return np.stack(pts), seconds / len(seeds), meshes, more
 
 
 def main() -> None:
@@ -88,10 +97,17 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--json", default=None)
     ap.add_argument("--gallery", default=None)
+    ap.add_argument("--sweep-only", action="store_true", help="Only the sweep rows (against --sweep-n references).")
+    ap.add_argument("--join-gaps", type=float, default=None,
+                    help="Meshing's join_gaps for generated shapes (default: the model's; 0: the zero level set).")
+    ap.add_argument("--join-sweep", default="",
+                    help="Comma-separated join_gaps values: the default sampler's samples meshed with each.")
     ap.add_argument("--min-area", type=float, default=0.01,
                     help="The looser one-piece count ignores pieces under this fraction of the surface area.")
     args = ap.parse_args()
     pipe = Pipeline.load(args.model)
+    if args.join_gaps is not None:
+        pipe.join_gaps = args.join_gaps
     p = pipe.preset
     fam, res = p.category, p.resolution
     rows: list[dict] = []
@@ -103,30 +119,23 @@ def main() -> None:
                      **one_piece_fractions(meshes, args.min_area)})
         print(json.dumps(rows[-1]), flush=True)
 
-    ref_seeds = range(HOLDOUT_SEED, HOLDOUT_SEED + args.n)
+    n_ref = args.sweep_n if args.sweep_only else args.n
+    ref_seeds = range(HOLDOUT_SEED, HOLDOUT_SEED + n_ref)
     ref = points_of([volume_to_mesh(v) for v in family_tsdfs(fam, ref_seeds, res)], ref_seeds, args.points)
-    train_tsdfs = family_tsdfs(fam, range(args.n), res)  # computed once: the ceiling and the decoder rows
-    train_meshes = [volume_to_mesh(v) for v in train_tsdfs]
-    row("train set vs held-out (ceiling)", points_of(train_meshes, range(args.n), args.points), ref, train_meshes)
-    for detail, label in DECODINGS.items():
-        dec = decoded_meshes(pipe, train_tsdfs, detail)
-        row(f"train set's own C with {label}", points_of(dec, range(args.n), args.points), ref, dec)
-    gen, gen_nd, sec, meshes, meshes_nd = generate_points(pipe, list(range(args.n)), p.default_sampler,
-                                                          p.default_steps, args.points, args.batch,
-                                                          keep_no_detail=True)
-    row(f"generated, {p.default_sampler} {p.default_steps} steps", gen, ref, meshes,
-        seconds_per_shape=round(sec, 3))
-    row("generated without detail predictor", gen_nd, ref, meshes_nd)
+    if not args.sweep_only:
+        meshes, train_meshes = default_rows(args, pipe, ref, row)
     ref_small = ref[: args.sweep_n]
     for spec in filter(None, args.sweep.split(",")):
         sampler, steps = spec.split(":")
-        g, _, s, ms, _ = generate_points(pipe, list(range(args.sweep_n)), sampler, int(steps), args.points,
-                                         args.batch)
-        row(f"sweep {sampler} {steps} steps", g, ref_small, ms, seconds_per_shape=round(s, 3))
+        g, s, ms, more = generate_points(pipe, list(range(args.sweep_n)), sampler, int(steps), args.points,
+                                         args.batch, keep_no_detail=pipe.join_gaps > 0)
+        plain = {"one_piece_plain": one_piece_fractions(more["plain"])["one_piece"]} if more["plain"] else {}
+        row(f"sweep {sampler} {steps} steps", g, ref_small, ms, seconds_per_shape=round(s, 3), **plain)
     if args.json:
         Path(args.json).write_text(json.dumps({"model": pipe.name, "preset": p.name, "normalize": "bbox",
-                                               "points": args.points, "rows": rows}, indent=1))
-    if args.gallery:
+                                               "points": args.points, "join_gaps": pipe.join_gaps,
+                                               "precision": pipe.precision, "rows": rows}, indent=1))
+    if args.gallery and not args.sweep_only:
         from wavediff.models.evaluation.render import render_grid, save_png
 
         shown = meshes[:8] + train_meshes[:8]
@@ -138,6 +147,33 @@ def main() -> None:
     for r in rows:
         print(f"| {r['row']} | {r['n_gen']} | {1e3 * r['MMD-CD']:.3f} | {r['COV-CD']:.3f} | {r['1-NNA-CD']:.3f} | "
               f"{r['one_piece']:.3f} | {r[loose]:.3f} | {r.get('seconds_per_shape', '')} |")
+
+
+def default_rows(args: argparse.Namespace, pipe: Pipeline, ref: np.ndarray,
+                 row: Callable[..., None]) -> tuple[list, list]:
+    """The ceiling, the decoder rows and the default sampler's rows; returns the generated and the training
+    meshes (for the gallery)."""
+    p = pipe.preset
+    fam, res = p.category, p.resolution
+    train_tsdfs = family_tsdfs(fam, range(args.n), res)  # computed once: the ceiling and the decoder rows
+    train_meshes = [volume_to_mesh(v) for v in train_tsdfs]
+    row("train set vs held-out (ceiling)", points_of(train_meshes, range(args.n), args.points), ref, train_meshes)
+    for detail, label in DECODINGS.items():
+        dec = decoded_meshes(pipe, train_tsdfs, detail)
+        row(f"train set's own C with {label}", points_of(dec, range(args.n), args.points), ref, dec)
+    gen, sec, meshes, more = generate_points(pipe, list(range(args.n)), p.default_sampler, p.default_steps,
+                                             args.points, args.batch, keep_no_detail=True)
+    row(f"generated, {p.default_sampler} {p.default_steps} steps, join_gaps {pipe.join_gaps:g}", gen, ref, meshes,
+        seconds_per_shape=round(sec, 3))
+    if pipe.join_gaps > 0:
+        row("same samples, plain zero level set (join_gaps 0)", points_of(more["plain"], range(args.n), args.points),
+            ref, more["plain"])
+    row("generated without detail predictor", points_of(more["no_detail"], range(args.n), args.points), ref,
+        more["no_detail"])
+    for value in filter(None, args.join_sweep.split(",")):
+        joined = [volume_to_mesh(v, join_gaps=float(value)) for v in more["volumes"]]
+        row(f"same samples, join_gaps {float(value):g}", points_of(joined, range(args.n), args.points), ref, joined)
+    return meshes, train_meshes
 
 
 if __name__ == "__main__":

@@ -20,10 +20,11 @@ RUN_DIR = tempfile.gettempdir()
 
 
 @contextmanager
-def api_stack(api_args: Sequence[str] = ()) -> Iterator[tuple[str, str]]:
+def api_stack(api_args: Sequence[str] = (), redis_fsync: str | None = None) -> Iterator[tuple[str, str]]:
     """``(redis_url, api_url)`` of a private redis-server and an API answering /healthz; torn down after.
-    ``api_args`` go to ``wavediff serve`` (e.g. ``--http-parser h11``)."""
-    redis = RedisServer().start()
+    ``api_args`` go to ``wavediff serve`` (e.g. ``--http-parser h11``). ``redis_fsync``: Redis keeps an
+    append-only file with this appendfsync, as the embedded serve does (``always``); None: nothing on disk."""
+    redis = RedisServer(appendonly=redis_fsync is not None, fsync=redis_fsync or "always").start()
     port = free_port()
     api = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--redis-url", redis.url, "--port", str(port),
                             "--log-level", "warning", *api_args], cwd=RUN_DIR, stdout=subprocess.DEVNULL,

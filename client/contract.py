@@ -41,6 +41,11 @@ SEED_MAX = 2**31 - 1  # seeds are non-negative int32, valid for every backend's 
 MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
 MAX_VARIANTS = 8  # part-regenerate outputs
 MAX_BOXES = 8  # boxes per region
+MAX_JOIN_GAPS = 0.1  # the TSDF's clip: no level beyond it exists
+JOIN_GAPS_HELP = ("Where a shape's surface falls into pieces (thin legs or slats parted), mesh it at the lowest "
+                  "iso level up to this offset (TSDF units, steps of 0.01; a 64³ voxel is 0.032) at which it is "
+                  "one piece; whole shapes keep their zero level set. 0: the plain zero level set (the paper). "
+                  "Unset: the model's default (GET /v1/models).")
 
 # A model's name is its folder's name; it is part of Redis keys ({ns}:jobs:{model}), hence no ':' or spaces.
 MODEL_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
@@ -113,6 +118,7 @@ class JobRequest(_Strict):
     format: OutputFormat = Field(default="glb", description="Preferred download format (all are stored).")
     model: str | None = Field(default=None, pattern=MODEL_NAME_PATTERN, description=(
         "The model that runs the job (a name from GET /v1/models); unset: the deployment's default model."))
+    join_gaps: float | None = Field(default=None, ge=0.0, le=MAX_JOIN_GAPS, description=JOIN_GAPS_HELP)
 
     def finalize(self) -> JobRequest:
         """Resolve server-chosen values (e.g. a random seed) so the stored job is reproducible."""
@@ -486,6 +492,8 @@ class ResultInfo(BaseModel):
     vertices: int | None = None
     faces: int | None = None
     chamfer: float | None = None
+    iso_level: float | None = Field(None, description=(
+        "The iso level the surface was taken at: 0, or above it where join_gaps joined a shape in pieces."))
 
 
 class JobInfo(BaseModel):
@@ -538,6 +546,7 @@ class ModelCard(BaseModel):
     precision: str = Field("fp32", description="fp32, or bf16 autocast of the network forwards.")
     reconstruct: list[str] = Field(default_factory=list, description=(
         "Input kinds POST /v1/reconstruct takes for this model: 'points' (a point cloud), 'image' (one view)."))
+    join_gaps: float = Field(0.0, description="The model's default join_gaps for jobs that send none.")
 
     @property
     def default_steps(self) -> int:
@@ -552,6 +561,10 @@ class ModelCard(BaseModel):
             sampler = getattr(request, "sampler", None) or self.default_sampler
         steps = getattr(request, "steps", None)
         return sampler, int(steps if steps is not None else self.sampler_steps.get(sampler, self.default_steps))
+
+    def joining(self, request: JobRequest) -> float:
+        """The ``join_gaps`` a job meshes with: its own, else the model's."""
+        return self.join_gaps if request.join_gaps is None else request.join_gaps
 
 
 class ModelInfo(ModelCard):

@@ -339,7 +339,8 @@ class Job:
 
 class Client:
     """Synchronous client. ``Client("http://host:8000", api_key=..., model=...)``; use as a context manager.
-    ``model`` is the model of every job whose call names none (unset: the deployment's default)."""
+    ``model`` is the model of every job whose call names none (unset: the deployment's default). Every job
+    method takes ``join_gaps`` (unset: the model's; 0: the paper's zero level set; ``JOIN_GAPS_HELP``)."""
 
     def __init__(self, base_url: str = DEFAULT_URL, api_key: str | None = None,
                  timeout: float | httpx.Timeout = DEFAULT_TIMEOUT,
@@ -373,29 +374,32 @@ class Client:
 
     def generate(self, n: int = 1, seed: int | None = None, sampler: str | None = None, steps: int | None = None,
                  eta: float = 0.0, format: str = "glb", idempotency_key: str | None = None,
-                 model: str | None = None) -> Job:
+                 model: str | None = None,
+        join_gaps: float | None = None) -> Job:
         """Queue ``n`` unconditional shapes (seeds ``seed .. seed+n-1``; random if ``seed`` is None)."""
         options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,
-                           format=format, model=model)
+                           format=format, model=model, join_gaps=join_gaps)
         return self.submit("generate", options, idempotency_key)
 
     def invert(self, mesh: MeshSource, seed: int = 0, sampler: str | None = None,
                noise: str = "inverted", steps: int | None = None,
                refine_steps: int | None = None, refine_target: str = REFINE_TARGET, format: str = "glb",
-               filename: str | None = None, idempotency_key: str | None = None, model: str | None = None) -> Job:
+               filename: str | None = None, idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> Job:
         """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
-                           refine_target=refine_target, format=format, model=model)
+                           refine_target=refine_target, format=format, model=model, join_gaps=join_gaps)
         return self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
     def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None, noise: str = "none",
                     steps: int | None = None, format: str = "glb", filename: str | None = None,
-                    idempotency_key: str | None = None, model: str | None = None) -> Job:
+                    idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> Job:
         """Upload a point cloud (PLY with vertices only, .xyz, .pts, .npy (N, 3)) or one image (PNG, JPEG) of
         a shape, as a path or bytes, and queue its reconstruction: a mesh and a shape handle, as invert gives."""
         options = _options(ReconstructRequest, seed=seed, sampler=sampler, noise=noise, steps=steps,
-                           format=format, model=model)
+                           format=format, model=model, join_gaps=join_gaps)
         return self._submit_upload("reconstruct", source, options, filename, idempotency_key)
 
     def _submit_upload(self, job_type: str, upload: MeshSource, options: JobRequest, filename: str | None,
@@ -409,44 +413,50 @@ class Client:
     def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",
                     seed: int | None = None, sampler: str | None = None,
                     noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                    idempotency_key: str | None = None, model: str | None = None) -> Job:
+                    idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> Job:
         """One shape per α in [0, 1] along the path from ``a`` to ``b`` (see ``InterpolateRequest``)."""
         options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
-                                sampler=sampler, noise=noise, steps=steps, format=format, model=model)
+                                sampler=sampler, noise=noise, steps=steps, format=format, model=model,
+                                join_gaps=join_gaps)
         return self.submit("interpolate", options, idempotency_key)
 
     def part_replace(self, a: SourceLike, b: SourceLike, region: RegionLike, *, margin: float = 0.0,
                      mode: str = "full", delta_t: int = 10, harmonize: int = 10, seed: int | None = None,
                      donor_seed: int | None = None, sampler: str | None = None,
                      noise: str = "inverted", steps: int | None = None,
-                     format: str = "glb", idempotency_key: str | None = None, model: str | None = None) -> Job:
+                     format: str = "glb", idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> Job:
         """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
         options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
                                 harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler, noise=noise,
-                                steps=steps, format=format, model=model)
+                                steps=steps, format=format, model=model, join_gaps=join_gaps)
         return self.submit("part-replace", options, idempotency_key)
 
     def part_interpolate(self, a: SourceLike, b: SourceLike, region: RegionLike, alphas: Sequence[float], *,
                          method: str = "linear", margin: float = 0.0, mode: str = "full", delta_t: int = 10,
                          harmonize: int = 10, seed: int | None = None, sampler: str | None = None,
                          noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                         idempotency_key: str | None = None, model: str | None = None) -> Job:
+                         idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> Job:
         """One shape per α: only the region of ``a`` moves toward ``b``."""
         options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
-                                sampler=sampler, noise=noise, steps=steps, format=format, model=model)
+                                sampler=sampler, noise=noise, steps=steps, format=format, model=model,
+                                join_gaps=join_gaps)
         return self.submit("part-interpolate", options, idempotency_key)
 
     def part_regenerate(self, a: SourceLike, region: RegionLike, n: int = 1, *, seed: int | None = None,
                         source_seed: int = 0, margin: float = 0.0, mode: str = "full", delta_t: int = 10,
                         harmonize: int = 10, sampler: str | None = None,
                         noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                        idempotency_key: str | None = None, model: str | None = None) -> Job:
+                        idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> Job:
         """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
         options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
                                 noise=noise,
-                                steps=steps, format=format, model=model)
+                                steps=steps, format=format, model=model, join_gaps=join_gaps)
         return self.submit("part-regenerate", options, idempotency_key)
 
     def job(self, job_id: str) -> Job:
@@ -582,27 +592,30 @@ class AsyncClient:
 
     async def generate(self, n: int = 1, seed: int | None = None, sampler: str | None = None,
                        steps: int | None = None, eta: float = 0.0, format: str = "glb",
-                       idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
+                       idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> AsyncJob:
         options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,
-                           format=format, model=model)
+                           format=format, model=model, join_gaps=join_gaps)
         return await self.submit("generate", options, idempotency_key)
 
     async def invert(self, mesh: MeshSource, seed: int = 0, sampler: str | None = None,
                      noise: str = "inverted", steps: int | None = None,
                      refine_steps: int | None = None, refine_target: str = REFINE_TARGET,
                      format: str = "glb", filename: str | None = None,
-                     idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
+                     idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> AsyncJob:
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
-                           refine_target=refine_target, format=format, model=model)
+                           refine_target=refine_target, format=format, model=model, join_gaps=join_gaps)
         return await self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
     async def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None,
                           noise: str = "none", steps: int | None = None, format: str = "glb",
                           filename: str | None = None, idempotency_key: str | None = None,
-                          model: str | None = None) -> AsyncJob:
+                          model: str | None = None,
+        join_gaps: float | None = None) -> AsyncJob:
         options = _options(ReconstructRequest, seed=seed, sampler=sampler, noise=noise, steps=steps,
-                           format=format, model=model)
+                           format=format, model=model, join_gaps=join_gaps)
         return await self._submit_upload("reconstruct", source, options, filename, idempotency_key)
 
     async def _submit_upload(self, job_type: str, upload: MeshSource, options: JobRequest, filename: str | None,
@@ -616,10 +629,12 @@ class AsyncClient:
     async def interpolate(self, a: SourceLike, b: SourceLike, alphas: Sequence[float], *, method: str = "linear",
                           seed: int | None = None, sampler: str | None = None,
                           noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                          idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
+                          idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> AsyncJob:
         """One shape per α in [0, 1] along the path from ``a`` to ``b`` (see ``InterpolateRequest``)."""
         options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
-                                sampler=sampler, noise=noise, steps=steps, format=format, model=model)
+                                sampler=sampler, noise=noise, steps=steps, format=format, model=model,
+                                join_gaps=join_gaps)
         return await self.submit("interpolate", options, idempotency_key)
 
     async def part_replace(self, a: SourceLike, b: SourceLike, region: RegionLike, *, margin: float = 0.0,
@@ -627,34 +642,38 @@ class AsyncClient:
                            donor_seed: int | None = None, sampler: str | None = None,
                            noise: str = "inverted", steps: int | None = None,
                            format: str = "glb", idempotency_key: str | None = None,
-                           model: str | None = None) -> AsyncJob:
+                           model: str | None = None,
+        join_gaps: float | None = None) -> AsyncJob:
         """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
         options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
                                 harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler, noise=noise,
-                                steps=steps, format=format, model=model)
+                                steps=steps, format=format, model=model, join_gaps=join_gaps)
         return await self.submit("part-replace", options, idempotency_key)
 
     async def part_interpolate(self, a: SourceLike, b: SourceLike, region: RegionLike, alphas: Sequence[float], *,
                                method: str = "linear", margin: float = 0.0, mode: str = "full", delta_t: int = 10,
                                harmonize: int = 10, seed: int | None = None, sampler: str | None = None,
                                noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                               idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
+                               idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> AsyncJob:
         """One shape per α: only the region of ``a`` moves toward ``b``."""
         options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
-                                sampler=sampler, noise=noise, steps=steps, format=format, model=model)
+                                sampler=sampler, noise=noise, steps=steps, format=format, model=model,
+                                join_gaps=join_gaps)
         return await self.submit("part-interpolate", options, idempotency_key)
 
     async def part_regenerate(self, a: SourceLike, region: RegionLike, n: int = 1, *, seed: int | None = None,
                               source_seed: int = 0, margin: float = 0.0, mode: str = "full", delta_t: int = 10,
                               harmonize: int = 10, sampler: str | None = None,
                               noise: str = "inverted", steps: int | None = None, format: str = "glb",
-                              idempotency_key: str | None = None, model: str | None = None) -> AsyncJob:
+                              idempotency_key: str | None = None, model: str | None = None,
+        join_gaps: float | None = None) -> AsyncJob:
         """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
         options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
                                 noise=noise,
-                                steps=steps, format=format, model=model)
+                                steps=steps, format=format, model=model, join_gaps=join_gaps)
         return await self.submit("part-regenerate", options, idempotency_key)
 
     def job(self, job_id: str) -> AsyncJob:

@@ -20,7 +20,7 @@ services:
   redis:
     image: redis:7-alpine
     # AOF, so queued jobs and results survive a Redis restart; memory bounded like a cache.
-    command: ["redis-server", "--appendonly", "yes", "--maxmemory", "2gb", "--maxmemory-policy", "noeviction"]
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "always", "--maxmemory", "2gb", "--maxmemory-policy", "noeviction"]
     volumes:
       - redis-data:/data
     healthcheck:

@@ -70,6 +70,9 @@ class Preset:
     # What precision="auto" serves on hardware with fast bfloat16: "bf16" only where the drift against fp32
     # was measured to be negligible for the family (benchmarks/bench_nwd_speed.py), else "fp32".
     default_precision: str = "fp32"
+    # Largest iso-level offset that meshing may use to join a surface that falls into pieces
+    # (models.representation.meshing); 0 is the paper's plain zero level set.
+    join_gaps: float = 0.0
     extra: dict = field(default_factory=dict)
 
     @property

@@ -17,6 +17,7 @@ from typing import Any
 import typer
 
 SHUTDOWN_GRACE_S = 5  # after a stop signal, how long open requests (event streams) may go on
+FSYNC_POLICIES = ("always", "everysec")  # embedded Redis's appendfsync (docs/reliability.md, Durability)
 WORKER_NICE = 19  # embedded workers' niceness (docs/reliability.md, Load: the API's p99 with and without)
 
 
@@ -57,6 +58,10 @@ def serve_cmd(
         None, "--data-dir", envvar="WAVEDIFF_DATA_DIR",
         help="Embedded: Redis's directory (its append-only file), kept across restarts of serve. Default: a "
              "temp dir removed at exit."),
+    redis_fsync: str = typer.Option(
+        "always", "--redis-fsync", envvar="WAVEDIFF_REDIS_FSYNC",
+        help="Embedded: Redis's appendfsync. always: no accepted job is lost when redis-server is killed; "
+             "everysec: Redis's default, which can lose the last second or two of them."),
     worker_nice: int = typer.Option(
         WORKER_NICE, "--worker-nice", min=0, max=19, envvar="WAVEDIFF_WORKER_NICE",
         help="Embedded: the workers' CPU niceness, so the API answers first on a busy host (0: none)."),
@@ -77,6 +82,9 @@ def serve_cmd(
         hint = f"the server needs its extras: pip install 'wavediff[server]' ({exc})"
         raise typer.BadParameter(hint) from exc
 
+    if redis_fsync not in FSYNC_POLICIES:
+        raise typer.BadParameter(f"{redis_fsync!r} is not one of {', '.join(FSYNC_POLICIES)}",
+                                 param_hint="--redis-fsync")
     if http_parser not in PARSERS:
         raise typer.BadParameter(f"{http_parser!r} is not one of {', '.join(PARSERS)}", param_hint="--http-parser")
     if http_parser == "httptools" and importlib.util.find_spec("httptools") is None:
@@ -121,7 +129,7 @@ def serve_cmd(
     embedded = EmbeddedQueue(models=served or [None], device=device, n_workers=workers,
                              namespace=namespace or os.environ.get("WAVEDIFF_NAMESPACE") or "wavediff",
                              drain_timeout=drain_timeout, data_dir=Path(data_dir) if data_dir else None,
-                             worker_nice=worker_nice)
+                             worker_nice=worker_nice, redis_fsync=redis_fsync)
     # uvicorn re-raises the SIGTERM it handled once it has shut down; make that an exception so the
     # `finally` below still stops the embedded worker and redis-server (SIGINT already is one).
     signal.signal(signal.SIGTERM, _exit_cleanly)

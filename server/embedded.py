@@ -46,13 +46,17 @@ def free_port(host: str = "127.0.0.1") -> int:
 class RedisServer:
     """A ``redis-server`` child process, loopback only, in its own directory (a temp dir unless given).
 
-    ``appendonly``: every write goes to an append-only file before Redis replies (``appendfsync everysec``:
-    a killed redis-server loses nothing, a power cut at most the last second), and :meth:`restart` brings it
-    back on the same port and data. Without it (the tests' throwaway servers), nothing is kept on disk."""
+    ``appendonly``: every write goes to an append-only file, and :meth:`restart` brings it back on the same
+    port and data. ``fsync`` is its ``appendfsync``: ``always`` (the default) writes and syncs each event-loop
+    pass's writes before Redis replies, so an accepted job survives a killed redis-server and a power cut;
+    ``everysec`` syncs once a second in the background and, when that sync is slow, postpones the write
+    itself by up to 2 s, so a ``kill -9`` can lose jobs already accepted (docs/reliability.md, Durability).
+    Without ``appendonly`` (the tests' throwaway servers), nothing is kept on disk."""
 
     port: int = 0
     workdir: Path | None = None
     appendonly: bool = False
+    fsync: str = "always"
     proc: subprocess.Popen[bytes] | None = None
     _tmp: tempfile.TemporaryDirectory[str] | None = field(default=None, repr=False)
 
@@ -71,7 +75,7 @@ class RedisServer:
             self.workdir = Path(self._tmp.name)
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.port = self.port or free_port()
-        persistence = ["--appendonly", "yes", "--appendfsync", "everysec"] if self.appendonly \
+        persistence = ["--appendonly", "yes", "--appendfsync", self.fsync] if self.appendonly \
             else ["--appendonly", "no"]
         self.proc = subprocess.Popen(
             [binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", *persistence,
@@ -156,15 +160,16 @@ class EmbeddedQueue:
     is a redis-server that dies (on the same port and append-only file); a worker that exits during
     start-up (missing model, bad device) aborts the whole thing with its message. ``drain_timeout``: after
     :meth:`begin_stop`, how long workers may finish or hand back their jobs before they are killed.
-    ``data_dir``: Redis's directory (default: a temp dir removed at stop). ``worker_nice``: the workers'
+    ``data_dir``: Redis's directory (default: a temp dir removed at stop); ``redis_fsync``: its appendfsync
+    (:class:`RedisServer`). ``worker_nice``: the workers'
     CPU niceness, so that on a shared host the API (which answers in milliseconds) is scheduled before
     the workers' sampling (which takes seconds either way); see docs/reliability.md, Load.
     """
 
     def __init__(self, models: Sequence[str | None] = (None,), device: str = "cpu", n_workers: int = 1,
                  worker_args: Sequence[str] = (), namespace: str = "wavediff", drain_timeout: float = 60.0,
-                 data_dir: Path | None = None, worker_nice: int = 0) -> None:
-        self.redis = RedisServer(workdir=data_dir, appendonly=True)
+                 data_dir: Path | None = None, worker_nice: int = 0, redis_fsync: str = "always") -> None:
+        self.redis = RedisServer(workdir=data_dir, appendonly=True, fsync=redis_fsync)
         self.worker_nice = worker_nice
         self.models, self.device, self.n_workers = list(models), device, n_workers
         self.drain_timeout = drain_timeout

@@ -28,6 +28,7 @@ def job_info(record: JobRecord, queue_position: int | None = None, waiting_for_w
             vertices=meta.get("vertices"),
             faces=meta.get("faces"),
             chamfer=meta.get("chamfer"),
+            iso_level=meta.get("iso_level"),
         ))
     progress = None
     if record.progress:

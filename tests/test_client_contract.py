@@ -131,6 +131,17 @@ def test_the_card_decides_unset_sampling_once() -> None:
     assert ModelCard.model_validate_json(CARD.model_dump_json()) == CARD
 
 
+def test_join_gaps_is_bounded_and_falls_back_to_the_model_s() -> None:
+    for bad in (-0.01, 0.11, "0.03"):
+        with pytest.raises(ValidationError):
+            GenerateRequest(join_gaps=bad)
+    card = CARD.model_copy(update={"join_gaps": 0.03})
+    assert card.joining(GenerateRequest()) == 0.03
+    assert card.joining(GenerateRequest(join_gaps=0)) == 0.0  # the paper's zero level set, one option away
+    assert card.joining(InvertRequest(join_gaps=0.05)) == 0.05
+    assert CARD.joining(GenerateRequest()) == 0.0  # a card without a default: the zero level set
+
+
 def test_the_progress_bar_is_silent_when_output_is_not_a_terminal(capsys: pytest.CaptureFixture[str]) -> None:
     info = JobInfo(id="j" * 22, type="generate", status=JobStatus.running, created_at=0.0, events_url="/e",
                    progress=Progress(stage="sampling", step=3, total=20))

@@ -71,6 +71,8 @@ def test_embedded_redis_killed_mid_run_is_restarted_and_loses_no_job(redis_binar
         ids = _submit(serve.url, JOBS)
         old = _redis_pid(serve)
         assert old is not None
+        argv = Path(f"/proc/{old}/cmdline").read_bytes().split(b"\0")
+        assert argv[argv.index(b"--appendfsync") + 1] == b"always"  # an accepted job is on disk before its 202
         subprocess.run(["kill", "-9", str(old)], check=True)
         wait_until(lambda: _redis_pid(serve) not in (None, old), 20, "serve to restart its redis-server")
         done = _final_states(serve.url, ids, timeout=240)
@@ -98,6 +100,37 @@ def test_a_deployment_s_redis_killed_and_restarted_on_its_append_only_file(tiny_
         redis.restart()
         done = _final_states(stack.url, ids, timeout=240)
         _assert_all_succeeded(stack.url, done)
+    finally:
+        stack.stop()
+        redis.stop()
+
+
+def test_jobs_accepted_the_moment_before_redis_server_is_killed_are_kept(tiny_model: Path, log_dir: Path,
+                                                                         redis_binary: str, tmp_path: Path) -> None:
+    """With ``appendfsync always`` a 202 means the job is on disk: kill -9 right after the last one, three
+    times, and every accepted id is still known (no worker runs, so they stay queued)."""
+    redis = RedisServer(workdir=tmp_path / "redis", appendonly=True)
+    redis.start()
+    stack = Stack(redis, tiny_model, log_dir)
+    accepted: list[str] = []
+    try:
+        with httpx.Client(base_url=stack.url, timeout=10) as http:
+            for _ in range(3):
+                for seed in range(20):
+                    def post(seed: int = seed) -> bool:  # 503 while the API reconnects to the new server
+                        resp = http.post("/v1/generate", json={"seed": seed, "steps": 2})
+                        if resp.status_code == 202:
+                            accepted.append(resp.json()["job_id"])
+                        return resp.status_code == 202
+                    wait_until(post, 20, "a job to be accepted", interval=0.2)
+                assert redis.proc is not None
+                redis.proc.kill()
+                redis.proc.wait()
+                redis.restart()
+            wait_until(lambda: http.get(f"/v1/jobs/{accepted[0]}").status_code != 503, 20, "the API to reconnect")
+            statuses = {job_id: http.get(f"/v1/jobs/{job_id}").status_code for job_id in accepted}
+        assert len(accepted) == 60
+        assert statuses == dict.fromkeys(accepted, 200)
     finally:
         stack.stop()
         redis.stop()

@@ -65,9 +65,11 @@ def test_generate_poll_download(client: Client, stack: Any) -> None:
         job.result(0, "obj")  # not in this worker's --formats
     with pytest.raises(ResultNotFound):
         job.result(2)
-    obj_job = client.generate(seed=11, steps=2, format="obj")  # the job's own format is always stored
-    obj_job.wait(timeout=120, progress=False)
+    obj_job = client.generate(seed=11, steps=2, format="obj", join_gaps=0.1)  # the job's own format is stored
+    obj_info = obj_job.wait(timeout=120, progress=False)
     assert sniff_format(obj_job.result()) == "obj"
+    assert obj_info.params["join_gaps"] == 0.1 and obj_info.results[0].iso_level is not None
+    assert info.results[0].iso_level == 0.0  # the tiny model's default: the zero level set
     # generated shapes carry z = Enc(C) (the tiny model has an encoder): every result is a shape handle
     assert info.results[1].handle == f"{job.id}.1" and np.load(io.BytesIO(job.latent(1)))["z"].shape == (16,)
     metrics = httpx.get(f"{stack.url}/metrics").text

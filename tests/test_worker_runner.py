@@ -76,3 +76,19 @@ def test_progress_returning_false_cancels(pipe: object) -> None:
     errors = pytest.importorskip("wavediff.models.errors")
     with pytest.raises(errors.Canceled):
         run_generate(pipe, [_job("x", seed=1)], lambda *s: False, RunOptions())  # type: ignore[arg-type]
+
+
+def test_a_job_s_join_gaps_applies_to_its_meshes_only(pipe: object) -> None:
+    from wavediff.worker.runner import _generate_key
+
+    card = pipe.card  # type: ignore[attr-defined]
+    assert card.join_gaps == 0.0  # the tiny preset keeps the paper's zero level set
+    assert _generate_key(GenerateRequest(join_gaps=0.03), card) != _generate_key(GenerateRequest(), card)
+    assert _generate_key(GenerateRequest(join_gaps=0.0), card) == _generate_key(GenerateRequest(), card)
+    with pipe.joining(0.05):  # type: ignore[attr-defined]
+        assert pipe.join_gaps == 0.05  # type: ignore[attr-defined]
+        with pytest.raises(RuntimeError), pipe.joining(None):  # type: ignore[attr-defined]
+            assert pipe.join_gaps == 0.0  # type: ignore[attr-defined]  # None: the model's own
+            raise RuntimeError("a failing job")
+        assert pipe.join_gaps == 0.05  # type: ignore[attr-defined]  # restored after a failure too
+    assert pipe.join_gaps == 0.0  # type: ignore[attr-defined]

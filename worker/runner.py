@@ -144,6 +144,8 @@ def export_shape(mesh: trimesh.Trimesh, primary: str, code: ShapeCode | None, me
     order = [primary, *[f for f in formats if f != primary]]
     files = {fmt: export_mesh(mesh, fmt) for fmt in order}
     meta = {**meta, "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
+    if "iso_level" in mesh.metadata:  # above 0 where join_gaps joined a shape that fell into pieces
+        meta["iso_level"] = mesh.metadata["iso_level"]
     return StoredShape(files=files, latent=code.to_bytes() if code is not None else None, meta=meta)
 
 
@@ -152,7 +154,7 @@ def export_shape(mesh: trimesh.Trimesh, primary: str, code: ShapeCode | None, me
 
 def _generate_key(request: JobRequest, card: ModelCard) -> Hashable:
     assert isinstance(request, GenerateRequest)
-    return ("generate", card.name, *card.sampling(request), request.eta)
+    return ("generate", card.name, *card.sampling(request), request.eta, card.joining(request))
 
 
 def run_generate(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,

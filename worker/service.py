@@ -313,7 +313,8 @@ class Worker:
         size = sum(p.size for p in jobs)
         t0 = time.perf_counter()
         try:
-            outputs = runner.run(self.pipe, inputs, self._progress_fn(jobs), self.options)
+            with self.pipe.joining(inputs[0].request.join_gaps):  # a batch shares it (its batch key)
+                outputs = runner.run(self.pipe, inputs, self._progress_fn(jobs), self.options)
         except Exception as exc:
             error_type, message = describe_error(exc)
             if self._abort.is_set():

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from wavediff.models.representation.meshing import face_components
+
 
 @dataclass(frozen=True)
 class Components:
@@ -26,10 +28,7 @@ def components(mesh: trimesh.Trimesh, min_area: float = 0.01) -> Components:
     """Edge-connected components of ``mesh``; ``min_area`` is a fraction of the total surface area."""
     if len(mesh.faces) == 0:
         return Components(0, 0, 0.0)
-    merged = mesh.copy()
-    merged.merge_vertices()
-    labels = trimesh.graph.connected_component_labels(merged.face_adjacency, node_count=len(merged.faces))
-    areas = np.bincount(labels, weights=merged.area_faces)
+    areas = np.bincount(face_components(mesh), weights=mesh.area_faces)
     fractions = areas / max(areas.sum(), 1e-12)
     return Components(int(len(areas)), int((fractions >= min_area).sum()), float(fractions.max()))
 

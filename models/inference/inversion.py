@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 import trimesh
 
@@ -33,6 +34,7 @@ class InversionResult:
     chamfer: float
     timings: dict[str, float] = field(default_factory=dict)
     refine_losses: list[float] = field(default_factory=list)
+    coarse: np.ndarray | None = None  # the sampled coarse volume (scaled) the mesh was decoded from
 
 
 def refine_latent(pipe: Pipeline, coarse: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 5e-2,
@@ -145,4 +147,4 @@ def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type
     shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code], use_noise=noise == "inverted")[0]
     t.update(shape.timings)
     cd = chamfer_distance(surface, sample_surface(shape.mesh, SURFACE_POINTS, seed=0))
-    return InversionResult(shape.mesh, code, float(cd), t, losses)
+    return InversionResult(shape.mesh, code, float(cd), t, losses, shape.coarse)

@@ -113,14 +113,12 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
 
 def _shapes(pipe: Pipeline, coarse: torch.Tensor, seeds: Sequence[int], codes: Sequence[ShapeCode | None],
             progress: ProgressFn | None) -> list[GeneratedShape]:
-    from wavediff.models.representation.meshing import volume_to_mesh
-
     check_progress(progress, "detail", 0, 1)
     volumes = pipe.decode(coarse)
     out = []
     for k, seed in enumerate(seeds):
         check_progress(progress, "meshing", k, len(seeds))
-        out.append(GeneratedShape(volume_to_mesh(volumes[k]), int(seed), codes[k], coarse[k, 0].cpu().numpy()))
+        out.append(GeneratedShape(pipe.mesh(volumes[k]), int(seed), codes[k], coarse[k, 0].cpu().numpy()))
     return out
 
 

@@ -8,7 +8,8 @@ Data flow: noise ─sampler(generator, z?)─> coarse C ─detail predictor─> 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,6 +79,7 @@ class Pipeline:
         # auto: the model's measured default (Preset.default_precision) where bf16 is fast, else fp32
         self.precision = precision = resolve_precision(precision, device, auto=preset.default_precision)
         self.nets = {k: v.to(device).eval() for k, v in nets.items()}
+        self.join_gaps = preset.join_gaps  # what mesh() joins with; a job may change it (joining)
         if precision == "bf16":  # oneDNN's bf16 conv3d is fastest channels-last (benchmarks/bench_nwd_speed.py)
             for role in ("generator", "detail"):
                 if role in self.nets:
@@ -147,7 +149,8 @@ class Pipeline:
                          has_detail="detail" in self.nets, samplers=list(SAMPLERS),
                          default_sampler=p.default_sampler, sampler_steps=self.sampler_steps,
                          detail_backend=self.detail_backend, precision=self.precision,
-                         reconstruct=sorted(self.recon) if "encoder" in self.nets else [])
+                         reconstruct=sorted(self.recon) if "encoder" in self.nets else [],
+                         join_gaps=p.join_gaps)
 
     @property
     def sampler_steps(self) -> dict[str, int]:
@@ -263,6 +266,22 @@ class Pipeline:
                 details[p.levels - 1] = d
         return wavelet.reconstruct(coarse, details, p.sizes, p.wavelet)[:, 0].cpu().numpy()
 
+    def mesh(self, volume: np.ndarray) -> trimesh.Trimesh:
+        """A decoded TSDF volume → its surface, joined up to :attr:`join_gaps` (see
+        :mod:`~wavediff.models.representation.meshing`)."""
+        return volume_to_mesh(volume, join_gaps=self.join_gaps)
+
+    @contextmanager
+    def joining(self, join_gaps: float | None) -> Iterator[None]:
+        """Inside the block, :meth:`mesh` joins with ``join_gaps`` (None: the model's default): one job's
+        setting, restored after it."""
+        before = self.join_gaps
+        self.join_gaps = self.preset.join_gaps if join_gaps is None else float(join_gaps)
+        try:
+            yield
+        finally:
+            self.join_gaps = before
+
     @torch.no_grad()
     def encode(self, coarse: torch.Tensor) -> torch.Tensor:
         """z = Enc(C) for unscaled coarse volumes (B,1,C,C,C)."""
@@ -317,7 +336,7 @@ class Pipeline:
         for k, s in enumerate(seeds):
             check_progress(progress, "meshing", k, len(seeds))
             tm = time.perf_counter()
-            mesh = volume_to_mesh(volumes[k])
+            mesh = self.mesh(volumes[k])
             timings = {"sampling": (t1 - t0) / len(seeds), "detail": (t2 - t1) / len(seeds),
                        "meshing": time.perf_counter() - tm}
             out.append(GeneratedShape(mesh, s, codes[k] if codes is not None else None,

@@ -24,7 +24,6 @@ from wavediff.models.inference.inversion import code_of_coarse
 from wavediff.models.inference.pipeline import Pipeline, check_noise_mode
 from wavediff.models.progress import ProgressFn, check_progress
 from wavediff.models.representation.inputs import normalize_cloud, prepare_image
-from wavediff.models.representation.meshing import volume_to_mesh
 
 
 @dataclass
@@ -78,7 +77,7 @@ def reconstruct(pipe: Pipeline, kind: str, data: np.ndarray, seed: int = 0, samp
         volume = pipe.decode(coarse * pipe.preset.coarse_scale)[0]
         t1 = time.perf_counter()
         check_progress(progress, "meshing", 0, 1)
-        mesh = volume_to_mesh(volume)
+        mesh = pipe.mesh(volume)
         timings.update(detail=t1 - t0, meshing=time.perf_counter() - t1)
     else:
         shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code],

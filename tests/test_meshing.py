@@ -1,0 +1,64 @@
+"""Meshing: the zero level set, and joining a surface that falls into pieces (join_gaps)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wavediff.models.representation.meshing import JOIN_STEP, piece_count, volume_to_mesh
+
+N = 48
+GRID = np.stack(np.meshgrid(*[np.linspace(-1, 1, N)] * 3, indexing="ij"))
+
+
+def box_sdf(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> np.ndarray:
+    """Exact SDF of an axis-aligned box on the grid (negative inside)."""
+    lo_, hi_ = np.asarray(lo)[:, None, None, None], np.asarray(hi)[:, None, None, None]
+    centre, half = (lo_ + hi_) / 2, (hi_ - lo_) / 2
+    q = np.abs(GRID - centre) - half
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=0)
+    inside = np.minimum(q.max(axis=0), 0.0)
+    return outside + inside
+
+
+def two_boxes(gap: float) -> np.ndarray:
+    """A seat and a leg below it, ``gap`` apart, clipped like the service's TSDF."""
+    seat = box_sdf((-0.6, -0.6, 0.0), (0.6, 0.6, 0.2))
+    leg = box_sdf((-0.1, -0.1, -0.8), (0.1, 0.1, -gap))
+    return np.clip(np.minimum(seat, leg), -0.1, 0.1).astype(np.float32)
+
+
+def test_a_narrow_gap_is_joined_and_a_wide_one_is_not() -> None:
+    narrow = two_boxes(0.06)  # the voxel in the gap holds 0.021: levels from 0.03 reach across it
+    assert piece_count(volume_to_mesh(narrow)) == 2  # the zero level set: the leg floats
+    joined = volume_to_mesh(narrow, join_gaps=0.04)
+    assert piece_count(joined) == 1 and joined.metadata["iso_level"] == pytest.approx(0.03)
+    assert piece_count(volume_to_mesh(narrow, join_gaps=2 * JOIN_STEP)) == 2  # too small an offset
+    wide = two_boxes(0.4)
+    plain = volume_to_mesh(wide)
+    kept = volume_to_mesh(wide, join_gaps=0.04)
+    assert piece_count(kept) == 2 and kept.metadata["iso_level"] == 0.0
+    np.testing.assert_array_equal(kept.vertices, plain.vertices)  # nothing joins: the zero level set stays
+
+
+def test_a_whole_shape_keeps_its_zero_level_set() -> None:
+    whole = two_boxes(-0.05)  # the leg reaches into the seat
+    plain = volume_to_mesh(whole)
+    assert piece_count(plain) == 1
+    np.testing.assert_array_equal(volume_to_mesh(whole, join_gaps=0.1).vertices, plain.vertices)
+
+
+def test_joining_takes_the_lowest_level_that_joins() -> None:
+    narrow = two_boxes(0.06)
+    joined = volume_to_mesh(narrow, join_gaps=0.1)
+    # Joined at 0.03, the first level that reaches across, not at 0.1: the foot moves down by about 0.03.
+    assert piece_count(joined) == 1
+    assert -0.8 - 0.045 < joined.vertices[:, 2].min() < -0.8 - 0.015
+    assert joined.volume > volume_to_mesh(narrow).volume
+
+
+def test_bad_volumes_are_refused() -> None:
+    from wavediff.models.errors import EmptySurface
+
+    with pytest.raises(EmptySurface):
+        volume_to_mesh(np.full((8, 8, 8), 0.1, dtype=np.float32), join_gaps=0.04)
