@@ -126,6 +126,7 @@ PRESETS: dict[str, Preset] = {
         coarse_scale=2.8, detail_scale=10.0, gaussian_prior=True,
         default_sampler="dpmsolver", default_steps=20,  # CPU-first; --sampler ddpm --steps 100 = the paper
         default_precision="bf16",  # 3.4x on AMX, drift 1/19 of a seed change (benchmarks/bench_precision.py)
+        join_gaps=0.03,  # chair: 95% of samples one piece against 52.5% at the zero level set (its model card)
     ),
     # The authors' released models (wavediff import-nwd): TSDF 256³, J=3 → C 46³, D 76³, no coefficient
     # scaling; 31 M-parameter generator (32.9 M conditional), 68 M detail predictor, 7 M encoder.
