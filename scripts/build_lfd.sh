@@ -6,8 +6,9 @@
 # Two binaries: `3DAlignment` (renders 10 light fields x 10 silhouettes, writes the quantised descriptors;
 # wavediff runs it) and the package's `Distance` matcher (kept only so the tests can compare wavediff's
 # matcher with it; see docs/evaluation.md for why wavediff does not use its number).
-# Debian packages, installed where missing: gcc, freeglut3-dev, libglu1-mesa-dev (build), xvfb and Mesa's
-# software GL (run). The package's Makefile also links OSMesa, which no source file calls, so it is not needed.
+# Debian packages, installed where missing: gcc, freeglut3-dev, libglu1-mesa-dev and libosmesa6-dev (build:
+# 3DAlignment's Main.c includes GL/osmesa.h), xvfb and Mesa's software GL (run). The package's Makefile also
+# links OSMesa, which no source file calls, so the binary is not linked against it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PREFIX=${1:-.venv/share/wavediff-lfd}
@@ -17,7 +18,7 @@ PIP=${PIP:-.venv/bin/pip}
 if [[ -f $PREFIX/VERSION && $(cat "$PREFIX/VERSION") == "light-field-distance $VERSION" ]]; then exit 0; fi
 
 missing=()
-for pkg in gcc freeglut3-dev libglu1-mesa-dev xvfb libgl1-mesa-dri; do
+for pkg in gcc freeglut3-dev libglu1-mesa-dev libosmesa6-dev xvfb libgl1-mesa-dri; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
 if ((${#missing[@]})); then apt-get update -q && apt-get install -y -q "${missing[@]}"; fi
