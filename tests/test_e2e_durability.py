@@ -10,6 +10,7 @@ from typing import Any
 
 import httpx
 import pytest
+import redis
 from service_fixtures import ApiProcess, EmbeddedServe, Stack, wait_until
 
 from wavediff.server.embedded import RedisServer
@@ -71,8 +72,10 @@ def test_embedded_redis_killed_mid_run_is_restarted_and_loses_no_job(redis_binar
         ids = _submit(serve.url, JOBS)
         old = _redis_pid(serve)
         assert old is not None
-        argv = Path(f"/proc/{old}/cmdline").read_bytes().split(b"\0")
-        assert argv[argv.index(b"--appendfsync") + 1] == b"always"  # an accepted job is on disk before its 202
+        title = Path(f"/proc/{old}/cmdline").read_text()  # redis-server retitles itself "redis-server HOST:PORT"
+        embedded = redis.Redis(port=int(title.split(":")[-1].split()[0].strip("\0")))
+        assert embedded.config_get("appendfsync") == {"appendfsync": "always"}  # on disk before the 202
+        embedded.close()
         subprocess.run(["kill", "-9", str(old)], check=True)
         wait_until(lambda: _redis_pid(serve) not in (None, old), 20, "serve to restart its redis-server")
         done = _final_states(serve.url, ids, timeout=240)
