@@ -375,7 +375,7 @@ class Client:
     def generate(self, n: int = 1, seed: int | None = None, sampler: str | None = None, steps: int | None = None,
                  eta: float = 0.0, format: str = "glb", idempotency_key: str | None = None,
                  model: str | None = None,
-        join_gaps: float | None = None) -> Job:
+                 join_gaps: float | None = None) -> Job:
         """Queue ``n`` unconditional shapes (seeds ``seed .. seed+n-1``; random if ``seed`` is None)."""
         options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,
                            format=format, model=model, join_gaps=join_gaps)
@@ -385,7 +385,7 @@ class Client:
                noise: str = "inverted", steps: int | None = None,
                refine_steps: int | None = None, refine_target: str = REFINE_TARGET, format: str = "glb",
                filename: str | None = None, idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> Job:
+               join_gaps: float | None = None) -> Job:
         """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
@@ -395,7 +395,7 @@ class Client:
     def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None, noise: str = "none",
                     steps: int | None = None, format: str = "glb", filename: str | None = None,
                     idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> Job:
+                    join_gaps: float | None = None) -> Job:
         """Upload a point cloud (PLY with vertices only, .xyz, .pts, .npy (N, 3)) or one image (PNG, JPEG) of
         a shape, as a path or bytes, and queue its reconstruction: a mesh and a shape handle, as invert gives."""
         options = _options(ReconstructRequest, seed=seed, sampler=sampler, noise=noise, steps=steps,
@@ -414,7 +414,7 @@ class Client:
                     seed: int | None = None, sampler: str | None = None,
                     noise: str = "inverted", steps: int | None = None, format: str = "glb",
                     idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> Job:
+                    join_gaps: float | None = None) -> Job:
         """One shape per α in [0, 1] along the path from ``a`` to ``b`` (see ``InterpolateRequest``)."""
         options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
                                 sampler=sampler, noise=noise, steps=steps, format=format, model=model,
@@ -426,7 +426,7 @@ class Client:
                      donor_seed: int | None = None, sampler: str | None = None,
                      noise: str = "inverted", steps: int | None = None,
                      format: str = "glb", idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> Job:
+                     join_gaps: float | None = None) -> Job:
         """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
         options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
                                 harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler, noise=noise,
@@ -438,7 +438,7 @@ class Client:
                          harmonize: int = 10, seed: int | None = None, sampler: str | None = None,
                          noise: str = "inverted", steps: int | None = None, format: str = "glb",
                          idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> Job:
+                         join_gaps: float | None = None) -> Job:
         """One shape per α: only the region of ``a`` moves toward ``b``."""
         options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
@@ -451,7 +451,7 @@ class Client:
                         harmonize: int = 10, sampler: str | None = None,
                         noise: str = "inverted", steps: int | None = None, format: str = "glb",
                         idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> Job:
+                        join_gaps: float | None = None) -> Job:
         """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
         options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
@@ -593,7 +593,7 @@ class AsyncClient:
     async def generate(self, n: int = 1, seed: int | None = None, sampler: str | None = None,
                        steps: int | None = None, eta: float = 0.0, format: str = "glb",
                        idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> AsyncJob:
+                       join_gaps: float | None = None) -> AsyncJob:
         options = _options(GenerateRequest, n=n, seed=seed, sampler=sampler, steps=steps, eta=eta,
                            format=format, model=model, join_gaps=join_gaps)
         return await self.submit("generate", options, idempotency_key)
@@ -603,7 +603,7 @@ class AsyncClient:
                      refine_steps: int | None = None, refine_target: str = REFINE_TARGET,
                      format: str = "glb", filename: str | None = None,
                      idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> AsyncJob:
+                     join_gaps: float | None = None) -> AsyncJob:
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
                            refine_target=refine_target, format=format, model=model, join_gaps=join_gaps)
@@ -613,7 +613,7 @@ class AsyncClient:
                           noise: str = "none", steps: int | None = None, format: str = "glb",
                           filename: str | None = None, idempotency_key: str | None = None,
                           model: str | None = None,
-        join_gaps: float | None = None) -> AsyncJob:
+                          join_gaps: float | None = None) -> AsyncJob:
         options = _options(ReconstructRequest, seed=seed, sampler=sampler, noise=noise, steps=steps,
                            format=format, model=model, join_gaps=join_gaps)
         return await self._submit_upload("reconstruct", source, options, filename, idempotency_key)
@@ -630,7 +630,7 @@ class AsyncClient:
                           seed: int | None = None, sampler: str | None = None,
                           noise: str = "inverted", steps: int | None = None, format: str = "glb",
                           idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> AsyncJob:
+                          join_gaps: float | None = None) -> AsyncJob:
         """One shape per α in [0, 1] along the path from ``a`` to ``b`` (see ``InterpolateRequest``)."""
         options = _manipulation("interpolate", a=a, b=b, alphas=alphas, method=method, seed=seed,
                                 sampler=sampler, noise=noise, steps=steps, format=format, model=model,
@@ -643,7 +643,7 @@ class AsyncClient:
                            noise: str = "inverted", steps: int | None = None,
                            format: str = "glb", idempotency_key: str | None = None,
                            model: str | None = None,
-        join_gaps: float | None = None) -> AsyncJob:
+                           join_gaps: float | None = None) -> AsyncJob:
         """``a`` with the region (boxes ``{"min": [x, y, z], "max": [x, y, z]}`` in [-1, 1]³) from ``b``."""
         options = _manipulation("part-replace", a=a, b=b, region=region, margin=margin, mode=mode, delta_t=delta_t,
                                 harmonize=harmonize, seed=seed, donor_seed=donor_seed, sampler=sampler, noise=noise,
@@ -655,7 +655,7 @@ class AsyncClient:
                                harmonize: int = 10, seed: int | None = None, sampler: str | None = None,
                                noise: str = "inverted", steps: int | None = None, format: str = "glb",
                                idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> AsyncJob:
+                               join_gaps: float | None = None) -> AsyncJob:
         """One shape per α: only the region of ``a`` moves toward ``b``."""
         options = _manipulation("part-interpolate", a=a, b=b, region=region, alphas=alphas, method=method,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, seed=seed,
@@ -668,7 +668,7 @@ class AsyncClient:
                               harmonize: int = 10, sampler: str | None = None,
                               noise: str = "inverted", steps: int | None = None, format: str = "glb",
                               idempotency_key: str | None = None, model: str | None = None,
-        join_gaps: float | None = None) -> AsyncJob:
+                              join_gaps: float | None = None) -> AsyncJob:
         """``n`` variants of ``a`` with the region re-generated (seeds ``seed .. seed+n-1``)."""
         options = _manipulation("part-regenerate", a=a, region=region, n=n, seed=seed, source_seed=source_seed,
                                 margin=margin, mode=mode, delta_t=delta_t, harmonize=harmonize, sampler=sampler,
