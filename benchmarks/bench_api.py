@@ -16,6 +16,10 @@ Retry-After; those are counted apart from errors.
 
 Redis keeps an append-only file synced on every write (``--redis-fsync always``), as embedded ``wavediff
 serve`` runs it.
+
+The load comes from aiohttp: on this 2-core CPU it costs 0.2 ms of client CPU per request against httpx's
+2.0 ms (``GET /v1/jobs/{id}``, 2000 requests each), and at 200 requests/s httpx's 40% of a core, taken from
+the same two cores as the API and the worker, was enough to put the client itself behind its schedule.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-import httpx
+import aiohttp
 
 TARGETS_MS = {"POST /v1/generate": 50.0, "GET /v1/jobs/{id}": 20.0}  # p99 targets
 
@@ -48,19 +52,21 @@ async def run_load(url: str, rate: float, duration: float, post_share: float, se
     """Fire ``rate`` requests/s for ``warmup`` + ``duration`` s; returns counts and latency percentiles (ms)
     per route of the last ``duration`` s (the warm-up's requests are sent on the same schedule, not counted)."""
     rng = random.Random(seed)
-    limits = httpx.Limits(max_connections=512, max_keepalive_connections=512)
+    connector = aiohttp.TCPConnector(limit=512)
+    timeout = aiohttp.ClientTimeout(total=30)
     job_ids: list[str] = []
     lat: dict[str, list[float]] = {"POST /v1/generate": [], "GET /v1/jobs/{id}": []}
     counts: dict[str, dict[str, int]] = {k: {} for k in lat}
     retry_after_missing = 0
     late_starts: list[float] = []
-    async with httpx.AsyncClient(base_url=url, timeout=30, limits=limits, headers=headers) as client:
+    async with aiohttp.ClientSession(url, connector=connector, timeout=timeout, headers=headers) as client:
         while True:  # one id to poll from the start (the queue may still be full from an earlier rate)
-            seeded = await client.post("/v1/generate", json={"n": 1, "steps": 1})
-            if seeded.status_code == 202:
-                job_ids.append(seeded.json()["job_id"])
-                break
-            await asyncio.sleep(float(seeded.headers.get("retry-after", 1)))
+            async with client.post("/v1/generate", json={"n": 1, "steps": 1}) as seeded:
+                if seeded.status == 202:
+                    job_ids.append((await seeded.json())["job_id"])
+                    break
+                wait = float(seeded.headers.get("retry-after", 1))
+            await asyncio.sleep(wait)
 
         n_warm = int(rate * warmup)
 
@@ -72,15 +78,17 @@ async def run_load(url: str, rate: float, duration: float, post_share: float, se
                 late_starts.append(time.perf_counter() - scheduled)
             try:
                 if post:
-                    resp = await client.post("/v1/generate", json={"n": 1, "steps": 1, "seed": i})
+                    request = client.post("/v1/generate", json={"n": 1, "steps": 1, "seed": i})
                 else:
-                    resp = await client.get(f"/v1/jobs/{rng.choice(job_ids)}")
-                code = str(resp.status_code)
-                if post and resp.status_code == 202:
-                    job_ids.append(resp.json()["job_id"])
-                if resp.status_code == 429 and "retry-after" not in resp.headers:
-                    retry_after_missing += 1
-            except httpx.HTTPError as exc:
+                    request = client.get(f"/v1/jobs/{rng.choice(job_ids)}")
+                async with request as resp:
+                    body = await resp.read()
+                    code = str(resp.status)
+                    if post and resp.status == 202:
+                        job_ids.append(json.loads(body)["job_id"])
+                    if resp.status == 429 and "retry-after" not in resp.headers:
+                        retry_after_missing += 1
+            except (aiohttp.ClientError, asyncio.TimeoutError) as exc:
                 code = type(exc).__name__
             if i < n_warm:
                 return

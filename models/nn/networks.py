@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from wavediff.models.config import EncoderConfig, UNetConfig
+from wavediff.models.nn.layers import Conv3d
 
 
 def _zero(module: nn.Module) -> nn.Module:
@@ -39,13 +40,13 @@ class ResBlock(nn.Module):
     def __init__(self, cin: int, cout: int, groups: int, emb_dim: int, latent_dim: int, dropout: float):
         super().__init__()
         self.norm1 = nn.GroupNorm(min(groups, cin), cin)
-        self.conv1 = nn.Conv3d(cin, cout, 3, padding=1)
+        self.conv1 = Conv3d(cin, cout, 3, padding=1)
         self.norm2 = nn.GroupNorm(min(groups, cout), cout)
         self.emb = nn.Linear(emb_dim, 2 * cout) if emb_dim else None
         self.latent = _zero(nn.Linear(latent_dim, cout)) if latent_dim else None
         self.drop = nn.Dropout(dropout)
-        self.conv2 = _zero(nn.Conv3d(cout, cout, 3, padding=1))
-        self.skip = nn.Conv3d(cin, cout, 1) if cin != cout else nn.Identity()
+        self.conv2 = _zero(Conv3d(cout, cout, 3, padding=1))
+        self.skip = Conv3d(cin, cout, 1) if cin != cout else nn.Identity()
 
     def forward(self, x: torch.Tensor, emb: torch.Tensor | None, z: torch.Tensor | None,
                 z_mask: torch.Tensor | None = None, s_z: torch.Tensor | None = None) -> torch.Tensor:
@@ -93,7 +94,7 @@ class UNet3D(nn.Module):
         self.time_mlp = (nn.Sequential(nn.Linear(ch, emb_dim), nn.SiLU(), nn.Linear(emb_dim, emb_dim))
                          if cfg.time_embed else None)
         block = lambda i, o: ResBlock(i, o, cfg.groups, emb_dim, cfg.latent_dim, cfg.dropout)  # noqa: E731
-        self.inp = nn.Conv3d(in_channels, ch, 3, padding=1)
+        self.inp = Conv3d(in_channels, ch, 3, padding=1)
         self.down = nn.ModuleList()
         self.downsample = nn.ModuleList()
         skips = [ch]
@@ -106,7 +107,7 @@ class UNet3D(nn.Module):
                 skips.append(cur)
             self.down.append(blocks)
             last = level == len(cfg.channel_mult) - 1
-            self.downsample.append(nn.Identity() if last else nn.Conv3d(cur, cur, 3, stride=2, padding=1))
+            self.downsample.append(nn.Identity() if last else Conv3d(cur, cur, 3, stride=2, padding=1))
             if not last:
                 skips.append(cur)
         self.mid1 = block(cur, cur)
@@ -120,9 +121,9 @@ class UNet3D(nn.Module):
                 blocks.append(block(cur + skips.pop(), ch * mult))
                 cur = ch * mult
             self.up.append(blocks)
-            self.upconv.append(nn.Conv3d(cur, cur, 3, padding=1) if level > 0 else nn.Identity())
+            self.upconv.append(Conv3d(cur, cur, 3, padding=1) if level > 0 else nn.Identity())
         self.out = nn.Sequential(nn.GroupNorm(min(cfg.groups, cur), cur), nn.SiLU(),
-                                 _zero(nn.Conv3d(cur, out_channels, 3, padding=1)))
+                                 _zero(Conv3d(cur, out_channels, 3, padding=1)))
 
     def res_blocks(self) -> list[ResBlock]:
         """The residual blocks in the order ``forward`` calls them."""
@@ -183,7 +184,7 @@ class Encoder(nn.Module):
         cin = 1
         for i, c in enumerate(cfg.channels):
             unnormed = cfg.head == "flatten" and i == len(cfg.channels) - 1  # the flatten head's last layer
-            layers.append(nn.Conv3d(cin, c, 4, stride=2, padding=1, bias=unnormed))
+            layers.append(Conv3d(cin, c, 4, stride=2, padding=1, bias=unnormed))
             if not unnormed:
                 layers.append(nn.InstanceNorm3d(c))
             layers.append(nn.LeakyReLU(0.02))

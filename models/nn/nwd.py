@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from wavediff.models.errors import InvalidRequest
+from wavediff.models.nn.layers import Conv3d
 from wavediff.models.nn.networks import timestep_embedding
 
 
@@ -41,8 +42,8 @@ class GroupNorm32(nn.GroupNorm):
         return super().forward(x.float()).type(x.dtype)
 
 
-def _conv(cin: int, cout: int, k: int = 3, stride: int = 1) -> nn.Conv3d:
-    return nn.Conv3d(cin, cout, k, stride=stride, padding=k // 2)
+def _conv(cin: int, cout: int, k: int = 3, stride: int = 1) -> Conv3d:
+    return Conv3d(cin, cout, k, stride=stride, padding=k // 2)
 
 
 def _crop_to(h: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -64,7 +65,7 @@ class NWDResBlock(nn.Module):
             self.linear_sem = nn.Linear(latent_dim, cout)
         else:
             self.out_layers = nn.Sequential(GroupNorm32(cout), nn.SiLU(), nn.Dropout(dropout), _conv(cout, cout))
-        self.skip_connection = nn.Identity() if cin == cout else nn.Conv3d(cin, cout, 1)
+        self.skip_connection = nn.Identity() if cin == cout else Conv3d(cin, cout, 1)
 
     @property
     def latent(self) -> nn.Linear | None:
@@ -210,7 +211,7 @@ class NWDDetailResBlock(nn.Module):
         super().__init__()
         self.in_layers = nn.Sequential(_SpatialNorm(size), nn.SiLU(), _conv(cin, cout))
         self.out_layers = nn.Sequential(_SpatialNorm(size), nn.SiLU(), nn.Dropout(dropout), _conv(cout, cout))
-        self.skip_connection = nn.Identity() if cin == cout else nn.Conv3d(cin, cout, 1)
+        self.skip_connection = nn.Identity() if cin == cout else Conv3d(cin, cout, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.skip_connection(x) + self.out_layers(self.in_layers(x))
@@ -271,9 +272,9 @@ class NWDEncoder(nn.Module):
         self.slope = slope
         widths = [1, base_channels, 2 * base_channels, 4 * base_channels, 8 * base_channels]
         for k in range(4):
-            setattr(self, f"conv_{k + 1}", nn.Conv3d(widths[k], widths[k + 1], 4, stride=2, padding=1, bias=False))
+            setattr(self, f"conv_{k + 1}", Conv3d(widths[k], widths[k + 1], 4, stride=2, padding=1, bias=False))
             setattr(self, f"in_{k + 1}", nn.InstanceNorm3d(widths[k + 1]))
-        self.conv_5 = nn.Conv3d(widths[4], latent_dim, 4, stride=1, padding=0, bias=True)
+        self.conv_5 = Conv3d(widths[4], latent_dim, 4, stride=1, padding=0, bias=True)
 
     def forward(self, coarse: torch.Tensor) -> torch.Tensor:
         h = F.pad(coarse, (self.pad,) * 6)

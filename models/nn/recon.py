@@ -23,6 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from wavediff.models.nn.layers import Conv3d
+
 KINDS = ("points", "image")
 GRID = 32  # density grid of the point encoder
 
@@ -44,7 +46,7 @@ def _norm(ch: int) -> nn.GroupNorm:
 class _Res(nn.Module):
     def __init__(self, ch: int, dims: int = 3):
         super().__init__()
-        conv = nn.Conv3d if dims == 3 else nn.Conv2d
+        conv = Conv3d if dims == 3 else nn.Conv2d
         self.body = nn.Sequential(_norm(ch), nn.SiLU(), conv(ch, ch, 3, padding=1), _norm(ch), nn.SiLU(),
                                   conv(ch, ch, 3, padding=1))
 
@@ -79,13 +81,13 @@ class PointGridEncoder(nn.Module):
         self.cfg = cfg
         w = cfg.width  # channels per level: w at 32³, 4w at 16³, 8w at 8³ (the finest level is the costly one)
         self.coarse_size = cfg.coarse_size
-        self.inp = nn.Sequential(nn.Conv3d(1, w, 3, padding=1), _Res(w))
-        self.down1 = nn.Sequential(nn.Conv3d(w, 4 * w, 3, stride=2, padding=1), _Res(4 * w))
-        self.down2 = nn.Sequential(nn.Conv3d(4 * w, 8 * w, 3, stride=2, padding=1), _Res(8 * w), _Res(8 * w),
+        self.inp = nn.Sequential(Conv3d(1, w, 3, padding=1), _Res(w))
+        self.down1 = nn.Sequential(Conv3d(w, 4 * w, 3, stride=2, padding=1), _Res(4 * w))
+        self.down2 = nn.Sequential(Conv3d(4 * w, 8 * w, 3, stride=2, padding=1), _Res(8 * w), _Res(8 * w),
                                    _Res(8 * w))
-        self.up1 = nn.Sequential(nn.Conv3d(12 * w, 4 * w, 3, padding=1), _Res(4 * w))
-        self.up0 = nn.Sequential(nn.Conv3d(5 * w, w, 3, padding=1), _Res(w))
-        self.out = nn.Sequential(nn.Conv3d(w, w, 3, padding=1), nn.SiLU(), nn.Conv3d(w, 1, 3, padding=1))
+        self.up1 = nn.Sequential(Conv3d(12 * w, 4 * w, 3, padding=1), _Res(4 * w))
+        self.up0 = nn.Sequential(Conv3d(5 * w, w, 3, padding=1), _Res(w))
+        self.out = nn.Sequential(Conv3d(w, w, 3, padding=1), nn.SiLU(), Conv3d(w, 1, 3, padding=1))
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         h0 = self.inp(points_to_grid(points))
@@ -114,10 +116,10 @@ class ImageEncoder(nn.Module):
         self.seed_ch = 4 * w
         self.fc = nn.Sequential(nn.Linear(ch * 4, 512), nn.SiLU(), nn.Linear(512, self.seed_ch * 7 ** 3))
         self.dec = nn.Sequential(_Res(self.seed_ch), nn.Upsample(scale_factor=2, mode="trilinear"),
-                                 nn.Conv3d(self.seed_ch, 2 * w, 3, padding=1), _Res(2 * w),
-                                 nn.Upsample(scale_factor=2, mode="trilinear"), nn.Conv3d(2 * w, w, 3, padding=1),
+                                 Conv3d(self.seed_ch, 2 * w, 3, padding=1), _Res(2 * w),
+                                 nn.Upsample(scale_factor=2, mode="trilinear"), Conv3d(2 * w, w, 3, padding=1),
                                  _Res(w))
-        self.out = nn.Sequential(nn.Conv3d(w, w, 3, padding=1), nn.SiLU(), nn.Conv3d(w, 1, 3, padding=1))
+        self.out = nn.Sequential(Conv3d(w, w, 3, padding=1), nn.SiLU(), Conv3d(w, 1, 3, padding=1))
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         h = self.fc(self.features(image)).view(-1, self.seed_ch, 7, 7, 7)
