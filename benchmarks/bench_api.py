@@ -17,9 +17,9 @@ Retry-After; those are counted apart from errors.
 Redis keeps an append-only file synced on every write (``--redis-fsync always``), as embedded ``wavediff
 serve`` runs it.
 
-The load comes from aiohttp: on this 2-core CPU it costs 0.2 ms of client CPU per request against httpx's
-2.0 ms (``GET /v1/jobs/{id}``, 2000 requests each), and at 200 requests/s httpx's 40% of a core, taken from
-the same two cores as the API and the worker, was enough to put the client itself behind its schedule.
+The load comes from aiohttp, which costs about a tenth of httpx's client CPU per request
+(``benchmarks/bench_api_cpu.py``); at 200 requests/s httpx took 40% of a core from the two that the API
+and the worker share, and fell behind its own schedule.
 """
 
 from __future__ import annotations

@@ -26,9 +26,11 @@ def store_of(request: Request) -> AsyncJobStore:
     return request.app.state.store
 
 
-def require_api_key(request: Request,
-                    authorization: str | None = Header(None, include_in_schema=False)) -> None:
-    """Bearer auth on every /v1 route when an API key is configured (constant-time comparison)."""
+async def require_api_key(request: Request,
+                          authorization: str | None = Header(None, include_in_schema=False)) -> None:
+    """Bearer auth on every /v1 route when an API key is configured (constant-time comparison). ``async``
+    although it never awaits: FastAPI runs a plain ``def`` dependency in its thread pool, a thread hand-off
+    on every request for a few microseconds of work."""
     expected = settings_of(request).api_key
     if not expected:
         return
