@@ -175,6 +175,15 @@ class Stack:
         self.api.stop()
 
 
+def _default_stop_signals() -> None:
+    """In serve's child process before exec: SIGINT and SIGTERM at their defaults, as a terminal or a
+    supervisor starts serve. A suite launched in the background by a non-interactive shell (``make test &``)
+    inherits SIGINT ignored, and a process that starts with SIGINT ignored keeps ignoring it once uvicorn
+    re-raises it at the end of its shutdown, so it would exit 0 instead of 130."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 class EmbeddedServe:
     """``wavediff serve`` with no --redis-url (``python -m wavediff.server``): its own redis-server and a
     worker per model, as the README's serve command runs it. ``env`` is added to a copy of the environment
@@ -187,7 +196,8 @@ class EmbeddedServe:
         clean.update(PYTHONUNBUFFERED="1", WAVEDIFF_THREADS="1", **(env or {}))
         with self.log.open("wb") as out:
             self.proc = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--port", str(self.port), *args],
-                                         cwd=cwd, env=clean, stdout=out, stderr=subprocess.STDOUT)
+                                         cwd=cwd, env=clean, stdout=out, stderr=subprocess.STDOUT,
+                                         preexec_fn=_default_stop_signals)
 
     def log_text(self) -> str:
         return self.log.read_text(errors="replace")
