@@ -170,7 +170,7 @@ def run_stack(args: argparse.Namespace, parser: str, fsync: str | None) -> list[
         if url is None:
             from service_stack import api_stack, worker
 
-            redis_url, url = stack.enter_context(api_stack(["--http-parser", parser], redis_fsync=fsync))
+            redis_url, url, _ = stack.enter_context(api_stack(["--http-parser", parser], redis_fsync=fsync))
             model = args.model
             if model is None:
                 from wavediff.models.inference.pipeline import Pipeline

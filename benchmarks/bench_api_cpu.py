@@ -57,7 +57,7 @@ def main() -> None:
     args = ap.parse_args()
     clients: dict[str, Callable[[str, str, int], Awaitable[None]]] = {"httpx": with_httpx, "aiohttp": with_aiohttp}
     rows = []
-    with api_stack([], redis_fsync=None, with_pid=True) as (_, url, api_pid):
+    with api_stack([], redis_fsync=None) as (_, url, api_pid):
         job = httpx.post(f"{url}/v1/generate", json={"n": 1, "steps": 1}).json()["job_id"]
         for k in range(args.rounds):
             for name, run in clients.items():

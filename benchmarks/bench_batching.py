@@ -75,7 +75,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp:
         model, label = pick_model(args.model, Path(tmp))
         log = Path(tmp) / "bench.log"
-        with api_stack() as (redis_url, api_url):
+        with api_stack() as (redis_url, api_url, _):
             print(f"model: {label}; {args.jobs} concurrent jobs x {args.steps} steps, device {args.device}")
             batched = measure(redis_url, api_url, model, args.max_batch, args, log)
             single = measure(redis_url, api_url, model, 1, args, log)

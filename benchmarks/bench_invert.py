@@ -52,7 +52,7 @@ def main() -> None:
     meshes = sorted(FURNITURE.glob(args.meshes))[: args.limit]
     if not meshes:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")
-    with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp, api_stack() as (redis_url, api_url):
+    with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp, api_stack() as (redis_url, api_url, _):
         report = {p: run_precision(redis_url, api_url, args.model, p, meshes, Path(tmp) / "bench.log")
                   for p in ("fp32", "bf16")}
     report["ratio_fp32_over_bf16_median"] = report["fp32"]["median_s"] / report["bf16"]["median_s"]

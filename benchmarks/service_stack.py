@@ -11,7 +11,7 @@ import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import NamedTuple
 
 import httpx
 
@@ -20,13 +20,17 @@ from wavediff.server.embedded import RedisServer, free_port, ready_workers, work
 RUN_DIR = tempfile.gettempdir()
 
 
+class ApiStack(NamedTuple):
+    redis_url: str
+    api_url: str
+    api_pid: int
+
+
 @contextmanager
-def api_stack(api_args: Sequence[str] = (), redis_fsync: str | None = None,
-              with_pid: bool = False) -> Iterator[tuple[Any, ...]]:
-    """``(redis_url, api_url)`` of a private redis-server and an API answering /healthz; torn down after.
-    ``api_args`` go to ``wavediff serve`` (e.g. ``--http-parser h11``). ``redis_fsync``: Redis keeps an
-    append-only file with this appendfsync, as the embedded serve does (``always``); None: nothing on disk.
-    ``with_pid``: the API process's pid as a third element."""
+def api_stack(api_args: Sequence[str] = (), redis_fsync: str | None = None) -> Iterator[ApiStack]:
+    """A private redis-server and an API answering /healthz; torn down after. ``api_args`` go to ``wavediff
+    serve`` (e.g. ``--http-parser h11``). ``redis_fsync``: Redis keeps an append-only file with this
+    appendfsync, as the embedded serve does (``always``); None: nothing on disk."""
     redis = RedisServer(appendonly=redis_fsync is not None, fsync=redis_fsync or "always").start()
     port = free_port()
     api = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--redis-url", redis.url, "--port", str(port),
@@ -40,7 +44,7 @@ def api_stack(api_args: Sequence[str] = (), redis_fsync: str | None = None,
                 break
             except httpx.TransportError:
                 time.sleep(0.1)
-        yield (redis.url, api_url, api.pid) if with_pid else (redis.url, api_url)
+        yield ApiStack(redis.url, api_url, api.pid)
     finally:
         api.terminate()
         api.wait(timeout=30)
