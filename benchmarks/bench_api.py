@@ -12,6 +12,7 @@ Retry-After; those are counted apart from errors.
     python benchmarks/bench_api.py --sweep 100,200,400,800 --duration 20  # the highest sustained rate
     python benchmarks/bench_api.py --worker-nice 19 ...                   # the worker at low CPU priority
     python benchmarks/bench_api.py --http-parser httptools,h11 ...         # both of uvicorn's parsers in turn
+    python benchmarks/bench_api.py --loop uvloop,asyncio ...               # both event loops in turn
     python benchmarks/bench_api.py --redis-fsync always,everysec,none ... # Redis durability's cost
 
 Redis keeps an append-only file synced on every write (``--redis-fsync always``), as embedded ``wavediff
@@ -148,8 +149,10 @@ def main() -> None:
     ap.add_argument("--sweep", default="", help="comma-separated rates: report each, then the highest that met")
     ap.add_argument("--worker-nice", type=int, default=0,
                     help="run the worker under nice N (a CPU-bound worker beside its API)")
-    ap.add_argument("--http-parser", default="h11",
-                    help="the API's parser (h11, httptools); comma-separated: one full run per parser")
+    ap.add_argument("--http-parser", default="auto",
+                    help="the API's parser (auto, httptools, h11); comma-separated: one full run per parser")
+    ap.add_argument("--loop", default="auto",
+                    help="the API's event loop (auto, uvloop, asyncio); comma-separated: one full run per loop")
     ap.add_argument("--redis-fsync", default="always",
                     help="Redis's appendfsync (always, as embedded serve runs it; everysec; none: no append-only "
                          "file); comma-separated: one full run per value")
@@ -157,20 +160,22 @@ def main() -> None:
     args = ap.parse_args()
     reports = []
     for fsync in args.redis_fsync.split(","):
-        for parser in args.http_parser.split(","):
-            reports += run_stack(args, parser, None if fsync == "none" else fsync)
+        for loop in args.loop.split(","):
+            for parser in args.http_parser.split(","):
+                reports += run_stack(args, parser, loop, None if fsync == "none" else fsync)
     if args.json:
         args.json.write_text(json.dumps(reports, indent=1))
 
 
-def run_stack(args: argparse.Namespace, parser: str, fsync: str | None) -> list[dict[str, Any]]:
+def run_stack(args: argparse.Namespace, parser: str, loop: str, fsync: str | None) -> list[dict[str, Any]]:
     rates = [float(r) for r in args.sweep.split(",") if r] or [args.rate]
     with ExitStack() as stack:
         url = args.url
         if url is None:
             from service_stack import api_stack, worker
 
-            redis_url, url, _ = stack.enter_context(api_stack(["--http-parser", parser], redis_fsync=fsync))
+            redis_url, url, _ = stack.enter_context(api_stack(["--http-parser", parser, "--loop", loop],
+                                                                   redis_fsync=fsync))
             model = args.model
             if model is None:
                 from wavediff.models.inference.pipeline import Pipeline
@@ -182,8 +187,9 @@ def run_stack(args: argparse.Namespace, parser: str, fsync: str | None) -> list[
         reports = []
         for rate in rates:
             report = asyncio.run(run_load(url, rate, args.duration, args.post_share, warmup=args.warmup))
-            report.update(http_parser=parser, worker_nice=args.worker_nice, redis_fsync=fsync or "none")
-            print(f"API parser {parser}, worker nice {args.worker_nice}, Redis appendfsync {fsync or 'none'}:")
+            report.update(http_parser=parser, loop=loop, worker_nice=args.worker_nice, redis_fsync=fsync or "none")
+            print(f"API parser {parser}, loop {loop}, worker nice {args.worker_nice}, "
+                  f"Redis appendfsync {fsync or 'none'}:")
             _print(report)
             reports.append(report)
         met = [r["rate"] for r in reports if _meets(r)]

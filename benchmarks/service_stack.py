@@ -27,13 +27,15 @@ class ApiStack(NamedTuple):
 
 
 @contextmanager
-def api_stack(api_args: Sequence[str] = (), redis_fsync: str | None = None) -> Iterator[ApiStack]:
+def api_stack(api_args: Sequence[str] = (), redis_fsync: str | None = None,
+              launcher: Sequence[str] = ("-m", "wavediff.server")) -> Iterator[ApiStack]:
     """A private redis-server and an API answering /healthz; torn down after. ``api_args`` go to ``wavediff
     serve`` (e.g. ``--http-parser h11``). ``redis_fsync``: Redis keeps an append-only file with this
-    appendfsync, as the embedded serve does (``always``); None: nothing on disk."""
+    appendfsync, as the embedded serve does (``always``); None: nothing on disk. ``launcher``: what follows
+    ``python`` to start serve (a benchmark's ``-c`` wrapper around it)."""
     redis = RedisServer(appendonly=redis_fsync is not None, fsync=redis_fsync or "always").start()
     port = free_port()
-    api = subprocess.Popen([sys.executable, "-m", "wavediff.server", "--redis-url", redis.url, "--port", str(port),
+    api = subprocess.Popen([sys.executable, *launcher, "--redis-url", redis.url, "--port", str(port),
                             "--log-level", "warning", *api_args], cwd=RUN_DIR, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
     api_url = f"http://127.0.0.1:{port}"

@@ -19,6 +19,7 @@ import typer
 SHUTDOWN_GRACE_S = 5  # after a stop signal, how long open requests (event streams) may go on
 FSYNC_POLICIES = ("always", "everysec")  # embedded Redis's appendfsync (docs/reliability.md, Durability)
 WORKER_NICE = 19  # embedded workers' niceness (docs/reliability.md, Load: the API's p99 with and without)
+LOOPS = ("auto", "uvloop", "asyncio")  # uvicorn's event loops (auto: uvloop where installed)
 
 
 def register(app: typer.Typer) -> None:
@@ -66,8 +67,12 @@ def serve_cmd(
         WORKER_NICE, "--worker-nice", min=0, max=19, envvar="WAVEDIFF_WORKER_NICE",
         help="Embedded: the workers' CPU niceness, so the API answers first on a busy host (0: none)."),
     http_parser: str = typer.Option(
-        "h11", "--http-parser", envvar="WAVEDIFF_HTTP_PARSER",
-        help="uvicorn's HTTP parser: h11, or httptools (pip install httptools)."),
+        "auto", "--http-parser", envvar="WAVEDIFF_HTTP_PARSER",
+        help="uvicorn's HTTP parser: auto (httptools where installed, as with the server extra), httptools or "
+             "h11 (pure Python)."),
+    loop: str = typer.Option(
+        "auto", "--loop", envvar="WAVEDIFF_LOOP",
+        help="The event loop: auto (uvloop where installed, as with the server extra), uvloop or asyncio."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
     """Serve the HTTP API (the browser UI at /, API docs at /docs)."""
@@ -87,8 +92,11 @@ def serve_cmd(
                                  param_hint="--redis-fsync")
     if http_parser not in PARSERS:
         raise typer.BadParameter(f"{http_parser!r} is not one of {', '.join(PARSERS)}", param_hint="--http-parser")
-    if http_parser == "httptools" and importlib.util.find_spec("httptools") is None:
-        raise typer.BadParameter("httptools is not installed (pip install httptools)", param_hint="--http-parser")
+    for name, value, hint in (("httptools", http_parser, "--http-parser"), ("uvloop", loop, "--loop")):
+        if value == name and importlib.util.find_spec(name) is None:
+            raise typer.BadParameter(f"{name} is not installed (pip install {name})", param_hint=hint)
+    if loop not in LOOPS:
+        raise typer.BadParameter(f"{loop!r} is not one of {', '.join(LOOPS)}", param_hint="--loop")
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     served = [m for m in model if m] or ([] if redis_url else bundled_models())  # an empty WAVEDIFF_MODEL: none
     names = served_names(served, default_model)
@@ -104,7 +112,7 @@ def serve_cmd(
         app = create_app(settings)
         config = uvicorn.Config(app, host=host, port=port, log_level=log_level.lower(),
                                 timeout_keep_alive=30, timeout_graceful_shutdown=SHUTDOWN_GRACE_S,
-                                http=protocol_with(settings.head_timeout_s, http_parser))
+                                http=protocol_with(settings.head_timeout_s, http_parser), loop=loop)
 
         class Server(uvicorn.Server):
             """Tells serve of a stop signal at once (uvicorn's handler only sets a flag, and re-raises the

@@ -12,7 +12,7 @@ from fastapi import Header, Request
 
 from wavediff.client.errors import JobNotFound, Unauthorized
 from wavediff.server.settings import ServerSettings
-from wavediff.server.store import AsyncJobStore
+from wavediff.server.store import AsyncJobStore, JobView
 from wavediff.worker.protocol import JobRecord
 
 _JOB_ID = re.compile(r"[A-Za-z0-9_-]{8,64}")
@@ -43,6 +43,18 @@ async def require_api_key(request: Request,
 async def load_job(request: Request, job_id: str) -> JobRecord:
     record = await store_of(request).get(job_id) if _JOB_ID.fullmatch(job_id) else None
     if record is None:
-        ttl = settings_of(request).job_ttl
-        raise JobNotFound(f"no job {job_id!r}: unknown id, or it expired (jobs are kept {ttl} s)")
+        raise _not_found(request, job_id)
     return record
+
+
+async def load_view(request: Request, job_id: str) -> JobView:
+    """The job as its status shows it (:meth:`AsyncJobStore.view`), or 404 as :func:`load_job`."""
+    view = await store_of(request).view(job_id) if _JOB_ID.fullmatch(job_id) else None
+    if view is None:
+        raise _not_found(request, job_id)
+    return view
+
+
+def _not_found(request: Request, job_id: str) -> JobNotFound:
+    ttl = settings_of(request).job_ttl
+    return JobNotFound(f"no job {job_id!r}: unknown id, or it expired (jobs are kept {ttl} s)")

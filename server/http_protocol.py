@@ -6,22 +6,24 @@ enough of them exhaust file descriptors. The mixin gives every request head ``he
 from its first byte (from the connection's opening, for the first request) and closes the connection
 when it is not complete by then. Bodies are bounded by :class:`wavediff.server.limits.BodySizeLimit`.
 
-Both of uvicorn's parsers get it: h11 (pure Python, the default) and httptools (C, where installed:
-``serve --http-parser httptools``). At 200 requests/s on this project's 2-core machine the two gave the same
-latencies within the spread between runs (``docs/reliability.md``, Load), so the default stays the one that
-needs nothing installed. The mixin uses only what both protocol classes share: ``cycle``, ``transport``,
-``loop`` and ``logger``.
+Both of uvicorn's parsers get it: httptools (C; the default, installed with the server extra) and h11
+(pure Python; ``serve --http-parser h11``). With uvloop (also in the server extra, which uvicorn then
+uses), the API's CPU per request at 150 requests/s fell from 3.1-3.8 ms (asyncio + h11) to 2.4-3.0 ms
+(uvloop + httptools), and to 2.2-2.4 ms with hiredis as well, in three interleaved rounds on a 2-core AMD
+EPYC (``docs/reliability.md``, Load). The mixin uses only what both protocol classes share: ``cycle``,
+``transport``, ``loop`` and ``logger``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import importlib.util
 from typing import Any
 
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 DEFAULT_HEAD_TIMEOUT_S = 10.0
-PARSERS = ("h11", "httptools")
+PARSERS = ("auto", "httptools", "h11")
 
 
 class HeadTimeout:
@@ -70,12 +72,19 @@ class HeadTimeout:
             self.transport.close()
 
 
-def protocol_with(head_timeout: float, parser: str = "h11") -> type:
-    """The protocol class for ``uvicorn.Config(http=...)`` with this deadline, on ``parser``'s protocol."""
+def resolved_parser(parser: str) -> str:
+    """``auto``: httptools where it is installed, else h11 (uvicorn's own choice for ``http="auto"``)."""
     if parser not in PARSERS:
         raise ValueError(f"parser must be one of {PARSERS}")
+    if parser == "auto":
+        return "httptools" if importlib.util.find_spec("httptools") else "h11"
+    return parser
+
+
+def protocol_with(head_timeout: float, parser: str = "auto") -> type:
+    """The protocol class for ``uvicorn.Config(http=...)`` with this deadline, on ``parser``'s protocol."""
     base: type = H11Protocol
-    if parser == "httptools":
+    if resolved_parser(parser) == "httptools":
         from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
         base = HttpToolsProtocol

@@ -47,11 +47,12 @@ from wavediff.client.errors import (
 from wavediff.client.formats import MIME_TYPES, UPLOAD_FORMATS
 from wavediff.client.recon_inputs import ACCEPTED, check_recon_upload
 from wavediff.server.catalog import Catalog
-from wavediff.server.deps import load_job, require_api_key, settings_of, store_of
+from wavediff.server.deps import load_job, load_view, require_api_key, settings_of, store_of
 from wavediff.server.errors import error_response
 from wavediff.server.limits import BodyTooLarge
 from wavediff.server.ratelimit import rate_limit
 from wavediff.server.sources import mesh_file_type, prepare_sources
+from wavediff.server.store import JobView
 from wavediff.server.views import job_info, job_path
 from wavediff.worker.protocol import JobRecord, request_fingerprint
 
@@ -98,13 +99,9 @@ _RESULT_ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
-async def current_info(request: Request, record: JobRecord) -> JobInfo:
-    position, waiting = None, False
-    if record.status is JobStatus.queued and record.model:
-        store = store_of(request)
-        position = await store.queue_position(record.id, record.model)
-        waiting = await store.ready_workers(record.model) == 0
-    return job_info(record, position, waiting)
+def view_info(view: JobView) -> JobInfo:
+    waiting = view.record.status is JobStatus.queued and bool(view.record.model) and view.ready_workers == 0
+    return job_info(view.record, view.queue_position, waiting)
 
 
 async def with_model(request: Request, options: R) -> R:
@@ -268,7 +265,7 @@ async def submit_reconstruct(request: Request, idempotency_key: str | None = IDE
 @router.get("/jobs/{job_id}", response_model=JobInfo, summary="Job status, progress, timings and results",
             responses=_NO_JOB)
 async def get_job(request: Request, job_id: str) -> JobInfo:
-    return await current_info(request, await load_job(request, job_id))
+    return view_info(await load_view(request, job_id))
 
 
 @router.delete("/jobs/{job_id}", response_model=JobInfo, summary="Cancel a job",
@@ -282,8 +279,7 @@ async def cancel_job(request: Request, job_id: str) -> JSONResponse:
         raise JobNotFound(f"no job {job_id!r}")
     if outcome not in ("canceled", "canceling"):
         raise JobFinished(f"job {job_id} already {outcome.partition(':')[2]}; nothing to cancel")
-    record = await load_job(request, job_id)
-    info = await current_info(request, record)
+    info = view_info(await load_view(request, job_id))
     return JSONResponse(info.model_dump(mode="json"), status_code=200 if outcome == "canceled" else 202)
 
 
@@ -368,16 +364,17 @@ async def job_events(request: Request, job_id: str) -> StreamingResponse:
         yield b"retry: 1000\n\n"
         while not await request.is_disconnected() and not request.app.state.stopping:
             try:
-                record = await store.get(job_id)
+                view = await store.view(job_id)
             except redis.RedisError as exc:  # Redis went away mid-stream: say so, end cleanly
                 yield _sse("error", bytes(error_response(503, "redis_unavailable", str(exc)).body).decode())
                 return
-            if record is None:
+            if view is None:
                 yield _sse("error", '{"error": "the job expired", "error_type": "job_not_found"}')
                 return
+            record = view.record
             if record.version != seen:
                 seen = record.version
-                data = (await current_info(request, record)).model_dump_json()
+                data = view_info(view).model_dump_json()
                 yield _sse("done" if record.status.finished else "progress", data, record.version)
                 last_send = time.monotonic()
                 if record.status.finished:

@@ -3,11 +3,12 @@ results, observe the fleet. redis.asyncio, so the event loop never blocks on Red
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import redis
 import redis.asyncio as aioredis
@@ -19,6 +20,7 @@ from wavediff.worker.protocol import (
     CANCEL_SCRIPT,
     GROUP,
     SUBMIT_SCRIPT,
+    VIEW_SCRIPT,
     JobRecord,
     Keys,
     decoded,
@@ -35,8 +37,19 @@ class MetricsSnapshot:
     workers: list[dict[str, Any]]
 
 
+class JobView(NamedTuple):
+    """A job with what its status shows while it is queued (both ``None``/0 once it is not)."""
+
+    record: JobRecord
+    queue_position: int | None = None  # jobs of the same model ahead of it
+    ready_workers: int = 0  # live workers with its model loaded
+
+
+@functools.lru_cache(maxsize=256)
 def _card(raw: str | None) -> ModelCard | None:
-    """A worker's published card; ``None`` while it loads (or for a card this API cannot read)."""
+    """A worker's published card; ``None`` while it loads (or for a card this API cannot read). Cached by
+    its JSON: every submission resolves its model against the cards, which change only with a new worker.
+    Callers must not mutate the card they get."""
     try:
         return ModelCard.model_validate_json(raw) if raw else None
     except ValidationError:
@@ -70,6 +83,7 @@ class AsyncJobStore:
         self._submit = client.register_script(SUBMIT_SCRIPT)
         self._cancel = client.register_script(CANCEL_SCRIPT)
         self._token = client.register_script(TOKEN_BUCKET)
+        self._view = client.register_script(VIEW_SCRIPT)
 
     async def spend_token(self, client: str, rate: float, burst: int) -> int:
         """Take one token of ``client``'s bucket: 0, or the milliseconds until one is there."""
@@ -116,10 +130,19 @@ class AsyncJobStore:
     async def get(self, job_id: str) -> JobRecord | None:
         return JobRecord.from_hash(await self.redis.hgetall(self.keys.job(job_id)))
 
-    async def queue_position(self, job_id: str, model: str) -> int | None:
-        """Jobs of the same model ahead of this one (other models' jobs never hold it up)."""
-        rank = await self.redis.zrank(self.keys.queued_in(model), job_id)  # without withscore: the rank or None
-        return rank if isinstance(rank, int) else None
+    async def view(self, job_id: str) -> JobView | None:
+        """The job and, while it is queued, its position (jobs of the same model ahead: other models' jobs
+        never hold it up) and its model's ready workers: one round trip, as a status poll is the most
+        frequent request."""
+        k = self.keys
+        reply = await self._view(keys=[k.job(job_id), k.workers], args=[job_id, k.queued_in(""), k.worker("")])
+        flat = reply[0]
+        record = JobRecord.from_hash(dict(zip(flat[::2], flat[1::2], strict=True)))
+        if record is None:
+            return None
+        if len(reply) == 1:
+            return JobView(record)
+        return JobView(record, reply[1] if isinstance(reply[1], int) else None, int(reply[2]))
 
     async def cancel(self, job_id: str, model: str) -> str:
         """``'canceled'`` (was queued), ``'canceling'`` (running: stops at its next step),
@@ -174,10 +197,6 @@ class AsyncJobStore:
             if card is not None:
                 cards[decoded(name) or ""] = card
         return cards
-
-    async def ready_workers(self, model: str) -> int:
-        """Live workers with ``model`` loaded."""
-        return sum(w.get("model") == model and w.get("state") == "ready" for w in await self.live_workers())
 
     async def metrics(self, models: Iterable[str]) -> MetricsSnapshot:
         """Counters, histograms, and queue depth and in-flight jobs of each of ``models``."""

@@ -4,6 +4,7 @@ The full-stack version (``tests/test_e2e_hostile.py``) runs against serve's defa
 
 from __future__ import annotations
 
+import importlib.util
 import socket
 import threading
 import time
@@ -13,7 +14,7 @@ from http.client import HTTPConnection
 import pytest
 import uvicorn
 
-from wavediff.server.http_protocol import protocol_with
+from wavediff.server.http_protocol import protocol_with, resolved_parser
 
 TIMEOUT_S = 1.0
 
@@ -66,3 +67,21 @@ def test_half_sent_heads_are_closed_and_keep_alive_is_not(server: int) -> None:
 def test_unknown_parser_is_refused() -> None:
     with pytest.raises(ValueError, match="parser must be one of"):
         protocol_with(1.0, "llhttp")
+
+
+def test_auto_is_httptools_where_installed_else_h11(monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("httptools")
+    assert resolved_parser("auto") == "httptools" and protocol_with(1.0).__mro__[2].__name__ == "HttpToolsProtocol"
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "httptools" else real(name, *a))
+    assert resolved_parser("auto") == "h11" and protocol_with(1.0).__mro__[2].__name__ == "H11Protocol"
+
+
+@pytest.mark.parametrize(("option", "value"), [("--loop", "trio"), ("--http-parser", "llhttp")])
+def test_serve_refuses_an_unknown_loop_or_parser(option: str, value: str) -> None:
+    from typer.testing import CliRunner
+
+    from wavediff.cli import app
+
+    result = CliRunner().invoke(app, ["serve", "--redis-url", "redis://127.0.0.1:1", option, value])
+    assert result.exit_code == 2 and value in result.output and "is not one of" in result.output

@@ -57,6 +57,10 @@ class Harness:
         return self.api(lambda s: s.submit(job_id, "generate", params, model=model, job_ttl=60,
                                            max_queue=max_queue, idempotency_key=idem, fingerprint=fingerprint))
 
+    def ready(self, model: str) -> int:
+        """Live workers with ``model`` loaded."""
+        return sum(w["model"] == model and w["state"] == "ready" for w in self.api(lambda s: s.live_workers()))
+
     def pending(self, model: str = MODEL) -> int:
         return int(self.r.xpending(self.keys.stream(model), GROUP)["pending"])
 
@@ -66,17 +70,34 @@ def h(redis_server: Any) -> Harness:
     return Harness(redis_server.url)
 
 
+def test_a_queued_jobs_view_counts_jobs_and_ready_workers_of_its_own_model_only(h: Harness) -> None:
+    assert h.api(lambda s: s.view("no-such-job")) is None
+    other_first, _ = h.submit(model="other")
+    first, _ = h.submit()
+    second, _ = h.submit()
+    h.q.heartbeat("ready-1", {"state": "ready"}, [], ttl_ms=5000)
+    h.q.heartbeat("loading", {"state": "loading"}, [], ttl_ms=5000)
+    h.queue("other").heartbeat("ready-other", {"state": "ready"}, [], ttl_ms=5000)
+    h.q.heartbeat("expired", {"state": "ready"}, [], ttl_ms=1)  # its hash expires; it stays in the set
+    time.sleep(0.05)
+    view = h.api(lambda s: s.view(second))
+    assert view.record.id == second and view.queue_position == 1 and view.ready_workers == 1
+    assert h.api(lambda s: s.view(other_first)).queue_position == 0
+    assert h.api(lambda s: s.view(first)).queue_position == 0
+
+
 def test_submit_read_start_finish_ack(h: Harness) -> None:
     job_id, created = h.submit()
     assert created
     record = h.q.get(job_id)
     assert record is not None and record.status is JobStatus.queued and record.params["seed"] == 1
     assert record.model == MODEL
-    assert h.api(lambda s: s.queue_position(job_id, MODEL)) == 0
+    view = h.api(lambda s: s.view(job_id))
+    assert view.record == record and (view.queue_position, view.ready_workers) == (0, 0)
     (d,) = h.q.read("w1", 8, 100)
     assert d.job_id == job_id
     assert h.q.start(d, "w1", max_deliveries=3) == 1
-    assert h.api(lambda s: s.queue_position(job_id, MODEL)) is None
+    assert h.api(lambda s: s.view(job_id)).queue_position is None
     assert h.r.zcard(h.keys.queued) == h.r.zcard(h.keys.queued_in(MODEL)) == 0
     assert h.q.report_progress([job_id], {"stage": "sampling", "step": 1, "total": 4}) == {job_id: "0"}
     assert h.q.get(job_id).progress == {"stage": "sampling", "step": 1, "total": 4}  # type: ignore[union-attr]
@@ -196,8 +217,8 @@ def test_hand_back_requeues_without_counting_an_attempt(h: Harness) -> None:
     h.q.hand_back(d1, "w1")
     record = h.q.get(first)
     assert record is not None and record.status is JobStatus.queued and record.attempts == 0
-    assert h.api(lambda s: s.queue_position(first, MODEL)) == 0  # keeps its place: ordered by submission
-    assert h.api(lambda s: s.queue_position(second, MODEL)) == 1
+    assert h.api(lambda s: s.view(first)).queue_position == 0  # keeps its place: ordered by submission
+    assert h.api(lambda s: s.view(second)).queue_position == 1
     (again,) = h.q.read("w2", 8, 100)
     assert again.job_id == first and again.msg_id != d1.msg_id
 
@@ -215,8 +236,8 @@ def test_each_model_has_its_own_stream_positions_and_depth(h: Harness) -> None:
     mine, _ = h.submit()
     theirs, _ = h.submit(model="other")
     mine2, _ = h.submit()
-    assert h.api(lambda s: s.queue_position(mine2, MODEL)) == 1  # the other model's job is not ahead of it
-    assert h.api(lambda s: s.queue_position(theirs, "other")) == 0
+    assert h.api(lambda s: s.view(mine2)).queue_position == 1  # the other model's job is not ahead of it
+    assert h.api(lambda s: s.view(theirs)).queue_position == 0
     assert [d.job_id for d in other.read("w-other", 8, 100)] == [theirs]  # never a job of another model
     assert [d.job_id for d in h.q.read("w-tiny", 8, 100)] == [mine, mine2]
     snap = h.api(lambda s: s.metrics([MODEL, "other", "idle"]))
@@ -233,7 +254,7 @@ def test_hand_back_returns_to_the_model_s_own_stream(h: Harness) -> None:
     other.hand_back(d, "w1")
     assert h.q.read("w-tiny", 8, 100) == []
     assert [again.job_id for again in other.read("w2", 8, 100)] == [job_id]
-    assert h.api(lambda s: s.queue_position(job_id, "other")) == 0
+    assert h.api(lambda s: s.view(job_id)).queue_position == 0
 
 
 def test_a_heartbeat_announces_the_model_and_it_stays_listed(h: Harness) -> None:
@@ -244,10 +265,10 @@ def test_a_heartbeat_announces_the_model_and_it_stays_listed(h: Harness) -> None
                      detail_size=20, has_encoder=True, has_detail=True, samplers=["ddim"], default_sampler="ddim",
                      sampler_steps={"ddim": 4})
     h.q.heartbeat("w1", {"state": "ready"}, [], ttl_ms=1000, card=card.model_dump_json())
-    assert h.api(lambda s: s.ready_workers(MODEL)) == 1 and h.api(lambda s: s.ready_workers("other")) == 0
+    assert h.ready(MODEL) == 1 and h.ready("other") == 0
     h.q.deregister("w1")
     assert h.api(lambda s: s.model_cards()) == {MODEL: card}  # gone with its worker, the model stays known
-    assert h.api(lambda s: s.ready_workers(MODEL)) == 0
+    assert h.ready(MODEL) == 0
 
 
 def test_a_handle_knows_its_model(h: Harness) -> None:

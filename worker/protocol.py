@@ -272,6 +272,25 @@ end
 return 'finished:' .. st
 """
 
+# A job as the API shows it, in one round trip: its hash and, while it is queued, the jobs of its model
+# ahead of it and the live workers with its model loaded (worker hashes expire with their heartbeat).
+# KEYS: job, workers   ARGV: id, prefix of per-model queued sets, prefix of worker hashes
+# -> {job hash as a flat list} or {job hash, rank or nil, ready workers}
+VIEW_SCRIPT = """
+local h = redis.call('HGETALL', KEYS[1])
+local status, model
+for i = 1, #h, 2 do
+  if h[i] == 'status' then status = h[i + 1] elseif h[i] == 'model' then model = h[i + 1] end
+end
+if status ~= 'queued' or not model or model == '' then return {h} end
+local ready = 0
+for _, wid in ipairs(redis.call('SMEMBERS', KEYS[2])) do
+  local w = redis.call('HMGET', ARGV[3] .. wid, 'model', 'state')
+  if w[1] == model and w[2] == 'ready' then ready = ready + 1 end
+end
+return {h, redis.call('ZRANK', ARGV[2] .. model, ARGV[1]), ready}
+"""
+
 # Progress must never recreate a job hash that expired or vanished with a Redis restart.
 # KEYS: job   ARGV: progress json   -> cancel_requested flag, or 'gone'
 PROGRESS_SCRIPT = """
