@@ -10,6 +10,25 @@ from __future__ import annotations
 from typing import Any
 
 import schemathesis
+from hypothesis.internal import lambda_sources
+
+
+def _describe_lambda_safely(describe: Any) -> Any:
+    """hypothesis describes lambdas by parsing their source with ``ast.parse``, also while it builds a
+    recursive strategy's repr. On CPython 3.11.7 that parse can raise ``SystemError: AST constructor
+    recursion depth mismatch`` (a bug in ast's recursion-depth tracking, fixed in 3.11.8), which
+    schemathesis reports as a runtime error of the run (1 of 2 runs on 2026-12-22). The description only
+    feeds reprs, so a failed parse gets a placeholder instead."""
+    def describe_or_placeholder(f: Any) -> str:
+        try:
+            return describe(f)
+        except SystemError:
+            return "lambda: <unknown>"
+
+    return describe_or_placeholder
+
+
+lambda_sources.lambda_description = _describe_lambda_safely(lambda_sources.lambda_description)
 
 
 def _number(value: Any) -> bool:
