@@ -276,6 +276,7 @@ return 'finished:' .. st
 # ahead of it and the live workers with its model loaded (worker hashes expire with their heartbeat).
 # KEYS: job, workers   ARGV: id, prefix of per-model queued sets, prefix of worker hashes
 # -> {job hash as a flat list} or {job hash, rank or nil, ready workers}
+# It reads keys it is not passed (worker hashes, the model's queued set): one Redis, not Redis Cluster.
 VIEW_SCRIPT = """
 local h = redis.call('HGETALL', KEYS[1])
 local status, model
