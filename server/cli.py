@@ -90,13 +90,12 @@ def serve_cmd(
     if redis_fsync not in FSYNC_POLICIES:
         raise typer.BadParameter(f"{redis_fsync!r} is not one of {', '.join(FSYNC_POLICIES)}",
                                  param_hint="--redis-fsync")
-    if http_parser not in PARSERS:
-        raise typer.BadParameter(f"{http_parser!r} is not one of {', '.join(PARSERS)}", param_hint="--http-parser")
-    for name, value, hint in (("httptools", http_parser, "--http-parser"), ("uvloop", loop, "--loop")):
-        if value == name and importlib.util.find_spec(name) is None:
-            raise typer.BadParameter(f"{name} is not installed (pip install {name})", param_hint=hint)
-    if loop not in LOOPS:
-        raise typer.BadParameter(f"{loop!r} is not one of {', '.join(LOOPS)}", param_hint="--loop")
+    for value, choices, package, hint in ((http_parser, PARSERS, "httptools", "--http-parser"),
+                                          (loop, LOOPS, "uvloop", "--loop")):
+        if value not in choices:
+            raise typer.BadParameter(f"{value!r} is not one of {', '.join(choices)}", param_hint=hint)
+        if value == package and importlib.util.find_spec(package) is None:
+            raise typer.BadParameter(f"{package} is not installed (pip install {package})", param_hint=hint)
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     served = [m for m in model if m] or ([] if redis_url else bundled_models())  # an empty WAVEDIFF_MODEL: none
     names = served_names(served, default_model)

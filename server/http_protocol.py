@@ -8,10 +8,10 @@ when it is not complete by then. Bodies are bounded by :class:`wavediff.server.l
 
 Both of uvicorn's parsers get it: httptools (C; the default, installed with the server extra) and h11
 (pure Python; ``serve --http-parser h11``). With uvloop (also in the server extra, which uvicorn then
-uses), the API's CPU per request at 150 requests/s fell from 3.1-3.8 ms (asyncio + h11) to 2.4-3.0 ms
-(uvloop + httptools), and to 2.2-2.4 ms with hiredis as well, in three interleaved rounds on a 2-core AMD
-EPYC (``docs/reliability.md``, Load). The mixin uses only what both protocol classes share: ``cycle``,
-``transport``, ``loop`` and ``logger``.
+uses), the API's CPU per request at 150 requests/s was 3.38 ms against 4.10 ms on asyncio + h11, and
+3.31 ms with hiredis as well (x0.81), in three interleaved rounds on a 2-core AMD EPYC
+(``benchmarks/bench_api_server_cpu.py``, ``docs/reliability.md``, Load). The mixin uses only what both
+protocol classes share: ``cycle``, ``transport``, ``loop`` and ``logger``.
 """
 
 from __future__ import annotations

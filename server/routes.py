@@ -364,15 +364,17 @@ async def job_events(request: Request, job_id: str) -> StreamingResponse:
         yield b"retry: 1000\n\n"
         while not await request.is_disconnected() and not request.app.state.stopping:
             try:
-                view = await store.view(job_id)
+                record = await store.get(job_id)
+                # the queue position and workers too, only when there is a change to send
+                view = await store.view(job_id) if record is not None and record.version != seen else None
             except redis.RedisError as exc:  # Redis went away mid-stream: say so, end cleanly
                 yield _sse("error", bytes(error_response(503, "redis_unavailable", str(exc)).body).decode())
                 return
-            if view is None:
+            if record is None:
                 yield _sse("error", '{"error": "the job expired", "error_type": "job_not_found"}')
                 return
-            record = view.record
-            if record.version != seen:
+            if view is not None:
+                record = view.record
                 seen = record.version
                 data = view_info(view).model_dump_json()
                 yield _sse("done" if record.status.finished else "progress", data, record.version)

@@ -16,6 +16,7 @@ import redis.asyncio as aioredis
 
 from wavediff.client.contract import JobStatus, ModelCard
 from wavediff.client.errors import IdempotencyConflict, QueueFull, ResultTooLarge
+from wavediff.server.catalog import Catalog
 from wavediff.server.store import AsyncJobStore
 from wavediff.worker.protocol import GROUP, Keys, model_name, split_counter
 from wavediff.worker.queue import JobQueue, StoredShape, fit_results
@@ -59,7 +60,7 @@ class Harness:
 
     def ready(self, model: str) -> int:
         """Live workers with ``model`` loaded."""
-        return sum(w["model"] == model and w["state"] == "ready" for w in self.api(lambda s: s.live_workers()))
+        return Catalog(cards={}, workers=self.api(lambda s: s.live_workers())).ready_workers()[model]
 
     def pending(self, model: str = MODEL) -> int:
         return int(self.r.xpending(self.keys.stream(model), GROUP)["pending"])
