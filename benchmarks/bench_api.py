@@ -11,6 +11,7 @@ Retry-After; those are counted apart from errors.
     python benchmarks/bench_api.py --url http://127.0.0.1:8000 ...        # an existing deployment
     python benchmarks/bench_api.py --sweep 100,200,400,800 --duration 20  # the highest sustained rate
     python benchmarks/bench_api.py --worker-nice 19 ...                   # the worker at low CPU priority
+    python benchmarks/bench_api.py --worker-nice 19 --worker-idle ...     # ... and under SCHED_IDLE
     python benchmarks/bench_api.py --http-parser httptools,h11 ...         # both of uvicorn's parsers in turn
     python benchmarks/bench_api.py --loop uvloop,asyncio ...               # both event loops in turn
     python benchmarks/bench_api.py --redis-fsync always,everysec,none ... # Redis durability's cost
@@ -149,6 +150,9 @@ def main() -> None:
     ap.add_argument("--sweep", default="", help="comma-separated rates: report each, then the highest that met")
     ap.add_argument("--worker-nice", type=int, default=0,
                     help="run the worker under nice N (a CPU-bound worker beside its API)")
+    ap.add_argument("--worker-idle", action="store_true",
+                    help="run the worker under the SCHED_IDLE policy (chrt --idle 0): it runs only when no "
+                         "other task wants the CPU")
     ap.add_argument("--http-parser", default="auto",
                     help="the API's parser (auto, httptools, h11); comma-separated: one full run per parser")
     ap.add_argument("--loop", default="auto",
@@ -183,12 +187,15 @@ def run_stack(args: argparse.Namespace, parser: str, loop: str, fsync: str | Non
                 model = str(Path(tempfile.mkdtemp()) / "tiny")
                 Pipeline.random("tiny", seed=0).save(model)
             log = Path(tempfile.gettempdir()) / "bench_api_worker.log"
-            stack.enter_context(worker(redis_url, model, ["--threads", "1"], log, nice=args.worker_nice))
+            stack.enter_context(worker(redis_url, model, ["--threads", "1"], log, nice=args.worker_nice,
+                                       idle=args.worker_idle))
         reports = []
         for rate in rates:
             report = asyncio.run(run_load(url, rate, args.duration, args.post_share, warmup=args.warmup))
-            report.update(http_parser=parser, loop=loop, worker_nice=args.worker_nice, redis_fsync=fsync or "none")
-            print(f"API parser {parser}, loop {loop}, worker nice {args.worker_nice}, "
+            report.update(http_parser=parser, loop=loop, worker_nice=args.worker_nice, worker_idle=args.worker_idle,
+                          redis_fsync=fsync or "none")
+            print(f"API parser {parser}, loop {loop}, worker nice {args.worker_nice}"
+                  f"{' SCHED_IDLE' if args.worker_idle else ''}, "
                   f"Redis appendfsync {fsync or 'none'}:")
             _print(report)
             reports.append(report)

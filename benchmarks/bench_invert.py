@@ -1,11 +1,13 @@
 """Invert jobs end to end through the real service, at the API's defaults, in each precision side by side.
 
     .venv/bin/python benchmarks/bench_invert.py [--model PATH] [--meshes 'kenney_chair*.glb'] [--limit 10]
+        [--precisions fp32,bf16] [--inversion-iters default,0]
 
 A private redis-server, the API and one worker process per precision; each mesh of ``../shared/meshes/
 furniture`` matching the glob is uploaded with no options (the defaults users get), and the seconds from
 upload to the finished job (TSDF → code → x_T → sampling → detail → mesh → GLB, plus queueing and
-polling) are reported with the job's own Chamfer distance to its input.
+polling) are reported with the job's own Chamfer distance to its input. ``--inversion-iters`` runs each
+precision once per value of the job's ``inversion_iters`` (``default``: unset, the service's default).
 """
 
 from __future__ import annotations
@@ -26,18 +28,27 @@ FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
 
 
 def run_precision(redis_url: str, api_url: str, model: str | None, precision: str, meshes: list[Path],
-                  log: Path) -> dict:
-    rows = []
+                  log: Path, iters: list[int | None]) -> dict[str, dict]:
+    """One worker in ``precision``; every mesh inverted once per ``iters`` value (alternating, so drift hits
+    them alike), keyed ``precision`` (unset) or ``precision/iters=k``."""
+    keys = {k: precision if k is None else f"{precision}/iters={k}" for k in iters}
+    rows: dict[str, list[dict]] = {key: [] for key in keys.values()}
     with worker(redis_url, model, ["--precision", precision, "--formats", "glb", "--log-level", "warning"], log), \
             Client(api_url, timeout=60) as c:
         c.invert(meshes[0]).wait(timeout=600, progress=False)  # warm-up
         for path in meshes:
-            t0 = time.perf_counter()
-            info = c.invert(path).wait(timeout=600, progress=False, poll_interval=0.05)
-            rows.append({"mesh": path.name, "seconds": time.perf_counter() - t0,
-                         "chamfer_x1e3": 1e3 * float(info.results[0].chamfer or 0.0)})
-            print(f"  {precision} {path.name}: {rows[-1]['seconds']:.2f} s, CD×10³ {rows[-1]['chamfer_x1e3']:.2f}",
-                  flush=True)
+            for k, key in keys.items():
+                t0 = time.perf_counter()
+                info = c.invert(path, inversion_iters=k).wait(timeout=600, progress=False, poll_interval=0.05)
+                rows[key].append({"mesh": path.name, "seconds": time.perf_counter() - t0,
+                                  "chamfer_x1e3": 1e3 * float(info.results[0].chamfer or 0.0)})
+                print(f"  {key} {path.name}: {rows[key][-1]['seconds']:.2f} s, "
+                      f"CD×10³ {rows[key][-1]['chamfer_x1e3']:.2f}", flush=True)
+    out = {key: summary(r) for key, r in rows.items()}
+    return out
+
+
+def summary(rows: list[dict]) -> dict:
     seconds = [r["seconds"] for r in rows]
     return {"median_s": statistics.median(seconds), "mean_s": statistics.mean(seconds), "rows": rows}
 
@@ -47,15 +58,21 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="NAME or PATH (default: the bundled chair)")
     ap.add_argument("--meshes", default="kenney_chair*.glb")
     ap.add_argument("--limit", type=int, default=10)
+    ap.add_argument("--precisions", default="fp32,bf16")
+    ap.add_argument("--inversion-iters", default="default",
+                    help="Comma-separated inversion_iters per job; 'default' leaves it unset.")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    iters = [None if v == "default" else int(v) for v in args.inversion_iters.split(",")]
     meshes = sorted(FURNITURE.glob(args.meshes))[: args.limit]
     if not meshes:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")
     with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp, api_stack() as (redis_url, api_url, _):
-        report = {p: run_precision(redis_url, api_url, args.model, p, meshes, Path(tmp) / "bench.log")
-                  for p in ("fp32", "bf16")}
-    report["ratio_fp32_over_bf16_median"] = report["fp32"]["median_s"] / report["bf16"]["median_s"]
+        report: dict = {}
+        for p in args.precisions.split(","):
+            report.update(run_precision(redis_url, api_url, args.model, p, meshes, Path(tmp) / "bench.log", iters))
+    if "fp32" in report and "bf16" in report:
+        report["ratio_fp32_over_bf16_median"] = report["fp32"]["median_s"] / report["bf16"]["median_s"]
     print(json.dumps({k: (v if not isinstance(v, dict) else {kk: vv for kk, vv in v.items() if kk != "rows"})
                       for k, v in report.items()}, indent=1))
     if args.json:

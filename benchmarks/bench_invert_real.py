@@ -1,9 +1,10 @@
 """How faithfully a model inverts real meshes, and where the error comes from, per mesh.
 
-    .venv/bin/python benchmarks/bench_invert_real.py [--model PATH] [--meshes '*chair*'] [--steps 50,200]
-        [--threads 2] [--json docs/invert_real_chair.json]
+    .venv/bin/python benchmarks/bench_invert_real.py [--model PATH] [--meshes '*chair*'] [--steps 50,50:1,200]
+        [--threads 2] [--visible-res 256] [--json docs/invert_real_chair.json]
 
-For each mesh of ``../shared/meshes/furniture`` matching the glob, the Chamfer distance to the (normalised)
+For each mesh of ``../shared/meshes/furniture`` matching the glob (case-insensitive: 20 chairs by default,
+the lounge chairs included), the Chamfer distance to the (normalised)
 input, in the invert job's units (CD ×10³ of meshes normalised to [-0.9, 0.9]) but with ``--points`` surface
 points (16384; the job's 2048 leave a floor of about 2.7 on these chairs, so no 2048-point CD can show a
 faithful inversion), of:
@@ -16,8 +17,15 @@ faithful inversion), of:
 - **decoder**: the mesh's own coarse volume C through the detail predictor and the inverse pyramid;
 - **inverted, DDIM k**: the invert job (code = Enc(C), x_T by DDIM inversion in k steps, DDIM sampling back
   in k steps, refine_steps 0): k = 50 is the service's default; more steps make the inversion more exact.
+  ``k:f`` adds f fixed-point iterations to each inversion step (column ``ddimk_fpf``).
   Meshed with the model's ``join_gaps`` (``--join-gaps`` overrides it); where that is above 0, the column
   ``ddimk_zero_level`` is the same sample at the zero level set.
+
+Game assets often hold faces inside the solid (a cushion box sunk into its frame). No signed distance field
+can represent those, so every row above pays for them. ``--visible-res N`` adds, per mesh, ``hidden``: the
+share of the input's surface samples farther than 0.02 from the zero level set of its own TSDF at N³ (its
+visible surface), and the CD of the representation and of each inversion against that visible surface
+(columns ``*_visible``).
 
 with the seconds of each inversion in this process (the service adds upload, queueing and GLB encoding).
 """
@@ -25,6 +33,7 @@ with the seconds of each inversion in this process (the service adds upload, que
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import statistics
 import time
@@ -73,11 +82,31 @@ def ceilings(pipe: Pipeline, mesh, other: Preset | None) -> dict[str, float]:
     return out
 
 
+def visible_surface(mesh, res: int) -> tuple[object, float]:
+    """The zero level set of the mesh's TSDF at ``res``³ (what any SDF of it can show), and the share of the
+    mesh's own surface samples farther than 0.02 from it (faces inside the solid)."""
+    from scipy.spatial import cKDTree
+
+    visible = volume_to_mesh(compute_tsdf(mesh, res, 0.1))
+    d, _ = cKDTree(sample_surface(visible, POINTS, seed=1)).query(sample_surface(mesh, POINTS, seed=0))
+    return visible, float(np.mean(d > 0.02))
+
+
+def parse_steps(spec: str) -> list[tuple[int, int, str]]:
+    """``"50,50:1,200"`` → (steps, fixed-point iterations, column name) per inversion row."""
+    out = []
+    for item in filter(None, spec.split(",")):
+        k, _, f = item.partition(":")
+        out.append((int(k), int(f or 0), f"ddim{k}" + (f"_fp{f}" if f and int(f) else "")))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default=None)
     ap.add_argument("--meshes", default="*chair*")
-    ap.add_argument("--steps", default="50,200", help="DDIM step counts of the inversion rows.")
+    ap.add_argument("--steps", default="50,200",
+                    help="Inversion rows: DDIM step counts, each optionally ':f' fixed-point iterations per step.")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--points", type=int, default=16384,
                     help="Surface points per CD (the job's own CD, also recorded, uses 2048: a floor ~8x higher).")
@@ -85,6 +114,8 @@ def main() -> None:
                     help="Also the representation column at this preset's grid (e.g. paper: 256³, J=3).")
     ap.add_argument("--join-gaps", type=float, default=None,
                     help="Meshing's join_gaps for the inversion rows (default: the model's; 0: the zero level set).")
+    ap.add_argument("--visible-res", type=int, default=0,
+                    help="Also measure against the input's visible surface: its TSDF's zero level set at this grid.")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     global POINTS
@@ -93,43 +124,51 @@ def main() -> None:
     pipe = Pipeline.load(args.model)
     if args.join_gaps is not None:
         pipe.join_gaps = args.join_gaps
-    paths = sorted(FURNITURE.glob(args.meshes))
+    paths = sorted(p for p in FURNITURE.iterdir() if fnmatch.fnmatch(p.name.lower(), args.meshes.lower()))
     if not paths:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")
     other = get_preset(args.also_preset) if args.also_preset else None
-    steps = [int(s) for s in args.steps.split(",") if s]  # "" measures the ceilings only
+    steps = parse_steps(args.steps)  # "" measures the ceilings only
     if steps:
-        invert(pipe, paths[0].read_bytes(), file_type=paths[0].suffix[1:], steps=steps[0], refine_steps=0)  # warm-up
+        invert(pipe, paths[0].read_bytes(), file_type=paths[0].suffix[1:], steps=steps[0][0], refine_steps=0)  # warm-up
     rows = []
     for path in paths:
         mesh = load_normalized(path.read_bytes(), file_type=path.suffix[1:])
         row: dict = {"mesh": path.name, "sampling_floor": cd_x1e3(mesh, mesh), **ceilings(pipe, mesh, other)}
-        for k in steps:
+        visible = None
+        if args.visible_res:
+            visible, row["hidden"] = visible_surface(mesh, args.visible_res)
+            row["representation_visible"] = cd_x1e3(visible, volume_to_mesh(pyramid(pipe.preset, mesh)[1]))
+        for k, fp, col in steps:
             t0 = time.perf_counter()
-            res = invert(pipe, mesh, steps=k, refine_steps=0)
-            row[f"ddim{k}_s"] = time.perf_counter() - t0
-            row[f"ddim{k}"], row[f"ddim{k}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer
-            row[f"ddim{k}_iso_level"] = res.mesh.metadata.get("iso_level", 0.0)
+            res = invert(pipe, mesh, steps=k, refine_steps=0, fixed_point=fp)
+            row[f"{col}_s"] = time.perf_counter() - t0
+            row[col], row[f"{col}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer
+            row[f"{col}_iso_level"] = res.mesh.metadata.get("iso_level", 0.0)
+            if visible is not None:
+                row[f"{col}_visible"] = cd_x1e3(visible, res.mesh)
             if pipe.join_gaps > 0 and res.coarse is not None:  # the same sample at the zero level set
                 plain = volume_to_mesh(pipe.decode(torch.from_numpy(res.coarse)[None, None])[0])
-                row[f"ddim{k}_zero_level"] = cd_x1e3(mesh, plain)
+                row[f"{col}_zero_level"] = cd_x1e3(mesh, plain)
         rows.append(row)
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
-            *[c for k in steps for c in (f"ddim{k}", f"ddim{k}_zero_level") if c in rows[0]]]
+            *[c for c in ("hidden", "representation_visible") if c in rows[0]],
+            *[c for _, _, col in steps for c in (col, f"{col}_zero_level", f"{col}_visible") if c in rows[0]]]
     summary = {c: {"mean": statistics.mean(r[c] for r in rows), "median": statistics.median(r[c] for r in rows),
                    "worst": max(r[c] for r in rows)} for c in cols}
-    print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s (DDIM {k})" for k in steps) + " |")
+    print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s ({col})" for _, _, col in steps) + " |")
     print("|---" * (1 + len(cols) + len(steps)) + "|")
     for r in rows:
         print(f"| {r['mesh']} | " + " | ".join(f"{r[c]:.2f}" for c in cols) + " | "
-              + " | ".join(f"{r[f'ddim{k}_s']:.1f}" for k in steps) + " |")
+              + " | ".join(f"{r[f'{col}_s']:.1f}" for _, _, col in steps) + " |")
     for stat in ("mean", "median", "worst"):
         print(f"| **{stat}** | " + " | ".join(f"{summary[c][stat]:.2f}" for c in cols) + " |" + " |" * len(steps))
     if args.json:
         args.json.write_text(json.dumps({"model": pipe.name, "version": pipe.preset.version,
                                          "precision": pipe.precision, "join_gaps": pipe.join_gaps,
                                          "threads": args.threads, "points": POINTS,
+                                         "visible_res": args.visible_res, "steps": args.steps,
                                          "rows": rows, "summary": summary}, indent=1))
 
 

@@ -64,7 +64,7 @@ def points_of(meshes: list, seeds: list[int] | range, n_points: int) -> np.ndarr
 
 
 def generate_points(pipe: Pipeline, seeds: list[int], sampler: str, steps: int, n_points: int, batch: int,
-                    keep_no_detail: bool = False) -> tuple[np.ndarray, float, list, dict[str, list]]:
+                    keep_no_detail: bool = False, eta: float = 0.0) -> tuple[np.ndarray, float, list, dict[str, list]]:
     """Points and meshes of generated shapes, seconds per shape, and with ``keep_no_detail`` the same
     coarse volumes decoded two more ways: ``plain`` (the zero level set, join_gaps 0) and ``no_detail``
     (without the detail predictor, joined as the served shapes are), and their ``volumes``."""
@@ -72,7 +72,7 @@ def generate_points(pipe: Pipeline, seeds: list[int], sampler: str, steps: int, 
     seconds = 0.0  # pipe.generate only: the served work, not this benchmark's extra decodes
     for i in range(0, len(seeds), batch):
         t0 = time.perf_counter()
-        shapes = pipe.generate(seeds[i:i + batch], sampler, steps)
+        shapes = pipe.generate(seeds[i:i + batch], sampler, steps, eta=eta)
         seconds += time.perf_counter() - t0
         for shape in shapes:
             pts.append(sample_surface(shape.mesh, n_points, seed=shape.seed))
@@ -87,12 +87,20 @@ def generate_points(pipe: Pipeline, seeds: list[int], sampler: str, steps: int, 
     return np.stack(pts), seconds / len(seeds), meshes, more
 
 
+def gen_seeds(args: argparse.Namespace, n: int) -> list[int]:
+    return list(range(args.seed_offset, args.seed_offset + n))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=None)
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--sweep-n", type=int, default=40)
-    ap.add_argument("--sweep", default="ddpm:100,ddim:50,dpmsolver:20,dpmsolver:10")
+    ap.add_argument("--sweep", default="ddpm:100,ddim:50,dpmsolver:20,dpmsolver:10",
+                    help="Comma-separated sampler:steps[:eta] (eta: DDIM's noise scale, 0 deterministic, 1 DDPM-like).")
+    ap.add_argument("--seed-offset", type=int, default=0,
+                    help="Generated shapes use seeds from this one (a fresh draw to confirm a setting chosen on "
+                         "the default seeds).")
     ap.add_argument("--points", type=int, default=2048)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--json", default=None)
@@ -126,14 +134,17 @@ def main() -> None:
         meshes, train_meshes = default_rows(args, pipe, ref, row)
     ref_small = ref[: args.sweep_n]
     for spec in filter(None, args.sweep.split(",")):
-        sampler, steps = spec.split(":")
-        g, s, ms, more = generate_points(pipe, list(range(args.sweep_n)), sampler, int(steps), args.points,
-                                         args.batch, keep_no_detail=pipe.join_gaps > 0)
+        sampler, steps, *eta = spec.split(":")
+        g, s, ms, more = generate_points(pipe, gen_seeds(args, args.sweep_n), sampler, int(steps), args.points,
+                                         args.batch, keep_no_detail=pipe.join_gaps > 0,
+                                         eta=float(eta[0]) if eta else 0.0)
         plain = {"one_piece_plain": one_piece_fractions(more["plain"])["one_piece"]} if more["plain"] else {}
-        row(f"sweep {sampler} {steps} steps", g, ref_small, ms, seconds_per_shape=round(s, 3), **plain)
+        label = f"sweep {sampler} {steps} steps" + (f", eta {float(eta[0]):g}" if eta else "")
+        row(label, g, ref_small, ms, seconds_per_shape=round(s, 3), **plain)
     if args.json:
         Path(args.json).write_text(json.dumps({"model": pipe.name, "preset": p.name, "normalize": "bbox",
                                                "points": args.points, "join_gaps": pipe.join_gaps,
+                                               "seed_offset": args.seed_offset,
                                                "precision": pipe.precision, "rows": rows}, indent=1))
     if args.gallery and not args.sweep_only:
         from wavediff.models.evaluation.render import render_grid, save_png
@@ -161,7 +172,7 @@ def default_rows(args: argparse.Namespace, pipe: Pipeline, ref: np.ndarray,
     for detail, label in DECODINGS.items():
         dec = decoded_meshes(pipe, train_tsdfs, detail)
         row(f"train set's own C with {label}", points_of(dec, range(args.n), args.points), ref, dec)
-    gen, sec, meshes, more = generate_points(pipe, list(range(args.n)), p.default_sampler, p.default_steps,
+    gen, sec, meshes, more = generate_points(pipe, gen_seeds(args, args.n), p.default_sampler, p.default_steps,
                                              args.points, args.batch, keep_no_detail=True)
     row(f"generated, {p.default_sampler} {p.default_steps} steps, join_gaps {pipe.join_gaps:g}", gen, ref, meshes,
         seconds_per_shape=round(sec, 3))

@@ -55,10 +55,11 @@ def api_stack(api_args: Sequence[str] = (), redis_fsync: str | None = None,
 
 @contextmanager
 def worker(redis_url: str, model: str | None, extra: Sequence[str], log: Path,
-           device: str = "cpu", nice: int = 0) -> Iterator[subprocess.Popen]:
+           device: str = "cpu", nice: int = 0, idle: bool = False) -> Iterator[subprocess.Popen]:
     """One worker process, yielded once it has its model loaded; terminated (drained) after. ``nice``
-    lowers its CPU priority (a deployment's choice for a CPU-bound worker beside its API)."""
-    prefix = ["nice", "-n", str(nice)] if nice else []
+    lowers its CPU priority, ``idle`` runs it under SCHED_IDLE (a deployment's choices for a CPU-bound worker
+    beside its API)."""
+    prefix = (["chrt", "--idle", "0"] if idle else []) + (["nice", "-n", str(nice)] if nice else [])
     with log.open("ab") as out:
         proc = subprocess.Popen(prefix + worker_command(redis_url, model, device, list(extra)), cwd=RUN_DIR,
                                 stdout=out, stderr=subprocess.STDOUT)

@@ -37,6 +37,7 @@ REFINE_STEPS = 400  # the paper's shape-guided refinement; the default only when
 # better, see benchmarks/bench_manipulation.py), or z itself as in the paper.
 RefineTarget = Literal["projections", "latent"]
 REFINE_TARGET: RefineTarget = "projections"
+MAX_INVERSION_ITERS = 8  # fixed-point iterations per DDIM inversion step
 SEED_MAX = 2**31 - 1  # seeds are non-negative int32, valid for every backend's generator
 MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
 MAX_VARIANTS = 8  # part-regenerate outputs
@@ -213,6 +214,10 @@ class InvertRequest(NoiseChoice, JobRequest):
     refine_target: RefineTarget = Field(REFINE_TARGET, description=(
         "What refinement moves: 'projections' (offsets to the generator's per-block projections of z) or "
         "'latent' (z itself, as in the paper)."))
+    inversion_iters: int | None = Field(None, ge=0, le=MAX_INVERSION_ITERS, description=(
+        "Fixed-point iterations per step of the DDIM inversion that finds the shape's x_T: each makes the "
+        "round trip retrace the shape more exactly, for one more network call per step. 0: plain DDIM "
+        "inversion (the fastest). Unset: the service's default, 2."))
 
     def run_refine_steps(self) -> int:
         return refine_steps_for(self.noise, self.refine_steps)

@@ -385,11 +385,12 @@ class Client:
                noise: str = "inverted", steps: int | None = None,
                refine_steps: int | None = None, refine_target: str = REFINE_TARGET, format: str = "glb",
                filename: str | None = None, idempotency_key: str | None = None, model: str | None = None,
-               join_gaps: float | None = None) -> Job:
+               join_gaps: float | None = None, inversion_iters: int | None = None) -> Job:
         """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
-                           refine_target=refine_target, format=format, model=model, join_gaps=join_gaps)
+                           refine_target=refine_target, format=format, model=model, join_gaps=join_gaps,
+                           inversion_iters=inversion_iters)
         return self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
     def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None, noise: str = "none",
@@ -603,10 +604,11 @@ class AsyncClient:
                      refine_steps: int | None = None, refine_target: str = REFINE_TARGET,
                      format: str = "glb", filename: str | None = None,
                      idempotency_key: str | None = None, model: str | None = None,
-                     join_gaps: float | None = None) -> AsyncJob:
+                     join_gaps: float | None = None, inversion_iters: int | None = None) -> AsyncJob:
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
-                           refine_target=refine_target, format=format, model=model, join_gaps=join_gaps)
+                           refine_target=refine_target, format=format, model=model, join_gaps=join_gaps,
+                           inversion_iters=inversion_iters)
         return await self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
     async def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None,

@@ -106,6 +106,31 @@ def test_invert_with_inverted_noise_comes_back_from_it(pipe: Pipeline) -> None:
         invert(pipe, data, file_type="obj", sampler="ddpm", steps=3, refine_steps=0)
 
 
+def test_inversion_iterations_default_and_override(pipe: Pipeline) -> None:
+    """x_T comes from the fixed-point inversion by default (NOISE_FIXED_POINT iterations, the number the API
+    documents for an unset ``inversion_iters``), and ``fixed_point=0`` gives the plain DDIM inversion."""
+    from pydantic import ValidationError
+
+    from wavediff.client.contract import MAX_INVERSION_ITERS, InvertRequest
+    from wavediff.models.inference.pipeline import NOISE_FIXED_POINT
+
+    data = trimesh.creation.box(extents=(1.0, 0.5, 0.7)).export(file_type="obj").encode()
+    default = invert(pipe, data, file_type="obj", steps=3, refine_steps=0)
+    plain = invert(pipe, data, file_type="obj", steps=3, refine_steps=0, fixed_point=0)
+    same = invert(pipe, data, file_type="obj", steps=3, refine_steps=0, fixed_point=NOISE_FIXED_POINT)
+    assert default.code.noise is not None and plain.code.noise is not None
+    np.testing.assert_array_equal(default.code.noise, same.code.noise)
+    assert not np.allclose(default.code.noise, plain.code.noise)
+    described = InvertRequest.model_fields["inversion_iters"].description or ""
+    assert f"the service's default, {NOISE_FIXED_POINT}" in described
+    assert InvertRequest().inversion_iters is None
+    with pytest.raises(ValidationError):
+        InvertRequest(inversion_iters=MAX_INVERSION_ITERS + 1)
+    ranged = Pipeline(pipe.preset.with_(extra={**pipe.preset.extra, "coarse_range": [-1.0, 1.0]}), pipe.nets)
+    assert ranged.make_sampler("ddim", 3).clip == (-1.0, 1.0)
+    assert ranged.make_sampler("ddim", 3, clamp=False).clip is None
+
+
 def test_bf16_runs_the_networks_in_bfloat16_and_returns_fp32(pipe: Pipeline) -> None:
     low = Pipeline(pipe.preset, pipe.nets, precision="bf16")
     x = torch.randn(2, 1, *(pipe.preset.coarse_size,) * 3, generator=torch.Generator().manual_seed(0))

@@ -97,3 +97,24 @@ def test_ddim_inversion_comes_back_and_can_fail() -> None:
     wrong = sample(lambda x, t: torch.zeros_like(x), (8, 8, 8), seeds=range(4),
                    sampler=make_sampler("ddim", schedule, 200), x_T=x_T)
     assert (wrong - x0).pow(2).mean().sqrt().item() > 1.0
+
+
+def test_fixed_point_inversion_retraces_the_reverse_process() -> None:
+    """Plain inversion takes ε̂ at the step it leaves; fixed-point iterations take it where the reverse step
+    starts, so the round trip's error falls with each (exact ε, 50 steps: RMS 0.052, 0.0036, 0.00026), and 0
+    iterations is the plain inversion exactly. A clamped reverse process breaks the round trip again, which
+    is why inverted shapes are sampled without the clamp."""
+    schedule = Schedule()
+    x0 = MU + SD * torch.randn((4, 8, 8, 8), generator=torch.Generator().manual_seed(0))
+    eps = exact_eps(schedule)
+    torch.testing.assert_close(invert_ddim(eps, x0, schedule, 50, fixed_point=0), invert_ddim(eps, x0, schedule, 50))
+
+    def round_trip(fixed_point: int, clip: tuple[float, float] | None = None) -> float:
+        x_T = invert_ddim(eps, x0, schedule, 50, fixed_point=fixed_point)
+        back = sample(eps, (8, 8, 8), seeds=range(4), sampler=make_sampler("ddim", schedule, 50, clip=clip), x_T=x_T)
+        return (back - x0).pow(2).mean().sqrt().item()
+
+    plain, one, two = round_trip(0), round_trip(1), round_trip(2)
+    assert one < 0.1 * plain and two < 0.01 * plain
+    inside = (float(x0.min()) + 0.3, float(x0.max()) - 0.3)  # a clamp that the data itself exceeds
+    assert round_trip(2, clip=inside) > 5 * two

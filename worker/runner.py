@@ -207,7 +207,7 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     upload_s = time.perf_counter() - t0
     res = invert(pipe, volume, seed=request.seed, sampler=sampler,
                  steps=steps, refine_steps=request.run_refine_steps(), refine_target=request.refine_target,
-                 progress=progress, noise=request.noise)
+                 progress=progress, noise=request.noise, fixed_point=request.inversion_iters)
     meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise, "input_faces": volume.faces}
     return _one_shape(res.mesh, res.code, request, meta, options, {"upload": upload_s, **res.timings})
 

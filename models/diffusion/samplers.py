@@ -179,19 +179,27 @@ def sample(eps_fn: EpsFn, shape: Sequence[int], seeds: Sequence[int], sampler: S
 
 
 def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
-                progress: ProgressFn | None = None, stage: str = "noise") -> torch.Tensor:
+                progress: ProgressFn | None = None, stage: str = "noise", fixed_point: int = 0) -> torch.Tensor:
     """x_T whose deterministic DDIM (η = 0) reverse process returns to ``x0``: DDIM's update run upward
-    on the respaced chain, with ε̂ taken at the current step (Song et al. 2021 §4.3). No clamp of x̂₀:
-    it would break the symmetry with the reverse process."""
+    on the respaced chain (Song et al. 2021 §4.3). No clamp of x̂₀: it would break the symmetry with the
+    reverse process.
+
+    Plain inversion takes ε̂ at the current step, but the reverse step from t_next uses ε̂(x_next, t_next);
+    ``fixed_point`` iterations per step re-evaluate ε̂ at the point being solved for, so that the reverse
+    step lands back on x (the fixed-point inversion of Pan et al. 2023, "Effective Real Image Editing with
+    Accelerated Iterative Diffusion Inversion"). Each iteration costs one more network call per step."""
     ts = space_timesteps(schedule.T, steps)
     x, cur = x0, -1
     for i, t_next in enumerate(ts):
         if progress is not None and progress(stage, i, len(ts)) is False:
             raise Canceled(f"canceled at step {i}/{len(ts)}")
-        t_batch = torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long)
         with torch.no_grad():
-            eps = eps_fn(x, t_batch)
-        x, cur = schedule.ddim_move(x, cur, t_next, eps), t_next
+            eps = eps_fn(x, torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long))
+            x_next = schedule.ddim_move(x, cur, t_next, eps)
+            for _ in range(fixed_point):
+                eps = eps_fn(x_next, torch.full((x.shape[0],), t_next, device=x.device, dtype=torch.long))
+                x_next = schedule.ddim_move(x, cur, t_next, eps)
+        x, cur = x_next, t_next
     if progress is not None:
         progress(stage, len(ts), len(ts))
     return x

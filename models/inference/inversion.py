@@ -63,7 +63,8 @@ def refine_projections(pipe: Pipeline, coarse: torch.Tensor, z0: torch.Tensor, s
 
 def code_of_mesh(pipe: Pipeline, mesh: trimesh.Trimesh | MeshVolume, refine_steps: int = 400,
                  refine_target: str = "projections", seed: int = 0, progress: ProgressFn | None = None,
-                 with_noise: bool = True, sampling_steps: int | None = None) -> tuple[ShapeCode, list[float], dict]:
+                 with_noise: bool = True, sampling_steps: int | None = None,
+                 fixed_point: int | None = None) -> tuple[ShapeCode, list[float], dict]:
     """A normalised mesh's (or an upload's :class:`MeshVolume`'s) code: its coarse volume C, then
     :func:`code_of_coarse`; also the refinement losses and the seconds of each phase."""
     t0 = time.perf_counter()
@@ -71,17 +72,19 @@ def code_of_mesh(pipe: Pipeline, mesh: trimesh.Trimesh | MeshVolume, refine_step
     coarse = pipe.coarse_of_tsdf(mesh.tsdf) if isinstance(mesh, MeshVolume) else pipe.coarse_of_mesh(mesh)
     spent = time.perf_counter() - t0
     code, losses, timings = code_of_coarse(pipe, coarse, refine_steps, refine_target, seed, progress, with_noise,
-                                           sampling_steps)
+                                           sampling_steps, fixed_point)
     timings["encoding"] += spent
     return code, losses, timings
 
 
 def code_of_coarse(pipe: Pipeline, coarse: torch.Tensor, refine_steps: int = 400, refine_target: str = "projections",
                    seed: int = 0, progress: ProgressFn | None = None, with_noise: bool = True,
-                   sampling_steps: int | None = None) -> tuple[ShapeCode, list[float], dict]:
+                   sampling_steps: int | None = None,
+                   fixed_point: int | None = None) -> tuple[ShapeCode, list[float], dict]:
     """The code of an unscaled coarse volume (1,1,C,C,C): z = Enc(C), then ``refine_steps`` of shape-guided
     refinement of ``refine_target``, then (``with_noise``) its x_T by DDIM inversion under that code, in
-    :meth:`Pipeline.noise_steps` of ``sampling_steps``."""
+    :meth:`Pipeline.noise_steps` of ``sampling_steps``, with ``fixed_point`` iterations per step
+    (:func:`~wavediff.models.diffusion.samplers.invert_ddim`; None: the pipeline's default)."""
     if refine_target not in REFINE_TARGETS:
         raise InvalidRequest(f"refine_target must be one of {REFINE_TARGETS}")
     t0 = time.perf_counter()
@@ -95,7 +98,7 @@ def code_of_coarse(pipe: Pipeline, coarse: torch.Tensor, refine_steps: int = 400
         timings["refine"] = time.perf_counter() - t0
     if with_noise:
         t0 = time.perf_counter()
-        noisy = pipe.invert_noise(coarse * pipe.preset.coarse_scale, [code], progress, sampling_steps)[0]
+        noisy = pipe.invert_noise(coarse * pipe.preset.coarse_scale, [code], progress, sampling_steps, fixed_point)[0]
         assert noisy is not None  # a code in gives a code out
         code = noisy
         timings["noise"] = time.perf_counter() - t0
@@ -126,12 +129,14 @@ def _refine(pipe: Pipeline, params: list[torch.Tensor], eps: Callable[[torch.Ten
 
 def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type: str | None = None, seed: int = 0,
            sampler: str = "ddim", steps: int = 100, refine_steps: int = 400, refine_target: str = "projections",
-           progress: ProgressFn | None = None, noise: str = "inverted") -> InversionResult:
+           progress: ProgressFn | None = None, noise: str = "inverted",
+           fixed_point: int | None = None) -> InversionResult:
     """Uploaded mesh → code (:func:`code_of_mesh`) → conditional sampling → mesh, with Chamfer.
 
     ``noise='inverted'`` samples by deterministic DDIM from the shape's own x_T (``sampler`` must
-    then be ddim): the output is the input as the model can represent it. ``'seed'`` is the paper's
-    conditional sampling from the seed's noise, where only the code carries the shape.
+    then be ddim), without clamping x̂₀ as the inversion does not: the output is the input as the model
+    can represent it. ``'seed'`` is the paper's conditional sampling from the seed's noise, where only the
+    code carries the shape. ``fixed_point``: iterations per inversion step (None: the pipeline's default).
 
     A :class:`MeshVolume` (an upload already converted, e.g. in the worker's sandbox) skips parsing."""
     check_noise_mode(noise, sampler)
@@ -143,8 +148,9 @@ def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type
                    else load_normalized(mesh, file_type=file_type))
         surface = sample_surface(mesh_in, SURFACE_POINTS, seed=0)
     code, losses, t = code_of_mesh(pipe, mesh_in, refine_steps, refine_target, seed, progress,
-                                   sampling_steps=steps)
-    shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code], use_noise=noise == "inverted")[0]
+                                   sampling_steps=steps, fixed_point=fixed_point)
+    shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code], use_noise=noise == "inverted",
+                          clamp=noise != "inverted")[0]
     t.update(shape.timings)
     cd = chamfer_distance(surface, sample_surface(shape.mesh, SURFACE_POINTS, seed=0))
     return InversionResult(shape.mesh, code, float(cd), t, losses, shape.coarse)

@@ -31,13 +31,18 @@ from wavediff.models.progress import ProgressFn, check_progress
 from wavediff.models.representation import wavelet
 from wavediff.models.representation.meshing import volume_to_mesh
 
-__all__ = ["BUNDLED", "NOISE_MODES", "NOISE_STEPS", "GeneratedShape", "Pipeline", "check_noise_mode", "code_noise"]
+__all__ = ["BUNDLED", "NOISE_FIXED_POINT", "NOISE_MODES", "NOISE_STEPS", "GeneratedShape", "Pipeline",
+           "check_noise_mode", "code_noise"]
 
 NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from the seed's noise (the paper)
 # DDIM inversion steps: 50 gives back a held-out chair's coarse volume within 1.3 (L2, scaled units) when
 # sampled with 100 DDIM steps, where two chairs are 38 apart (benchmarks/bench_noise.py); 20 gave 2.7.
 # A job never inverts with more steps than it samples with (Pipeline.noise_steps).
 NOISE_STEPS = 50
+# Fixed-point iterations per DDIM inversion step (models.diffusion.samplers.invert_ddim): on the 20 real
+# chairs of benchmarks/bench_invert_real.py they cut the mean CD of an inversion by more than half, for
+# two more network calls per inversion step.
+NOISE_FIXED_POINT = 2
 
 
 @dataclass
@@ -163,9 +168,11 @@ class Pipeline:
         more than the job's own, so a fast job gets a fast inversion."""
         return NOISE_STEPS if sampling_steps is None else min(NOISE_STEPS, int(sampling_steps))
 
-    def make_sampler(self, name: str, steps: int, eta: float = 0.0) -> Sampler:
-        """A sampler on this model's schedule, with x̂₀ clamped to its training coarse range."""
-        return make_sampler(name, self.schedule, steps, eta, clip=self.coarse_range)
+    def make_sampler(self, name: str, steps: int, eta: float = 0.0, clamp: bool = True) -> Sampler:
+        """A sampler on this model's schedule, with x̂₀ clamped to its training coarse range unless ``clamp``
+        is False (a round trip from an inverted x_T: DDIM inversion does not clamp, so a clamped reverse
+        process would not retrace it)."""
+        return make_sampler(name, self.schedule, steps, eta, clip=self.coarse_range if clamp else None)
 
     # -- building blocks ------------------------------------------------------------------------
     def eps(self, x: torch.Tensor, t: torch.Tensor, z: torch.Tensor | None = None,
@@ -231,12 +238,15 @@ class Pipeline:
 
     def invert_noise(self, coarse_scaled: torch.Tensor, codes: Sequence[ShapeCode | None],
                      progress: ProgressFn | None = None,
-                     sampling_steps: int | None = None) -> list[ShapeCode | None]:
+                     sampling_steps: int | None = None,
+                     fixed_point: int | None = None) -> list[ShapeCode | None]:
         """The codes with their x_T: DDIM inversion of each scaled coarse volume under its code, so that
         deterministic DDIM from x_T gives the volume back, in :meth:`noise_steps` of the job's sampling
-        steps. ``None`` codes stay ``None``."""
+        steps with ``fixed_point`` iterations per step (None: :data:`NOISE_FIXED_POINT`). ``None`` codes
+        stay ``None``."""
+        fixed_point = NOISE_FIXED_POINT if fixed_point is None else fixed_point
         x_T = invert_ddim(self.eps_fn(codes), coarse_scaled.to(self.device), self.schedule,
-                          self.noise_steps(sampling_steps), progress)
+                          self.noise_steps(sampling_steps), progress, fixed_point=fixed_point)
         return [None if code is None else code.with_noise(x.cpu().numpy()) for code, x in zip(codes, x_T,
                                                                                                    strict=True)]
 
@@ -312,15 +322,16 @@ class Pipeline:
     # -- jobs -----------------------------------------------------------------------------------
     def generate(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
                  progress: ProgressFn | None = None, use_detail: bool = True,
-                 codes: Sequence[ShapeCode] | None = None, use_noise: bool = False) -> list[GeneratedShape]:
+                 codes: Sequence[ShapeCode] | None = None, use_noise: bool = False,
+                 clamp: bool = True) -> list[GeneratedShape]:
         """One batch of shapes; shape k depends only on seeds[k] (per-sample noise) and codes[k]
-        (``use_noise``: its x_T, when it has one).
+        (``use_noise``: its x_T, when it has one). ``clamp``: see :meth:`make_sampler`.
 
         Unconditional shapes get the code z = Enc(C) and, from a deterministic sampler, the seed's noise
         as their x_T: sampling from it under z comes back to nearly the same shape, since z conditions
         weakly, so such a shape is an interpolation endpoint as it is."""
         seeds = [int(s) for s in seeds]
-        chosen = self.make_sampler(sampler, steps, eta)
+        chosen = self.make_sampler(sampler, steps, eta, clamp)
         x_T = self.start_noise(seeds, codes if use_noise else None)
         t0 = time.perf_counter()
         coarse = self._sample(seeds, chosen, codes, progress, x_T)

@@ -81,7 +81,7 @@ def reconstruct(pipe: Pipeline, kind: str, data: np.ndarray, seed: int = 0, samp
         timings.update(detail=t1 - t0, meshing=time.perf_counter() - t1)
     else:
         shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code],
-                              use_noise=noise == "inverted")[0]
+                              use_noise=noise == "inverted", clamp=noise != "inverted")[0]
         mesh = shape.mesh
         timings.update(shape.timings)
     return ReconstructionResult(mesh, code, coarse[0, 0].cpu().numpy(), timings)
