@@ -233,7 +233,9 @@ def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool, s
     """z = Enc(C) of each output's own coarse volume, as generate stores: a result's handle then stands
     for the edited shape, not for the source it was conditioned on. ``with_noise`` adds each output's x_T
     by DDIM inversion under that code (an output mixes two processes, or was sampled under another code,
-    so no start noise reproduces it under its own)."""
+    so no start noise reproduces it under its own). That inversion is the plain one: the fixed-point
+    iterations an invert job takes by default were measured on uploaded meshes, not on outputs, and
+    would triple this stage's cost for every output."""
     import numpy as np
     import torch
 
@@ -245,7 +247,7 @@ def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool, s
         volumes.append(s.coarse)
     coarse = torch.as_tensor(np.stack(volumes))[:, None]
     codes: list[ShapeCode | None] = list(pipe.codes_of_coarse(coarse))
-    return pipe.invert_noise(coarse, codes, progress, steps) if with_noise else codes
+    return pipe.invert_noise(coarse, codes, progress, steps, fixed_point=0) if with_noise else codes
 
 
 def manipulate(pipe: Pipeline, request: ManipulationRequest, steps: int, codes: dict[str, bytes | None],
