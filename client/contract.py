@@ -215,9 +215,9 @@ class InvertRequest(NoiseChoice, JobRequest):
         "What refinement moves: 'projections' (offsets to the generator's per-block projections of z) or "
         "'latent' (z itself, as in the paper)."))
     inversion_iters: int | None = Field(None, ge=0, le=MAX_INVERSION_ITERS, description=(
-        "Fixed-point iterations per step of the DDIM inversion that finds the shape's x_T: each makes the "
-        "round trip retrace the shape more exactly, for one more network call per step. 0: plain DDIM "
-        "inversion (the fastest). Unset: the service's default, 2."))
+        "Fixed-point iterations per step of the DDIM inversion that finds the shape's x_T: they make the "
+        "round trip retrace the shape more exactly; k iterations cost k network calls per step (plain "
+        "inversion: 1). 0: plain DDIM inversion. Unset: the service's default, 2."))
 
     def run_refine_steps(self) -> int:
         return refine_steps_for(self.noise, self.refine_steps)

@@ -101,7 +101,7 @@ def test_ddim_inversion_comes_back_and_can_fail() -> None:
 
 def test_fixed_point_inversion_retraces_the_reverse_process() -> None:
     """Plain inversion takes ε̂ at the step it leaves; fixed-point iterations take it where the reverse step
-    starts, so the round trip's error falls with each (exact ε, 50 steps: RMS 0.052, 0.0036, 0.00026), and 0
+    starts, so the round trip's error falls with each (exact ε, 50 steps: RMS 0.052, 0.0039, 0.00027), and 0
     iterations is the plain inversion exactly. A clamped reverse process breaks the round trip again, which
     is why inverted shapes are sampled without the clamp."""
     schedule = Schedule()

@@ -187,18 +187,23 @@ def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
     Plain inversion takes ε̂ at the current step, but the reverse step from t_next uses ε̂(x_next, t_next);
     ``fixed_point`` iterations per step re-evaluate ε̂ at the point being solved for, so that the reverse
     step lands back on x (the fixed-point inversion of Pan et al. 2023, "Effective Real Image Editing with
-    Accelerated Iterative Diffusion Inversion"). Each iteration costs one more network call per step."""
+    Accelerated Iterative Diffusion Inversion"). The last iteration's ε̂, taken at the same t a hair from
+    where the step ends, starts the next step in place of a fresh call, so k iterations cost k network calls
+    per step (plain inversion: 1)."""
     ts = space_timesteps(schedule.T, steps)
     x, cur = x0, -1
+    carried: torch.Tensor | None = None
     for i, t_next in enumerate(ts):
         if progress is not None and progress(stage, i, len(ts)) is False:
             raise Canceled(f"canceled at step {i}/{len(ts)}")
         with torch.no_grad():
-            eps = eps_fn(x, torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long))
+            eps = carried if carried is not None else eps_fn(
+                x, torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long))
             x_next = schedule.ddim_move(x, cur, t_next, eps)
             for _ in range(fixed_point):
                 eps = eps_fn(x_next, torch.full((x.shape[0],), t_next, device=x.device, dtype=torch.long))
                 x_next = schedule.ddim_move(x, cur, t_next, eps)
+        carried = eps if fixed_point else None
         x, cur = x_next, t_next
     if progress is not None:
         progress(stage, len(ts), len(ts))

@@ -39,9 +39,9 @@ NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from th
 # sampled with 100 DDIM steps, where two chairs are 38 apart (benchmarks/bench_noise.py); 20 gave 2.7.
 # A job never inverts with more steps than it samples with (Pipeline.noise_steps).
 NOISE_STEPS = 50
-# Fixed-point iterations per DDIM inversion step (models.diffusion.samplers.invert_ddim): on the 20 real
-# chairs of benchmarks/bench_invert_real.py they cut the mean CD of an inversion by more than half, for
-# two more network calls per inversion step.
+# Fixed-point iterations per DDIM inversion step (models.diffusion.samplers.invert_ddim): with the return
+# unclamped, they halved the mean CD of inverting the 20 real chairs of benchmarks/bench_invert_real.py,
+# for one more network call per inversion step.
 NOISE_FIXED_POINT = 2
 
 
