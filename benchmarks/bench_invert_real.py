@@ -71,12 +71,16 @@ def pyramid(p: Preset, mesh) -> tuple[wavelet.Pyramid, np.ndarray]:
     return pyr, pyr.compact(p.wavelet)[0, 0].numpy()
 
 
-def ceilings(pipe: Pipeline, mesh, other: Preset | None) -> dict[str, float]:
-    """CD of the representation alone (also at ``other``'s grid) and of the decoder on the mesh's own C."""
+def ceilings(pipe: Pipeline, mesh, other: Preset | None, visible=None) -> dict[str, float]:
+    """CD of the representation alone (also at ``other``'s grid, and against the ``visible`` surface) and of
+    the decoder on the mesh's own C."""
     p = pipe.preset
     pyr, exact = pyramid(p, mesh)
     decoded = pipe.decode(pyr.coarse * p.coarse_scale)[0]
-    out = {"representation": cd_x1e3(mesh, volume_to_mesh(exact)), "decoder": cd_x1e3(mesh, volume_to_mesh(decoded))}
+    exact_mesh = volume_to_mesh(exact)
+    out = {"representation": cd_x1e3(mesh, exact_mesh), "decoder": cd_x1e3(mesh, volume_to_mesh(decoded))}
+    if visible is not None:
+        out["representation_visible"] = cd_x1e3(visible, exact_mesh)
     if other is not None:
         out[f"representation_{other.name}"] = cd_x1e3(mesh, volume_to_mesh(pyramid(other, mesh)[1]))
     return out
@@ -134,11 +138,9 @@ def main() -> None:
     rows = []
     for path in paths:
         mesh = load_normalized(path.read_bytes(), file_type=path.suffix[1:])
-        row: dict = {"mesh": path.name, "sampling_floor": cd_x1e3(mesh, mesh), **ceilings(pipe, mesh, other)}
-        visible = None
-        if args.visible_res:
-            visible, row["hidden"] = visible_surface(mesh, args.visible_res)
-            row["representation_visible"] = cd_x1e3(visible, volume_to_mesh(pyramid(pipe.preset, mesh)[1]))
+        visible, hidden = visible_surface(mesh, args.visible_res) if args.visible_res else (None, None)
+        row: dict = {"mesh": path.name, "sampling_floor": cd_x1e3(mesh, mesh),
+                     **ceilings(pipe, mesh, other, visible), **({"hidden": hidden} if visible is not None else {})}
         for k, fp, col in steps:
             t0 = time.perf_counter()
             res = invert(pipe, mesh, steps=k, refine_steps=0, fixed_point=fp)
