@@ -1,13 +1,14 @@
 """Invert jobs end to end through the real service, at the API's defaults, in each precision side by side.
 
     .venv/bin/python benchmarks/bench_invert.py [--model PATH] [--meshes 'kenney_chair*.glb'] [--limit 10]
-        [--precisions fp32,bf16] [--inversion-iters default,0]
+        [--precisions fp32,bf16] [--inversion-iters default,0,2@50]
 
 A private redis-server, the API and one worker process per precision; each mesh of ``../shared/meshes/
 furniture`` matching the glob is uploaded with no options (the defaults users get), and the seconds from
 upload to the finished job (TSDF → code → x_T → sampling → detail → mesh → GLB, plus queueing and
 polling) are reported with the job's own Chamfer distance to its input. ``--inversion-iters`` runs each
-precision once per value of the job's ``inversion_iters`` (``default``: unset, the service's default).
+precision once per value of the job's ``inversion_iters`` (``default``: unset, the service's default;
+``k@s`` also sets the job's ``steps`` to s).
 """
 
 from __future__ import annotations
@@ -28,10 +29,10 @@ FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
 
 
 def run_precision(redis_url: str, api_url: str, model: str | None, precision: str, meshes: list[Path],
-                  log: Path, iters: list[int | None]) -> dict[str, dict]:
-    """One worker in ``precision``; every mesh inverted once per ``iters`` value (alternating, so drift hits
-    them alike), keyed ``precision`` (unset) or ``precision/iters=k``."""
-    keys = {k: precision if k is None else f"{precision}/iters={k}" for k in iters}
+                  log: Path, iters: list[str]) -> dict[str, dict]:
+    """One worker in ``precision``; every mesh inverted once per ``iters`` setting (alternating, so drift
+    hits them alike), keyed ``precision`` (unset) or ``precision/iters=k[@s]``."""
+    keys = {k: precision if k == "default" else f"{precision}/iters={k}" for k in iters}
     rows: dict[str, list[dict]] = {key: [] for key in keys.values()}
     with worker(redis_url, model, ["--precision", precision, "--formats", "glb", "--log-level", "warning"], log), \
             Client(api_url, timeout=60) as c:
@@ -39,7 +40,10 @@ def run_precision(redis_url: str, api_url: str, model: str | None, precision: st
         for path in meshes:
             for k, key in keys.items():
                 t0 = time.perf_counter()
-                info = c.invert(path, inversion_iters=k).wait(timeout=600, progress=False, poll_interval=0.05)
+                count, _, steps = k.partition("@")
+                info = c.invert(path, inversion_iters=None if count == "default" else int(count),
+                                steps=int(steps) if steps else None).wait(timeout=600, progress=False,
+                                                                          poll_interval=0.05)
                 rows[key].append({"mesh": path.name, "seconds": time.perf_counter() - t0,
                                   "chamfer_x1e3": 1e3 * float(info.results[0].chamfer or 0.0)})
                 print(f"  {key} {path.name}: {rows[key][-1]['seconds']:.2f} s, "
@@ -60,10 +64,10 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=10)
     ap.add_argument("--precisions", default="fp32,bf16")
     ap.add_argument("--inversion-iters", default="default",
-                    help="Comma-separated inversion_iters per job; 'default' leaves it unset.")
+                    help="Comma-separated inversion_iters per job, each optionally '@steps'; 'default': unset.")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    iters = [None if v == "default" else int(v) for v in args.inversion_iters.split(",")]
+    iters = args.inversion_iters.split(",")
     meshes = sorted(FURNITURE.glob(args.meshes))[: args.limit]
     if not meshes:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")

@@ -1,6 +1,6 @@
 """How faithfully a model inverts real meshes, and where the error comes from, per mesh.
 
-    .venv/bin/python benchmarks/bench_invert_real.py [--model PATH] [--meshes '*chair*'] [--steps 50,50:1,200]
+    .venv/bin/python benchmarks/bench_invert_real.py [--model PATH] [--meshes '*chair*'] [--steps 50,50:2,50:2p,200]
         [--threads 2] [--visible-res 256] [--json docs/invert_real_chair.json]
 
 For each mesh of ``../shared/meshes/furniture`` matching the glob (case-insensitive: 20 chairs by default,
@@ -17,7 +17,10 @@ faithful inversion), of:
 - **decoder**: the mesh's own coarse volume C through the detail predictor and the inverse pyramid;
 - **inverted, DDIM k**: the invert job (code = Enc(C), x_T by DDIM inversion in k steps, DDIM sampling back
   in k steps, refine_steps 0): k = 50 is the service's default; more steps make the inversion more exact.
-  ``k:f`` adds f fixed-point iterations to each inversion step (column ``ddimk_fpf``).
+  ``k:f`` adds f fixed-point iterations to each inversion step, Anderson-accelerated as the service runs
+  them (column ``ddimk_fpf``); ``k:fp`` runs them plain, without acceleration (``ddimk_fpfp``), and
+  ``k:f/tol`` ends a step's iterations once they change ε̂ by less than ``tol`` of its norm (``_toltol``);
+  ``*_calls`` counts the generator's forwards, the inversion's and the sampling's.
   Meshed with the model's ``join_gaps`` (``--join-gaps`` overrides it); where that is above 0, the column
   ``ddimk_zero_level`` is the same sample at the zero level set.
 
@@ -96,12 +99,33 @@ def visible_surface(mesh, res: int) -> tuple[object, float]:
     return visible, float(np.mean(d > 0.02))
 
 
-def parse_steps(spec: str) -> list[tuple[int, int, str]]:
-    """``"50,50:1,200"`` → (steps, fixed-point iterations, column name) per inversion row."""
+CALLS = {"n": 0}  # generator forwards so far (count_generator_calls)
+
+
+def count_generator_calls(pipe: Pipeline) -> None:
+    """Count every generator forward in :data:`CALLS` (column ``*_calls``: the inversion's and the
+    sampling's)."""
+    forward = pipe.eps
+
+    def counted(*args: object, **kwargs: object) -> torch.Tensor:
+        CALLS["n"] += 1
+        return forward(*args, **kwargs)
+
+    pipe.eps = counted  # type: ignore[method-assign]
+
+
+def parse_steps(spec: str) -> list[tuple[int, int, bool, float, str]]:
+    """``"50,50:2,50:2p,30:4/1e-3"`` → (steps, fixed-point iterations, Anderson acceleration, tolerance,
+    column name) per inversion row; a trailing ``p`` runs the iterations plain, without acceleration, and
+    ``/tol`` ends a step's iterations once they change ε̂ by less than that fraction."""
     out = []
     for item in filter(None, spec.split(",")):
+        item, _, tol = item.partition("/")
         k, _, f = item.partition(":")
-        out.append((int(k), int(f or 0), f"ddim{k}" + (f"_fp{f}" if f and int(f) else "")))
+        plain = f.endswith("p")
+        f = f.removesuffix("p")
+        name = f"ddim{k}" + (f"_fp{f}" + ("p" if plain else "") if f and int(f) else "") + (f"_tol{tol}" if tol else "")
+        out.append((int(k), int(f or 0), not plain, float(tol or 0.0), name))
     return out
 
 
@@ -126,6 +150,7 @@ def main() -> None:
     POINTS = args.points
     torch.set_num_threads(args.threads)
     pipe = Pipeline.load(args.model)
+    count_generator_calls(pipe)
     if args.join_gaps is not None:
         pipe.join_gaps = args.join_gaps
     paths = sorted(p for p in FURNITURE.iterdir() if fnmatch.fnmatch(p.name.lower(), args.meshes.lower()))
@@ -141,10 +166,12 @@ def main() -> None:
         visible, hidden = visible_surface(mesh, args.visible_res) if args.visible_res else (None, None)
         row: dict = {"mesh": path.name, "sampling_floor": cd_x1e3(mesh, mesh),
                      **ceilings(pipe, mesh, other, visible), **({"hidden": hidden} if visible is not None else {})}
-        for k, fp, col in steps:
-            t0 = time.perf_counter()
+        for k, fp, accelerate, tol, col in steps:
+            pipe.noise_accelerate, pipe.iterated_noise_steps, pipe.noise_tolerance = accelerate, k, tol
+            t0, calls = time.perf_counter(), CALLS["n"]
             res = invert(pipe, mesh, steps=k, refine_steps=0, fixed_point=fp)
             row[f"{col}_s"] = time.perf_counter() - t0
+            row[f"{col}_calls"] = CALLS["n"] - calls
             row[col], row[f"{col}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer
             row[f"{col}_iso_level"] = res.mesh.metadata.get("iso_level", 0.0)
             if visible is not None:
@@ -156,14 +183,14 @@ def main() -> None:
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
             *[c for c in ("hidden", "representation_visible") if c in rows[0]],
-            *[c for _, _, col in steps for c in (col, f"{col}_zero_level", f"{col}_visible") if c in rows[0]]]
+            *[c for *_, col in steps for c in (col, f"{col}_zero_level", f"{col}_visible") if c in rows[0]]]
     summary = {c: {"mean": statistics.mean(r[c] for r in rows), "median": statistics.median(r[c] for r in rows),
                    "worst": max(r[c] for r in rows)} for c in cols}
-    print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s ({col})" for _, _, col in steps) + " |")
+    print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s ({col})" for *_, col in steps) + " |")
     print("|---" * (1 + len(cols) + len(steps)) + "|")
     for r in rows:
         print(f"| {r['mesh']} | " + " | ".join(f"{r[c]:.2f}" for c in cols) + " | "
-              + " | ".join(f"{r[f'{col}_s']:.1f}" for _, _, col in steps) + " |")
+              + " | ".join(f"{r[f'{col}_s']:.1f}" for *_, col in steps) + " |")
     for stat in ("mean", "median", "worst"):
         print(f"| **{stat}** | " + " | ".join(f"{summary[c][stat]:.2f}" for c in cols) + " |" + " |" * len(steps))
     if args.json:

@@ -38,6 +38,14 @@ REFINE_STEPS = 400  # the paper's shape-guided refinement; the default only when
 RefineTarget = Literal["projections", "latent"]
 REFINE_TARGET: RefineTarget = "projections"
 MAX_INVERSION_ITERS = 8  # fixed-point iterations per DDIM inversion step
+# The default inversion of an uploaded shape: 30 DDIM steps, each with up to 4 fixed-point iterations
+# (Anderson-accelerated) that stop once ε̂ changes by less than 0.3%, and an invert job samples back in the
+# same 30. On 20 real chairs this came back closer to their visible surfaces (CD×10³ mean 0.82, worst 2.06)
+# than 2 iterations over 50 steps (1.36 / 3.78) in 68–100 network calls instead of 150
+# (docs/inversion_real.md).
+INVERSION_ITERS = 4
+INVERSION_TOLERANCE = 3e-3
+ITERATED_INVERSION_STEPS = 30
 SEED_MAX = 2**31 - 1  # seeds are non-negative int32, valid for every backend's generator
 MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
 MAX_VARIANTS = 8  # part-regenerate outputs
@@ -46,7 +54,8 @@ MAX_JOIN_GAPS = 0.1  # the TSDF's clip: no level beyond it exists
 JOIN_GAPS_HELP = ("Where a shape's surface falls into pieces (thin legs or slats parted), mesh it at the lowest "
                   "iso level up to this offset (TSDF units, steps of 0.01; a 64³ voxel is 0.032) at which it is "
                   "one piece; whole shapes keep their zero level set. 0: the plain zero level set (the paper). "
-                  "Unset: the model's default (GET /v1/models).")
+                  "Unset: the model's default (GET /v1/models); an invert job then keeps the joined surface only "
+                  "where it is closer to the uploaded mesh than the zero level set.")
 
 # A model's name is its folder's name; it is part of Redis keys ({ns}:jobs:{model}), hence no ':' or spaces.
 MODEL_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
@@ -207,7 +216,9 @@ class InvertRequest(NoiseChoice, JobRequest):
 
     seed: int = Field(0, ge=0, le=SEED_MAX)
     sampler: Sampler | None = Field(None, description="Unset: ddim with noise='inverted', ddpm with 'seed'.")
-    steps: int | None = Field(None, ge=1, le=MAX_STEPS)
+    steps: int | None = Field(None, ge=1, le=MAX_STEPS, description=(
+        f"Sampling steps. Unset: {ITERATED_INVERSION_STEPS} with noise='inverted' (the inversion's own steps, "
+        "so that sampling back retraces it), 50 with inversion_iters=0, the sampler's default with noise='seed'."))
     refine_steps: int | None = Field(None, ge=0, le=MAX_STEPS, description=(
         "Shape-guided latent refinement steps after encoding (0: encoder only). Unset: 0 with noise='inverted', "
         "400 (the paper's) with noise='seed'."))
@@ -215,9 +226,10 @@ class InvertRequest(NoiseChoice, JobRequest):
         "What refinement moves: 'projections' (offsets to the generator's per-block projections of z) or "
         "'latent' (z itself, as in the paper)."))
     inversion_iters: int | None = Field(None, ge=0, le=MAX_INVERSION_ITERS, description=(
-        "Fixed-point iterations per step of the DDIM inversion that finds the shape's x_T: they make the "
-        "round trip retrace the shape more exactly; k iterations cost k network calls per step (plain "
-        "inversion: 1). 0: plain DDIM inversion. Unset: the service's default, 2."))
+        "Most fixed-point iterations per step of the DDIM inversion that finds the shape's x_T: they make the "
+        "round trip retrace the shape more exactly; each costs one network call, and a step's iterations stop "
+        f"once they change ε̂ by less than {INVERSION_TOLERANCE:.1%} (plain inversion: 1 call per step). "
+        f"0: plain DDIM inversion. Unset: the service's default, {INVERSION_ITERS}."))
 
     def run_refine_steps(self) -> int:
         return refine_steps_for(self.noise, self.refine_steps)
@@ -565,6 +577,9 @@ class ModelCard(BaseModel):
         else:
             sampler = getattr(request, "sampler", None) or self.default_sampler
         steps = getattr(request, "steps", None)
+        if steps is None and isinstance(request, InvertRequest) and request.noise == "inverted" \
+                and request.inversion_iters != 0:
+            return sampler, ITERATED_INVERSION_STEPS  # back in the inversion's own steps
         return sampler, int(steps if steps is not None else self.sampler_steps.get(sampler, self.default_steps))
 
     def joining(self, request: JobRequest) -> float:

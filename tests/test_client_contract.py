@@ -10,6 +10,7 @@ from pydantic import ValidationError
 
 from wavediff.client import errors
 from wavediff.client.contract import (
+    ITERATED_INVERSION_STEPS,
     JOB_TYPES,
     MAX_SHAPES,
     SEED_MAX,
@@ -125,7 +126,11 @@ def test_the_card_decides_unset_sampling_once() -> None:
     assert CARD.sampling(GenerateRequest()) == ("dpmsolver", 20)  # the model's default sampler and steps
     assert CARD.sampling(GenerateRequest(sampler="ddpm")) == ("ddpm", 100)  # that sampler's default steps
     assert CARD.sampling(GenerateRequest(sampler="ddim", steps=7)) == ("ddim", 7)
-    assert CARD.sampling(InvertRequest()) == ("ddim", 50)  # inverted noise needs deterministic DDIM
+    # Inverted noise needs deterministic DDIM, back in the iterated inversion's own steps; plain: the sampler's.
+    assert CARD.sampling(InvertRequest()) == ("ddim", ITERATED_INVERSION_STEPS)
+    assert CARD.sampling(InvertRequest(inversion_iters=2)) == ("ddim", ITERATED_INVERSION_STEPS)
+    assert CARD.sampling(InvertRequest(inversion_iters=0)) == ("ddim", 50)
+    assert CARD.sampling(InvertRequest(steps=12)) == ("ddim", 12)
     assert CARD.sampling(InvertRequest(noise="seed")) == ("ddpm", 100)  # the paper's setting
     assert CARD.sampling(InterpolateRequest(a={"seed": 1}, b={"seed": 2}, alphas=[0.5], steps=9)) == ("ddim", 9)
     assert ModelCard.model_validate_json(CARD.model_dump_json()) == CARD

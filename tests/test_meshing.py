@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 
+from wavediff.models.evaluation import chamfer_distance, sample_surface
+from wavediff.models.inference.inversion import closer_surface
 from wavediff.models.representation.meshing import JOIN_STEP, piece_count, volume_to_mesh
+from wavediff.models.representation.upload import SURFACE_POINTS
 
 N = 48
 GRID = np.stack(np.meshgrid(*[np.linspace(-1, 1, N)] * 3, indexing="ij"))
@@ -62,3 +66,20 @@ def test_bad_volumes_are_refused() -> None:
 
     with pytest.raises(EmptySurface):
         volume_to_mesh(np.full((8, 8, 8), 0.1, dtype=np.float32), join_gaps=0.04)
+
+
+def test_an_inversion_keeps_the_joined_surface_only_where_it_is_closer_to_the_input() -> None:
+    """An input in pieces comes back in pieces when inverted faithfully, and joining it would thicken it;
+    an input that is whole is closer joined."""
+    narrow = two_boxes(0.06)
+    plain, joined = volume_to_mesh(narrow), volume_to_mesh(narrow, join_gaps=0.04)
+    assert joined.metadata["iso_level"] > 0
+
+    def chamfer_to(mesh: trimesh.Trimesh, target: np.ndarray) -> float:
+        return float(chamfer_distance(target, sample_surface(mesh, SURFACE_POINTS, seed=0)))
+
+    for target, expected in ((plain, plain), (joined, joined)):
+        surface = sample_surface(target, SURFACE_POINTS, seed=1)
+        kept, cd = closer_surface(narrow, joined, chamfer_to(joined, surface), surface)
+        assert piece_count(kept) == piece_count(expected)
+        assert cd == pytest.approx(chamfer_to(expected, surface))

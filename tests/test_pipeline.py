@@ -111,8 +111,8 @@ def test_inversion_iterations_default_and_override(pipe: Pipeline) -> None:
     documents for an unset ``inversion_iters``), and ``fixed_point=0`` gives the plain DDIM inversion."""
     from pydantic import ValidationError
 
-    from wavediff.client.contract import MAX_INVERSION_ITERS, InvertRequest
-    from wavediff.models.inference.pipeline import NOISE_FIXED_POINT
+    from wavediff.client.contract import ITERATED_INVERSION_STEPS, MAX_INVERSION_ITERS, InvertRequest
+    from wavediff.models.inference.pipeline import NOISE_FIXED_POINT, NOISE_STEPS
 
     data = trimesh.creation.box(extents=(1.0, 0.5, 0.7)).export(file_type="obj").encode()
     default = invert(pipe, data, file_type="obj", steps=3, refine_steps=0)
@@ -126,6 +126,11 @@ def test_inversion_iterations_default_and_override(pipe: Pipeline) -> None:
     assert InvertRequest().inversion_iters is None
     with pytest.raises(ValidationError):
         InvertRequest(inversion_iters=MAX_INVERSION_ITERS + 1)
+    # An iterated inversion converges per step, so it takes fewer steps than a plain one; neither more than
+    # the job samples with.
+    assert pipe.noise_steps(None, 0) == NOISE_STEPS and pipe.noise_steps(100, 0) == NOISE_STEPS
+    assert pipe.noise_steps(None, 3) == pipe.noise_steps(50, 3) == ITERATED_INVERSION_STEPS < NOISE_STEPS
+    assert pipe.noise_steps(10, 3) == pipe.noise_steps(10, 0) == 10
     ranged = Pipeline(pipe.preset.with_(extra={**pipe.preset.extra, "coarse_range": [-1.0, 1.0]}), pipe.nets)
     assert ranged.make_sampler("ddim", 3).clip == (-1.0, 1.0)
     assert ranged.make_sampler("ddim", 3, clamp=False).clip is None

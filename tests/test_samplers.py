@@ -6,7 +6,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from wavediff.models.diffusion.samplers import invert_ddim, make_sampler, sample, space_timesteps
+from wavediff.models.diffusion.samplers import (
+    ANDERSON_BOUND,
+    anderson_mix,
+    invert_ddim,
+    make_sampler,
+    sample,
+    space_timesteps,
+)
 from wavediff.models.diffusion.schedule import Schedule
 from wavediff.models.errors import Canceled
 
@@ -118,3 +125,72 @@ def test_fixed_point_inversion_retraces_the_reverse_process() -> None:
     assert one < 0.1 * plain and two < 0.01 * plain
     inside = (float(x0.min()) + 0.3, float(x0.max()) - 0.3)  # a clamp that the data itself exceeds
     assert round_trip(2, clip=inside) > 5 * two
+
+
+class SpreadCase:
+    """Gaussian data with a different spread per voxel, its exact ε counting its calls: the fixed-point
+    iteration contracts at a different rate per voxel, unlike the isotropic case where one weight solves it."""
+
+    def __init__(self) -> None:
+        self.schedule = Schedule()
+        g = torch.Generator().manual_seed(0)
+        self.spread = 0.2 + 1.3 * torch.rand((1, 8, 8, 8), generator=g)
+        self.x0 = 0.3 + self.spread * torch.randn((4, 1, 8, 8, 8), generator=g)
+        self.calls = 0
+
+    def eps(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        self.calls += 1
+        a = self.schedule.abar(t, x)
+        return (1 - a).sqrt() * (x - a.sqrt() * 0.3) / (a * self.spread**2 + 1 - a)
+
+    def round_trip(self, steps: int, **inversion: object) -> tuple[float, int]:
+        """RMS error of inverting x0 and sampling back in ``steps``, and the inversion's calls."""
+        self.calls = 0
+        x_T = invert_ddim(self.eps, self.x0, self.schedule, steps, **inversion)  # type: ignore[arg-type]
+        used = self.calls
+        back = sample(self.eps, (1, 8, 8, 8), seeds=range(4), sampler=make_sampler("ddim", self.schedule, steps),
+                      x_T=x_T)
+        return (back - self.x0).pow(2).mean().sqrt().item(), used
+
+
+def test_anderson_acceleration_solves_the_fixed_point_closer_at_no_extra_call() -> None:
+    """Plain iterations converge unevenly where the spread differs per voxel; mixing the last two (Anderson,
+    depth 1) cuts the round trip's error 2.7× at 2 iterations (RMS 0.00029 → 0.00011, exact ε, 50 steps)
+    with the same network calls, and changes nothing with one iteration, where there is nothing to mix."""
+    case = SpreadCase()
+    (plain, plain_calls) = case.round_trip(50, fixed_point=2, accelerate=False)
+    (mixed, mixed_calls) = case.round_trip(50, fixed_point=2, accelerate=True)
+    assert mixed < 0.5 * plain and mixed_calls == plain_calls == 1 + 2 * 50
+    assert case.round_trip(50, fixed_point=1, accelerate=True) == case.round_trip(50, fixed_point=1)
+
+
+def test_a_tolerance_ends_the_iterations_of_a_settled_step() -> None:
+    """Iterations that no longer move ε̂ only cost calls: with a tolerance of 1e-3 the exact-ε round trip
+    takes 76 of 121 calls (30 steps, up to 4 iterations), its error still 0.0002 where plain inversion
+    leaves 0.11; no tolerance runs every iteration."""
+    case = SpreadCase()
+    full, full_calls = case.round_trip(30, fixed_point=4, accelerate=True)
+    early, early_calls = case.round_trip(30, fixed_point=4, accelerate=True, tolerance=1e-3)
+    plain, _ = case.round_trip(30)
+    assert full_calls == 1 + 4 * 30 and early_calls < 0.7 * full_calls
+    assert full < early < 0.01 * plain
+
+
+def test_anderson_mix_jumps_to_a_linear_fixed_point_and_is_bounded() -> None:
+    """For G(ε) = λε + b the mix of two evaluations is the fixed point b / (1 - λ) itself, per sample;
+    a contraction too slow to trust (λ near 1) moves by at most ANDERSON_BOUND times the last change."""
+    lam = torch.tensor([0.5, -0.8]).view(2, 1, 1)
+    b = torch.randn((2, 3, 3), generator=torch.Generator().manual_seed(1))
+
+    def step(e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        value = lam * e + b
+        return value, value - e
+
+    e0 = torch.zeros_like(b)
+    v0, r0 = step(e0)
+    v1, r1 = step(v0)
+    torch.testing.assert_close(anderson_mix(v1, r1, (v0, r0)), b / (1 - lam))
+    lam = torch.full((2, 1, 1), 0.99)
+    v0, r0 = step(e0)
+    v1, r1 = step(v0)
+    torch.testing.assert_close(anderson_mix(v1, r1, (v0, r0)), v1 + ANDERSON_BOUND * (v1 - v0))

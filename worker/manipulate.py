@@ -234,8 +234,7 @@ def _own_codes(pipe: Pipeline, shapes: list[GeneratedShape], with_noise: bool, s
     for the edited shape, not for the source it was conditioned on. ``with_noise`` adds each output's x_T
     by DDIM inversion under that code (an output mixes two processes, or was sampled under another code,
     so no start noise reproduces it under its own). That inversion is the plain one: the fixed-point
-    iterations an invert job takes by default were measured on uploaded meshes, not on outputs, and
-    would double this stage's cost for every output."""
+    iterations an invert job takes by default were measured on uploaded meshes, not on outputs."""
     import numpy as np
     import torch
 

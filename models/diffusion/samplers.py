@@ -24,6 +24,7 @@ EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 SAMPLERS = ("ddpm", "ddim", "dpmsolver")
 # Steps used when a request names a sampler but no step count (ddpm: the paper's 100 of 1000).
 DEFAULT_STEPS = {"ddpm": 100, "ddim": 50, "dpmsolver": 20}
+ANDERSON_BOUND = 2.0  # largest |weight| of an Anderson mix (a contraction factor of 2/3 needs 2)
 
 
 def space_timesteps(T: int, steps: int) -> list[int]:
@@ -178,8 +179,27 @@ def sample(eps_fn: EpsFn, shape: Sequence[int], seeds: Sequence[int], sampler: S
     return x
 
 
+def anderson_mix(value: torch.Tensor, residual: torch.Tensor,
+                  before: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """Anderson acceleration of depth 1 (the secant step) for the fixed point ε = G(ε): of the last two
+    evaluations, the affine mix whose residual is smallest, one weight per sample. Where G contracts by a
+    factor λ it jumps to the fixed point at once instead of by λᵏ, and where it oscillates (λ < 0) it damps
+    the oscillation; the weight is bounded so that a near-flat difference cannot throw the iterate far."""
+    value_before, residual_before = before
+    dims = tuple(range(1, value.dim()))
+    change = residual - residual_before
+    weight = (residual * change).sum(dims, keepdim=True) / change.pow(2).sum(dims, keepdim=True).clamp_min(1e-12)
+    return value - weight.clamp(-ANDERSON_BOUND, ANDERSON_BOUND) * (value - value_before)
+
+
+def _settled(residual: torch.Tensor, value: torch.Tensor, tolerance: float) -> bool:
+    """Whether every sample's last change of ε̂ is below ``tolerance`` of its norm."""
+    return bool((residual.flatten(1).norm(dim=1) <= tolerance * value.flatten(1).norm(dim=1)).all())
+
+
 def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
-                progress: ProgressFn | None = None, stage: str = "noise", fixed_point: int = 0) -> torch.Tensor:
+                progress: ProgressFn | None = None, stage: str = "noise", fixed_point: int = 0,
+                accelerate: bool = False, tolerance: float = 0.0) -> torch.Tensor:
     """x_T whose deterministic DDIM (η = 0) reverse process returns to ``x0``: DDIM's update run upward
     on the respaced chain (Song et al. 2021 §4.3). No clamp of x̂₀: it would break the symmetry with the
     reverse process.
@@ -189,7 +209,10 @@ def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
     step lands back on x (the fixed-point inversion of Pan et al. 2023, "Effective Real Image Editing with
     Accelerated Iterative Diffusion Inversion"). The last iteration's ε̂, taken at the same t a hair from
     where the step ends, starts the next step in place of a fresh call, so k iterations cost k network calls
-    per step (plain inversion: 1)."""
+    per step (plain inversion: 1). ``accelerate`` mixes each iterate with the one before by Anderson
+    acceleration of depth 1 (:func:`anderson_mix`), from the second iteration on, at no extra call.
+    ``tolerance`` ends a step's iterations early once the last one changed ε̂ by less than that fraction of
+    its norm, for every sample: at most steps one call settles ε̂, and the budget goes where it does not."""
     ts = space_timesteps(schedule.T, steps)
     x, cur = x0, -1
     carried: torch.Tensor | None = None
@@ -197,12 +220,19 @@ def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
         if progress is not None and progress(stage, i, len(ts)) is False:
             raise Canceled(f"canceled at step {i}/{len(ts)}")
         with torch.no_grad():
+            # x_next is affine in ε̂ (ddim_move), so the iteration runs on ε̂ and x_next follows from it.
             eps = carried if carried is not None else eps_fn(
                 x, torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long))
-            x_next = schedule.ddim_move(x, cur, t_next, eps)
+            before: tuple[torch.Tensor, torch.Tensor] | None = None
             for _ in range(fixed_point):
-                eps = eps_fn(x_next, torch.full((x.shape[0],), t_next, device=x.device, dtype=torch.long))
-                x_next = schedule.ddim_move(x, cur, t_next, eps)
+                value = eps_fn(schedule.ddim_move(x, cur, t_next, eps),
+                               torch.full((x.shape[0],), t_next, device=x.device, dtype=torch.long))
+                residual = value - eps
+                mixed = anderson_mix(value, residual, before) if accelerate and before is not None else value
+                before, eps = (value, residual), mixed
+                if tolerance > 0 and _settled(residual, value, tolerance):
+                    break
+            x_next = schedule.ddim_move(x, cur, t_next, eps)
         carried = eps if fixed_point else None
         x, cur = x_next, t_next
     if progress is not None:

@@ -22,6 +22,7 @@ from wavediff.models.inference.codes import ShapeCode
 from wavediff.models.inference.pipeline import Pipeline, check_noise_mode
 from wavediff.models.progress import ProgressFn, check_progress
 from wavediff.models.representation.mesh_io import load_normalized, normalize_mesh
+from wavediff.models.representation.meshing import volume_to_mesh
 from wavediff.models.representation.upload import SURFACE_POINTS, MeshVolume
 
 REFINE_TARGETS = ("projections", "latent")
@@ -130,13 +131,15 @@ def _refine(pipe: Pipeline, params: list[torch.Tensor], eps: Callable[[torch.Ten
 def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type: str | None = None, seed: int = 0,
            sampler: str = "ddim", steps: int = 100, refine_steps: int = 400, refine_target: str = "projections",
            progress: ProgressFn | None = None, noise: str = "inverted",
-           fixed_point: int | None = None) -> InversionResult:
+           fixed_point: int | None = None, join_if_closer: bool = True) -> InversionResult:
     """Uploaded mesh → code (:func:`code_of_mesh`) → conditional sampling → mesh, with Chamfer.
 
     ``noise='inverted'`` samples by deterministic DDIM from the shape's own x_T (``sampler`` must
     then be ddim), without clamping x̂₀ as the inversion does not: the output is the input as the model
     can represent it. ``'seed'`` is the paper's conditional sampling from the seed's noise, where only the
     code carries the shape. ``fixed_point``: iterations per inversion step (None: the pipeline's default).
+    ``join_if_closer``: a surface the pipeline joined (``join_gaps``) is kept only where it is closer to the
+    input than the zero level set (:func:`closer_surface`).
 
     A :class:`MeshVolume` (an upload already converted, e.g. in the worker's sandbox) skips parsing."""
     check_noise_mode(noise, sampler)
@@ -153,4 +156,23 @@ def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type
                           clamp=noise != "inverted")[0]
     t.update(shape.timings)
     cd = chamfer_distance(surface, sample_surface(shape.mesh, SURFACE_POINTS, seed=0))
-    return InversionResult(shape.mesh, code, float(cd), t, losses, shape.coarse)
+    mesh = shape.mesh
+    if join_if_closer and mesh.metadata.get("iso_level", 0.0) > 0 and shape.coarse is not None:
+        t0 = time.perf_counter()
+        volume = pipe.decode(torch.from_numpy(shape.coarse)[None, None])[0]
+        mesh, cd = closer_surface(volume, mesh, float(cd), surface)
+        t["meshing"] = t.get("meshing", 0.0) + time.perf_counter() - t0
+    return InversionResult(mesh, code, float(cd), t, losses, shape.coarse)
+
+
+def closer_surface(volume: np.ndarray, joined: trimesh.Trimesh, joined_cd: float,
+                   surface: np.ndarray) -> tuple[trimesh.Trimesh, float]:
+    """A surface joined from ``volume`` (Chamfer ``joined_cd`` to the input's ``surface`` points) or the
+    volume's zero level set, whichever is closer to the input, with its Chamfer distance.
+
+    Joining thickens a shape that fell into pieces, which serves a sample that should be whole; an input
+    in pieces (armchairs whose cushions are separate bodies) comes back in pieces when inverted faithfully,
+    and joining it cost CD×10³ 9.2 → 19.5 on one such chair (``benchmarks/bench_invert_real.py``)."""
+    plain = volume_to_mesh(volume)
+    plain_cd = float(chamfer_distance(surface, sample_surface(plain, SURFACE_POINTS, seed=0)))
+    return (plain, plain_cd) if plain_cd < joined_cd else (joined, joined_cd)

@@ -18,7 +18,7 @@ import torch
 import trimesh
 from torch import nn
 
-from wavediff.client.contract import ModelCard
+from wavediff.client.contract import INVERSION_ITERS, INVERSION_TOLERANCE, ITERATED_INVERSION_STEPS, ModelCard
 from wavediff.models.config import Preset, get_preset
 from wavediff.models.diffusion.samplers import DEFAULT_STEPS, SAMPLERS, Sampler, invert_ddim, make_sampler, sample
 from wavediff.models.diffusion.schedule import Schedule, make_generators, per_sample_noise
@@ -35,14 +35,18 @@ __all__ = ["BUNDLED", "NOISE_FIXED_POINT", "NOISE_MODES", "NOISE_STEPS", "Genera
            "check_noise_mode", "code_noise"]
 
 NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from the seed's noise (the paper)
-# DDIM inversion steps: 50 gives back a held-out chair's coarse volume within 1.3 (L2, scaled units) when
-# sampled with 100 DDIM steps, where two chairs are 38 apart (benchmarks/bench_noise.py); 20 gave 2.7.
+# Plain DDIM inversion steps: 50 gives back a held-out chair's coarse volume within 1.3 (L2, scaled units)
+# when sampled with 100 DDIM steps, where two chairs are 38 apart (benchmarks/bench_noise.py); 20 gave 2.7.
+# An iterated inversion converges at each step, so it takes fewer (ITERATED_INVERSION_STEPS, the contract's).
 # A job never inverts with more steps than it samples with (Pipeline.noise_steps).
 NOISE_STEPS = 50
-# Fixed-point iterations per DDIM inversion step (models.diffusion.samplers.invert_ddim): with the return
-# unclamped, they halved the mean CD of inverting the 20 real chairs of benchmarks/bench_invert_real.py,
-# for one more network call per inversion step.
-NOISE_FIXED_POINT = 2
+# Most fixed-point iterations per DDIM inversion step (models.diffusion.samplers.invert_ddim),
+# Anderson-accelerated (no extra call) and ended once ε̂ settles (NOISE_TOLERANCE): with the return
+# unclamped they cut the mean CD of inverting the 20 real chairs of benchmarks/bench_invert_real.py from
+# 3.78 (plain) to 0.82 against their visible surfaces, in fewer network calls than plain inversion at 50 steps.
+NOISE_FIXED_POINT = INVERSION_ITERS
+NOISE_ACCELERATE = True
+NOISE_TOLERANCE = INVERSION_TOLERANCE
 
 
 @dataclass
@@ -90,6 +94,9 @@ class Pipeline:
                 if role in self.nets:
                     self.nets[role].to(memory_format=torch.channels_last_3d)
         self.schedule = Schedule(preset.timesteps, preset.beta_start, preset.beta_end)
+        self.noise_accelerate = NOISE_ACCELERATE  # benchmarks compare other inversions
+        self.iterated_noise_steps = ITERATED_INVERSION_STEPS
+        self.noise_tolerance = NOISE_TOLERANCE
         self.name = name or f"{preset.category}-{preset.name}"
         self.source = source
         self.detail_backend = detail_backend
@@ -162,11 +169,12 @@ class Pipeline:
         """Default step count per sampler; the model's default sampler uses the model's own."""
         return {**DEFAULT_STEPS, self.preset.default_sampler: self.preset.default_steps}
 
-    @staticmethod
-    def noise_steps(sampling_steps: int | None = None) -> int:
-        """DDIM inversion steps for a job that samples with ``sampling_steps``: :data:`NOISE_STEPS`, never
-        more than the job's own, so a fast job gets a fast inversion."""
-        return NOISE_STEPS if sampling_steps is None else min(NOISE_STEPS, int(sampling_steps))
+    def noise_steps(self, sampling_steps: int | None = None, fixed_point: int = 0) -> int:
+        """DDIM inversion steps for a job that samples with ``sampling_steps``: :data:`NOISE_STEPS` plain,
+        :attr:`iterated_noise_steps` with ``fixed_point`` iterations, never more than the job's own, so a
+        fast job gets a fast inversion."""
+        cap = self.iterated_noise_steps if fixed_point else NOISE_STEPS
+        return cap if sampling_steps is None else min(cap, int(sampling_steps))
 
     def make_sampler(self, name: str, steps: int, eta: float = 0.0, clamp: bool = True) -> Sampler:
         """A sampler on this model's schedule, with x̂₀ clamped to its training coarse range unless ``clamp``
@@ -246,7 +254,8 @@ class Pipeline:
         stay ``None``."""
         fixed_point = NOISE_FIXED_POINT if fixed_point is None else fixed_point
         x_T = invert_ddim(self.eps_fn(codes), coarse_scaled.to(self.device), self.schedule,
-                          self.noise_steps(sampling_steps), progress, fixed_point=fixed_point)
+                          self.noise_steps(sampling_steps, fixed_point), progress, fixed_point=fixed_point,
+                          accelerate=self.noise_accelerate, tolerance=self.noise_tolerance)
         return [None if code is None else code.with_noise(x.cpu().numpy()) for code, x in zip(codes, x_T,
                                                                                                    strict=True)]
 
