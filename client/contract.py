@@ -41,7 +41,7 @@ MAX_INVERSION_ITERS = 8  # fixed-point iterations per DDIM inversion step
 # The default inversion of an uploaded shape: 30 DDIM steps, each with up to 4 fixed-point iterations
 # (Anderson-accelerated) that stop once ε̂ changes by less than 0.3%, and an invert job samples back in the
 # same 30. On 20 real chairs this came back closer to their visible surfaces (CD×10³ mean 0.82, worst 2.06)
-# than 2 iterations over 50 steps (1.36 / 3.78) in 68–100 network calls instead of 150
+# than 2 iterations over 50 steps (1.36 / 3.78) in 68–100 network calls instead of 151
 # (docs/inversion_real.md).
 INVERSION_ITERS = 4
 INVERSION_TOLERANCE = 3e-3
@@ -54,8 +54,7 @@ MAX_JOIN_GAPS = 0.1  # the TSDF's clip: no level beyond it exists
 JOIN_GAPS_HELP = ("Where a shape's surface falls into pieces (thin legs or slats parted), mesh it at the lowest "
                   "iso level up to this offset (TSDF units, steps of 0.01; a 64³ voxel is 0.032) at which it is "
                   "one piece; whole shapes keep their zero level set. 0: the plain zero level set (the paper). "
-                  "Unset: the model's default (GET /v1/models); an invert job then keeps the joined surface only "
-                  "where it is closer to the uploaded mesh than the zero level set.")
+                  "Unset: the model's default (GET /v1/models).")
 
 # A model's name is its folder's name; it is part of Redis keys ({ns}:jobs:{model}), hence no ':' or spaces.
 MODEL_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
@@ -225,6 +224,9 @@ class InvertRequest(NoiseChoice, JobRequest):
     refine_target: RefineTarget = Field(REFINE_TARGET, description=(
         "What refinement moves: 'projections' (offsets to the generator's per-block projections of z) or "
         "'latent' (z itself, as in the paper)."))
+    join_gaps: float | None = Field(default=None, ge=0.0, le=MAX_JOIN_GAPS, description=(
+        JOIN_GAPS_HELP + " Unset, the joined surface is kept only where it is closer to the uploaded mesh than "
+        "the zero level set."))
     inversion_iters: int | None = Field(None, ge=0, le=MAX_INVERSION_ITERS, description=(
         "Most fixed-point iterations per step of the DDIM inversion that finds the shape's x_T: they make the "
         "round trip retrace the shape more exactly; each costs one network call, and a step's iterations stop "
