@@ -15,6 +15,7 @@ Retry-After; those are counted apart from errors.
     python benchmarks/bench_api.py --http-parser httptools,h11 ...         # both of uvicorn's parsers in turn
     python benchmarks/bench_api.py --loop uvloop,asyncio ...               # both event loops in turn
     python benchmarks/bench_api.py --redis-fsync always,everysec,none ... # Redis durability's cost
+    python benchmarks/bench_api.py --worker-formats glb,obj,ply,stl,off  # the worker storing all five formats
 
 Redis keeps an append-only file synced on every write (``--redis-fsync always``), as embedded ``wavediff
 serve`` runs it.
@@ -160,6 +161,8 @@ def main() -> None:
     ap.add_argument("--redis-fsync", default="always",
                     help="Redis's appendfsync (always, as embedded serve runs it; everysec; none: no append-only "
                          "file); comma-separated: one full run per value")
+    ap.add_argument("--worker-formats", default=None,
+                    help="the worker's --formats (default: its own, glb; glb,obj,ply,stl,off stores all five)")
     ap.add_argument("--json", type=Path, help="write the reports here")
     args = ap.parse_args()
     reports = []
@@ -187,16 +190,17 @@ def run_stack(args: argparse.Namespace, parser: str, loop: str, fsync: str | Non
                 model = str(Path(tempfile.mkdtemp()) / "tiny")
                 Pipeline.random("tiny", seed=0).save(model)
             log = Path(tempfile.gettempdir()) / "bench_api_worker.log"
-            stack.enter_context(worker(redis_url, model, ["--threads", "1"], log, nice=args.worker_nice,
+            extra = ["--threads", "1", *(["--formats", args.worker_formats] if args.worker_formats else [])]
+            stack.enter_context(worker(redis_url, model, extra, log, nice=args.worker_nice,
                                        idle=args.worker_idle))
         reports = []
         for rate in rates:
             report = asyncio.run(run_load(url, rate, args.duration, args.post_share, warmup=args.warmup))
             report.update(http_parser=parser, loop=loop, worker_nice=args.worker_nice, worker_idle=args.worker_idle,
-                          redis_fsync=fsync or "none")
+                          redis_fsync=fsync or "none", worker_formats=args.worker_formats or "glb (default)")
             print(f"API parser {parser}, loop {loop}, worker nice {args.worker_nice}"
                   f"{' SCHED_IDLE' if args.worker_idle else ''}, "
-                  f"Redis appendfsync {fsync or 'none'}:")
+                  f"Redis appendfsync {fsync or 'none'}, worker formats {args.worker_formats or 'default'}:")
             _print(report)
             reports.append(report)
         met = [r["rate"] for r in reports if _meets(r)]

@@ -16,7 +16,7 @@ faithful inversion), of:
   (``--also-preset paper`` adds the same at that preset's grid, 256³ with J=3);
 - **decoder**: the mesh's own coarse volume C through the detail predictor and the inverse pyramid;
 - **inverted, DDIM k**: the invert job (code = Enc(C), x_T by DDIM inversion in k steps, DDIM sampling back
-  in k steps, refine_steps 0): k = 50 is the service's default; more steps make the inversion more exact.
+  in k steps, refine_steps 0); the service's default is ``30:4/3e-3``.
   ``k:f`` adds f fixed-point iterations to each inversion step, Anderson-accelerated as the service runs
   them (column ``ddimk_fpf``); ``k:fp`` runs them plain, without acceleration (``ddimk_fpfp``), and
   ``k:f/tol`` ends a step's iterations once they change ε̂ by less than ``tol`` of its norm (``_toltol``);
@@ -132,7 +132,7 @@ def parse_steps(spec: str) -> list[tuple[int, int, bool, float, str]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default=None)
-    ap.add_argument("--meshes", default="*chair*")
+    ap.add_argument("--meshes", default="*chair*", help="comma-separated globs")
     ap.add_argument("--steps", default="50,200",
                     help="Inversion rows: DDIM step counts, each optionally ':f' fixed-point iterations per step.")
     ap.add_argument("--threads", type=int, default=2)
@@ -144,16 +144,19 @@ def main() -> None:
                     help="Meshing's join_gaps for the inversion rows (default: the model's; 0: the zero level set).")
     ap.add_argument("--visible-res", type=int, default=0,
                     help="Also measure against the input's visible surface: its TSDF's zero level set at this grid.")
+    ap.add_argument("--precision", default="auto",
+                    help="fp32, bf16 (emulated, seconds a call, on CPUs without AVX-512 BF16 / AMX) or auto")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     global POINTS
     POINTS = args.points
     torch.set_num_threads(args.threads)
-    pipe = Pipeline.load(args.model)
+    pipe = Pipeline.load(args.model, precision=args.precision)
     count_generator_calls(pipe)
     if args.join_gaps is not None:
         pipe.join_gaps = args.join_gaps
-    paths = sorted(p for p in FURNITURE.iterdir() if fnmatch.fnmatch(p.name.lower(), args.meshes.lower()))
+    globs = args.meshes.lower().split(",")
+    paths = sorted(p for p in FURNITURE.iterdir() if any(fnmatch.fnmatch(p.name.lower(), g) for g in globs))
     if not paths:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")
     other = get_preset(args.also_preset) if args.also_preset else None

@@ -45,6 +45,7 @@ from wavediff.client.contract import (
 from wavediff.client.errors import (
     ConnectionFailed,
     InvalidRegion,
+    ResultNotFound,
     ValidationFailed,
     WaitTimeout,
     WavediffAPIError,
@@ -313,7 +314,17 @@ class Job:
         return JobInfo.model_validate(self.client._request("DELETE", self.path).json())
 
     def result(self, k: int = 0, format: str | None = None) -> bytes:
-        """Bytes of shape ``k`` in ``format`` (default: the format asked for at submission)."""
+        """Bytes of shape ``k`` in ``format`` (default: the format asked for at submission). A format the
+        workers did not store (they keep GLB and the job's own) is converted here from the GLB, where
+        trimesh is installed."""
+        try:
+            return self._result(k, format)
+        except ResultNotFound:
+            if not _convertible(format):
+                raise
+            return _converted(self._result(k, "glb"), str(format))
+
+    def _result(self, k: int, format: str | None) -> bytes:
         params = {"format": format} if format else None
         return self.client._request("GET", f"{self.path}/results/{k}", params=params).content
 
@@ -540,6 +551,14 @@ class AsyncJob:
         return JobInfo.model_validate((await self.client._request("DELETE", self.path)).json())
 
     async def result(self, k: int = 0, format: str | None = None) -> bytes:
+        try:
+            return await self._result(k, format)
+        except ResultNotFound:
+            if not _convertible(format):
+                raise
+            return _converted(await self._result(k, "glb"), str(format))
+
+    async def _result(self, k: int, format: str | None) -> bytes:
         params = {"format": format} if format else None
         return (await self.client._request("GET", f"{self.path}/results/{k}", params=params)).content
 
@@ -698,6 +717,22 @@ class AsyncClient:
 
     async def __aexit__(self, *exc: object) -> None:
         await self.aclose()
+
+
+def _convertible(fmt: str | None) -> bool:
+    """Whether a format the server did not store can be made here from its GLB (needs trimesh)."""
+    if not fmt or fmt.lower() == "glb":
+        return False
+    try:
+        import trimesh  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _converted(glb: bytes, fmt: str) -> bytes:
+    out = _load_mesh(glb).export(file_type=fmt.lower())
+    return out.encode() if isinstance(out, str) else bytes(out)
 
 
 def _load_mesh(glb: bytes) -> trimesh.Trimesh:

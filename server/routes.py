@@ -317,8 +317,9 @@ async def get_result(request: Request, job_id: str, k: int,
         raise _expired(record)
     if data is None:
         stored = record.results[k].get("formats", [])
-        raise ResultNotFound(f"format {fmt!r} was not stored for this job (over the result size cap); "
-                             f"available: {', '.join(stored)}")
+        raise ResultNotFound(f"format {fmt!r} was not stored for this job; available: {', '.join(stored)}. A job's "
+                             f"own format is always stored: submit it with \"format\": \"{fmt}\" (workers store "
+                             "other formats only as their --formats and the result size cap allow)")
     return Response(data, media_type=MIME_TYPES[fmt],
                     headers={"Content-Disposition": f'attachment; filename="{job_id}_{k}.{fmt}"'})
 

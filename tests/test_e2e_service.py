@@ -61,8 +61,10 @@ def test_generate_poll_download(client: Client, stack: Any) -> None:
     raw = httpx.get(f"{stack.url}{info.result_url}")
     assert raw.headers["content-type"] == "model/gltf-binary" and raw.content[:4] == b"glTF"
     assert sniff_format(job.result(0, "ply")) == "ply" and sniff_format(job.result(1, "stl")) == "stl"
-    with pytest.raises(ResultNotFound, match="available: glb, ply, stl"):
-        job.result(0, "obj")  # not in this worker's --formats
+    missing = httpx.get(f"{stack.url}{info.result_url}", params={"format": "obj"})  # not in this worker's --formats
+    assert missing.status_code == 404 and "available: glb, ply, stl" in missing.json()["error"]
+    assert '"format": "obj"' in missing.json()["error"]  # says how to get it
+    assert sniff_format(job.result(0, "obj")) == "obj"  # the SDK converts it from the GLB
     with pytest.raises(ResultNotFound):
         job.result(2)
     obj_job = client.generate(seed=11, steps=2, format="obj", join_gaps=0.1)  # the job's own format is stored

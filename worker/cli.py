@@ -37,8 +37,9 @@ def worker_cmd(
     drain_timeout: float | None = typer.Option(None, "--drain-timeout", help="Seconds a SIGTERM waits for "
                                                "the running batch before handing it back."),
     heartbeat_file: str | None = typer.Option(None, "--heartbeat-file", help="Touched on every heartbeat."),
-    formats: str | None = typer.Option(None, "--formats", help="Formats stored per shape, comma-separated "
-                                       "(default glb,obj,ply,stl,off); the job's own format always is."),
+    formats: str | None = typer.Option(None, "--formats",
+                                       help="Formats stored per shape besides the job's own, comma-separated "
+                                            "(default glb; glb,obj,ply,stl,off stores every format)."),
     job_timeout: float | None = typer.Option(None, "--job-timeout", min=0, envvar="WAVEDIFF_JOB_TIMEOUT_S",
                                              help="Wall-clock seconds a job may run (default 600; 0 = no limit)."),
     mesh_timeout: float | None = typer.Option(None, "--mesh-timeout", min=0, envvar="WAVEDIFF_MESH_TIMEOUT_S",

@@ -24,7 +24,6 @@ from wavediff.client.contract import (
     ModelCard,
     ReconstructRequest,
 )
-from wavediff.client.formats import EXPORT_FORMATS
 from wavediff.worker.manipulate import ProgressFn, manipulate
 from wavediff.worker.queue import StoredShape
 from wavediff.worker.sandbox import VolumeFn, in_process_volume
@@ -62,7 +61,7 @@ class RunOptions:
     becomes a TSDF (in this process, or in the worker's :class:`~wavediff.worker.sandbox.MeshSandbox`)."""
 
     max_batch: int = 8
-    formats: tuple[str, ...] = EXPORT_FORMATS
+    formats: tuple[str, ...] = ("glb",)  # besides each job's own (WorkerSettings.formats)
     mesh_volume: VolumeFn = in_process_volume
 
 
@@ -136,7 +135,7 @@ def describe_error(exc: BaseException) -> tuple[str, str]:
 
 
 def export_shape(mesh: trimesh.Trimesh, primary: str, code: ShapeCode | None, meta: dict[str, Any],
-                 formats: tuple[str, ...] = EXPORT_FORMATS) -> StoredShape:
+                 formats: tuple[str, ...] = ("glb",)) -> StoredShape:
     """The stored formats, the requested one first (it is kept first under the size cap), and the shape
     code that makes the result a shape handle."""
     from wavediff.models.representation.mesh_io import export_mesh
