@@ -26,8 +26,8 @@ class WorkerSettings:
     result_ttl: int = 3600
     job_ttl: int = 86400
     max_result_mb: float = 64.0
-    # Stored per shape besides the job's own format. Only GLB by default: the text formats cost 90-130 ms a
-    # shape to write and all five 9x GLB's bytes in Redis (benchmarks/bench_export.py).
+    # Stored per shape besides the job's own format. Only GLB by default: all five formats are 8.8x GLB's bytes
+    # in Redis, and OBJ and OFF text take 40 ms a chair each to write (benchmarks/bench_export.py).
     formats: str = "glb"
     drain_timeout_s: float = 60.0  # after SIGTERM, how long the current batch may run before hand-back
     heartbeat_file: str | None = None  # touched every heartbeat, for container health checks
