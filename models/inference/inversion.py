@@ -153,14 +153,13 @@ def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type
     code, losses, t = code_of_mesh(pipe, mesh_in, refine_steps, refine_target, seed, progress,
                                    sampling_steps=steps, fixed_point=fixed_point)
     shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code], use_noise=noise == "inverted",
-                          clamp=noise != "inverted")[0]
+                          clamp=noise != "inverted", keep_volume=join_if_closer)[0]
     t.update(shape.timings)
     cd = chamfer_distance(surface, sample_surface(shape.mesh, SURFACE_POINTS, seed=0))
     mesh = shape.mesh
-    if join_if_closer and mesh.metadata.get("iso_level", 0.0) > 0 and shape.coarse is not None:
+    if join_if_closer and mesh.metadata.get("iso_level", 0.0) > 0 and shape.volume is not None:
         t0 = time.perf_counter()
-        volume = pipe.decode(torch.from_numpy(shape.coarse)[None, None])[0]
-        mesh, cd = closer_surface(volume, mesh, float(cd), surface)
+        mesh, cd = closer_surface(shape.volume, mesh, float(cd), surface)
         t["meshing"] = t.get("meshing", 0.0) + time.perf_counter() - t0
     return InversionResult(mesh, code, float(cd), t, losses, shape.coarse)
 

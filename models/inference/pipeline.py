@@ -56,6 +56,7 @@ class GeneratedShape:
     code: ShapeCode | None = None
     coarse: np.ndarray | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    volume: np.ndarray | None = None  # the decoded TSDF, only where asked (``keep_volume``): N³ floats a shape
 
 
 def code_noise(x_T: torch.Tensor, codes: Sequence[ShapeCode | None] | None) -> torch.Tensor:
@@ -332,9 +333,10 @@ class Pipeline:
     def generate(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
                  progress: ProgressFn | None = None, use_detail: bool = True,
                  codes: Sequence[ShapeCode] | None = None, use_noise: bool = False,
-                 clamp: bool = True) -> list[GeneratedShape]:
+                 clamp: bool = True, keep_volume: bool = False) -> list[GeneratedShape]:
         """One batch of shapes; shape k depends only on seeds[k] (per-sample noise) and codes[k]
-        (``use_noise``: its x_T, when it has one). ``clamp``: see :meth:`make_sampler`.
+        (``use_noise``: its x_T, when it has one). ``clamp``: see :meth:`make_sampler`. ``keep_volume``
+        keeps each decoded TSDF on its shape, for a caller that meshes it again.
 
         Unconditional shapes get the code z = Enc(C) and, from a deterministic sampler, the seed's noise
         as their x_T: sampling from it under z comes back to nearly the same shape, since z conditions
@@ -360,6 +362,6 @@ class Pipeline:
             timings = {"sampling": (t1 - t0) / len(seeds), "detail": (t2 - t1) / len(seeds),
                        "meshing": time.perf_counter() - tm}
             out.append(GeneratedShape(mesh, s, codes[k] if codes is not None else None,
-                                      coarse[k, 0].cpu().numpy(), timings))
+                                      coarse[k, 0].cpu().numpy(), timings, volumes[k] if keep_volume else None))
         check_progress(progress, "meshing", len(seeds), len(seeds))
         return out
