@@ -153,11 +153,12 @@ def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type
     code, losses, t = code_of_mesh(pipe, mesh_in, refine_steps, refine_target, seed, progress,
                                    sampling_steps=steps, fixed_point=fixed_point)
     shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code], use_noise=noise == "inverted",
-                          clamp=noise != "inverted", keep_volume=join_if_closer)[0]
+                          clamp=noise != "inverted",
+                          keep_volume=join_if_closer and pipe.join_gaps > 0)[0]
     t.update(shape.timings)
     cd = chamfer_distance(surface, sample_surface(shape.mesh, SURFACE_POINTS, seed=0))
     mesh = shape.mesh
-    if join_if_closer and mesh.metadata.get("iso_level", 0.0) > 0 and shape.volume is not None:
+    if shape.volume is not None and mesh.metadata.get("iso_level", 0.0) > 0:  # kept only to join if closer
         t0 = time.perf_counter()
         mesh, cd = closer_surface(shape.volume, mesh, float(cd), surface)
         t["meshing"] = t.get("meshing", 0.0) + time.perf_counter() - t0
