@@ -6,7 +6,8 @@
 Rows: the default sampler on ``--n`` shapes, meshed with the model's ``join_gaps`` and, where that is not 0,
 with the plain zero level set (``--join-sweep``: with each of those values); the same samples decoded
 without the detail predictor (the paper's Table 2 ablation); the training set against the held-out set (the
-ceiling); and a sampler sweep on ``--sweep-n`` shapes (``--sweep-only``: that alone) with seconds per shape.
+ceiling); with ``--detail-from``, the same samples decoded by other detail predictors; and a sampler sweep
+on ``--sweep-n`` shapes (``--sweep-only``: that alone) with seconds per shape.
 Held-out shapes are procedural seeds 100000+ (never trained on), training shapes seeds 0+, both meshed from
 their exact TSDF at the model's grid. CD only: exact EMD costs ~1 s per pair on this CPU (see
 docs/evaluation.md), i.e. hours for these set sizes. Each row also gives the share of shapes that are one
@@ -67,8 +68,8 @@ def generate_points(pipe: Pipeline, seeds: list[int], sampler: str, steps: int, 
                     keep_no_detail: bool = False, eta: float = 0.0) -> tuple[np.ndarray, float, list, dict[str, list]]:
     """Points and meshes of generated shapes, seconds per shape, and with ``keep_no_detail`` the same
     coarse volumes decoded two more ways: ``plain`` (the zero level set, join_gaps 0) and ``no_detail``
-    (without the detail predictor, joined as the served shapes are), and their ``volumes``."""
-    pts, meshes, more = [], [], {"plain": [], "no_detail": [], "volumes": []}
+    (without the detail predictor, joined as the served shapes are), their ``volumes`` and scaled ``coarse``."""
+    pts, meshes, more = [], [], {"plain": [], "no_detail": [], "volumes": [], "coarse": []}
     seconds = 0.0  # pipe.generate only: the served work, not this benchmark's extra decodes
     for i in range(0, len(seeds), batch):
         t0 = time.perf_counter()
@@ -81,6 +82,7 @@ def generate_points(pipe: Pipeline, seeds: list[int], sampler: str, steps: int, 
                 import torch
 
                 coarse = torch.from_numpy(shape.coarse)[None, None]
+                more["coarse"].append(coarse)
                 more["volumes"].append(pipe.decode(coarse)[0])
                 more["plain"].append(volume_to_mesh(more["volumes"][-1]))
                 more["no_detail"].append(pipe.mesh(pipe.decode(coarse, use_detail=False)[0]))
@@ -110,6 +112,9 @@ def main() -> None:
                     help="Meshing's join_gaps for generated shapes (default: the model's; 0: the zero level set).")
     ap.add_argument("--join-sweep", default="",
                     help="Comma-separated join_gaps values: the default sampler's samples meshed with each.")
+    ap.add_argument("--detail-from", default="",
+                    help="Comma-separated model folders: the same samples, and the training set's own C, decoded with "
+                         "each one's detail predictor (a retrained detail predictor side by side).")
     ap.add_argument("--min-area", type=float, default=0.01,
                     help="The looser one-piece count ignores pieces under this fraction of the surface area.")
     args = ap.parse_args()
@@ -181,6 +186,16 @@ def default_rows(args: argparse.Namespace, pipe: Pipeline, ref: np.ndarray,
             ref, more["plain"])
     row("generated without detail predictor", points_of(more["no_detail"], range(args.n), args.points), ref,
         more["no_detail"])
+    for folder in filter(None, args.detail_from.split(",")):
+        other = Pipeline.load(folder, precision=pipe.precision)
+        vols = [other.decode(c)[0] for c in more["coarse"]]
+        ms = [volume_to_mesh(v, join_gaps=pipe.join_gaps) for v in vols]
+        plain = one_piece_fractions([volume_to_mesh(v) for v in vols])["one_piece"]
+        row(f"same samples, detail predictor of {folder}", points_of(ms, range(args.n), args.points), ref, ms,
+            one_piece_plain=plain)
+        dec = decoded_meshes(other, train_tsdfs, "predicted")
+        row(f"train set's own C with the detail predictor of {folder}", points_of(dec, range(args.n), args.points),
+            ref, dec)
     for value in filter(None, args.join_sweep.split(",")):
         joined = [volume_to_mesh(v, join_gaps=float(value)) for v in more["volumes"]]
         row(f"same samples, join_gaps {float(value):g}", points_of(joined, range(args.n), args.points), ref, joined)

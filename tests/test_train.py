@@ -155,6 +155,24 @@ def test_export_keeps_the_detail_predictor_of_a_model_folder(tiny_data: Path, tm
     assert not torch.equal(w1, w2)
 
 
+def test_export_keeps_generator_encoder_and_clamp_of_a_model_folder(tiny_data: Path, tmp_path: Path) -> None:
+    """A retrained detail predictor ships beside a model's unchanged generator, encoder, prior and config."""
+    _trained_model(tiny_data, tmp_path, "first", half=True)
+    Trainer(_cfg("detail", tiny_data, tmp_path / "d2", steps=5, seed=1)).train()
+    (tmp_path / "first" / "recon_points.json").write_text("{}")
+    choice = export_model(tmp_path / "first", tmp_path / "d2", tmp_path / "second", version="9")
+    assert choice["generator"].startswith("from ") and choice["encoder"].startswith("from ")
+    assert choice["detail"] in ("ema", "raw")
+    p1, first = load_checkpoint(tmp_path / "first")
+    p2, second = load_checkpoint(tmp_path / "second")
+    assert p2.extra["coarse_range"] == p1.extra["coarse_range"] and p2.version == "9"
+    for name in ("generator", "encoder"):
+        for k, v in second[name].state_dict().items():
+            torch.testing.assert_close(v, first[name].state_dict()[k], rtol=0, atol=0)
+    assert not torch.equal(first["detail"].state_dict()["inp.weight"], second["detail"].state_dict()["inp.weight"])
+    assert (tmp_path / "second" / "recon_points.json").is_file()
+
+
 def test_bf16_training_follows_fp32_and_keeps_fp32_weights(tiny_data: Path, tmp_path: Path) -> None:
     """bf16 autocast is a speed setting: same batches and noise, fp32 weights, a loss near fp32's."""
     runs = {}

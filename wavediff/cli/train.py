@@ -1,4 +1,4 @@
-"""``wavediff train generator|detail|export``."""
+"""``wavediff train generator|detail|detail-pairs|export`` and the reconstruction encoders."""
 
 from __future__ import annotations
 
@@ -75,8 +75,36 @@ def detail_cmd(data: Path = _DATA, preset: str = _PRESET, out: Path = typer.Opti
          threads=threads, amp=amp, precision=precision, channels_last=channels_last, compile=compile)
 
 
+@app.command("detail-pairs")
+def detail_pairs_cmd(model: Path = typer.Option(..., "--model", exists=True, file_okay=False,
+                                                help="The model whose generator perturbs the coarse volumes."),
+                     data: Path = _DATA, out: Path = typer.Option(..., "--out", file_okay=False),
+                     t_min: int = typer.Option(50, "--t-min", min=1), t_max: int = typer.Option(300, "--t-max", min=1),
+                     stride: int = typer.Option(50, "--stride", min=1, help="DDIM step size of the way back."),
+                     copies: int = typer.Option(1, "--copies", min=1, help="Perturbed copies per shape."),
+                     keep_exact: bool = typer.Option(True, "--keep-exact/--perturbed-only",
+                                                     help="Also keep each shape's exact pair."),
+                     seed: int = 0, threads: int = _THREADS,
+                     limit: int | None = typer.Option(None, "--limit", min=1)) -> None:
+    """Detail-predictor pairs whose coarse volumes went through the generator (noised to a t₀ between --t-min
+    and --t-max, DDIM back), with the detail that decodes them to the exact shape
+    (models/training/detail_pairs.py)."""
+    from wavediff.models.training.detail_pairs import build_detail_pairs
+
+    if t_min > t_max:
+        raise typer.BadParameter("--t-min must not exceed --t-max", param_hint="--t-min")
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    typer.echo(json.dumps(build_detail_pairs(model, data, out, (t_min, t_max), stride, copies, keep_exact,
+                                             seed=seed, limit=limit)))
+
+
 @app.command("export")
-def export_cmd(generator: Path = typer.Option(..., "--generator", exists=True, file_okay=False),
+def export_cmd(generator: Path = typer.Option(..., "--generator", exists=True, file_okay=False,
+                                             help="A generator training run, or a model folder whose generator, "
+                                                  "encoder and prior are kept."),
                detail: Path = typer.Option(..., "--detail", exists=True, file_okay=False,
                                 help="A detail training run, or a model folder whose detail predictor is kept."),
                out: Path = typer.Option(..., "--out"),
