@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from wavediff.models.data.dataset import CoefficientDataset
 from wavediff.models.diffusion.samplers import sample
+from wavediff.models.diffusion.schedule import make_generators, per_sample_noise
 from wavediff.models.inference.pipeline import Pipeline
 from wavediff.models.representation import wavelet
 
@@ -43,8 +44,7 @@ def round_trip(pipe: Pipeline, coarse: torch.Tensor, t0: int, stride: int, seeds
     x̂₀ clamped to the model's training range as sampling clamps it."""
     p = pipe.preset
     x0 = coarse.to(pipe.device) * p.coarse_scale
-    gens = [torch.Generator().manual_seed(s) for s in seeds]
-    noise = torch.stack([torch.randn(x0.shape[1:], generator=g) for g in gens]).to(pipe.device)
+    noise = per_sample_noise(make_generators(seeds, pipe.device), x0.shape[1:], pipe.device)
     x_t = pipe.schedule.q_sample(x0, torch.full((x0.shape[0],), t0), noise)
     sampler = pipe.make_sampler("ddim", 1)
     sampler.timesteps = round_trip_steps(t0, stride)

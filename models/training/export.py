@@ -45,8 +45,9 @@ def export_model(generator_run: Path | str, detail_run: Path | str, out: Path | 
     preset = preset.with_(category=category or preset.category, version=version or preset.version)
     built = build_networks(preset)
     runs = [Path(generator_run), Path(detail_run)]
-    for run, role in ((runs[1], "detail"), (runs[0], "generator")):
-        if not _is_model_folder(run, role):
+    folders = {"generator": gen_folder, "detail": _is_model_folder(runs[1], "detail")}
+    for run, role in zip(list(runs), folders, strict=True):
+        if not folders[role]:
             continue
         other = Preset.load(run / "config.json")
         names = ["detail"] if role == "detail" else [n for n in ("generator", "encoder", "prior")
