@@ -28,7 +28,9 @@ Game assets often hold faces inside the solid (a cushion box sunk into its frame
 can represent those, so every row above pays for them. ``--visible-res N`` adds, per mesh, ``hidden``: the
 share of the input's surface samples farther than 0.02 from the zero level set of its own TSDF at N³ (its
 visible surface), and the CD of the representation and of each inversion against that visible surface
-(columns ``*_visible``).
+(columns ``*_visible``), and ``*_exact_detail_visible``: the same sampled coarse volume decoded with the
+input's own detail D instead of the detail predictor's, which separates the detail predictor's share of the
+error from the inversion's.
 
 with the seconds of each inversion in this process (the service adds upload, queueing and GLB encoding).
 """
@@ -74,11 +76,11 @@ def pyramid(p: Preset, mesh) -> tuple[wavelet.Pyramid, np.ndarray]:
     return pyr, pyr.compact(p.wavelet)[0, 0].numpy()
 
 
-def ceilings(pipe: Pipeline, mesh, other: Preset | None, visible=None) -> dict[str, float]:
+def ceilings(pipe: Pipeline, mesh, pyr: wavelet.Pyramid, exact: np.ndarray, other: Preset | None,
+             visible=None) -> dict[str, float]:
     """CD of the representation alone (also at ``other``'s grid, and against the ``visible`` surface) and of
     the decoder on the mesh's own C."""
     p = pipe.preset
-    pyr, exact = pyramid(p, mesh)
     decoded = pipe.decode(pyr.coarse * p.coarse_scale)[0]
     exact_mesh = volume_to_mesh(exact)
     out = {"representation": cd_x1e3(mesh, exact_mesh), "decoder": cd_x1e3(mesh, volume_to_mesh(decoded))}
@@ -87,6 +89,15 @@ def ceilings(pipe: Pipeline, mesh, other: Preset | None, visible=None) -> dict[s
     if other is not None:
         out[f"representation_{other.name}"] = cd_x1e3(mesh, volume_to_mesh(pyramid(other, mesh)[1]))
     return out
+
+
+def exact_detail_mesh(pipe: Pipeline, coarse_scaled: np.ndarray, pyr: wavelet.Pyramid):
+    """A sampled coarse volume decoded with the input's own detail D in place of the detail predictor's: how
+    much of an inversion's error is the detail predictor's."""
+    p = pipe.preset
+    j = p.levels - 1
+    coarse = torch.from_numpy(coarse_scaled)[None, None].float() / p.coarse_scale
+    return volume_to_mesh(wavelet.reconstruct(coarse, {j: pyr.details[j]}, p.sizes, p.wavelet)[0, 0].numpy())
 
 
 def visible_surface(mesh, res: int) -> tuple[object, float]:
@@ -167,8 +178,10 @@ def main() -> None:
     for path in paths:
         mesh = load_normalized(path.read_bytes(), file_type=path.suffix[1:])
         visible, hidden = visible_surface(mesh, args.visible_res) if args.visible_res else (None, None)
+        pyr, exact = pyramid(pipe.preset, mesh)
         row: dict = {"mesh": path.name, "sampling_floor": cd_x1e3(mesh, mesh),
-                     **ceilings(pipe, mesh, other, visible), **({"hidden": hidden} if visible is not None else {})}
+                     **ceilings(pipe, mesh, pyr, exact, other, visible),
+                     **({"hidden": hidden} if visible is not None else {})}
         for k, fp, accelerate, tol, col in steps:
             pipe.noise_accelerate, pipe.iterated_noise_steps, pipe.noise_tolerance = accelerate, k, tol
             t0, calls = time.perf_counter(), CALLS["n"]
@@ -179,6 +192,8 @@ def main() -> None:
             row[f"{col}_iso_level"] = res.mesh.metadata.get("iso_level", 0.0)
             if visible is not None:
                 row[f"{col}_visible"] = cd_x1e3(visible, res.mesh)
+                if res.coarse is not None:  # the same sample decoded with the input's own detail D
+                    row[f"{col}_exact_detail_visible"] = cd_x1e3(visible, exact_detail_mesh(pipe, res.coarse, pyr))
             if pipe.join_gaps > 0 and res.coarse is not None:  # the same sample at the zero level set
                 plain = volume_to_mesh(pipe.decode(torch.from_numpy(res.coarse)[None, None])[0])
                 row[f"{col}_zero_level"] = cd_x1e3(mesh, plain)
@@ -186,7 +201,8 @@ def main() -> None:
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
             *[c for c in ("hidden", "representation_visible") if c in rows[0]],
-            *[c for *_, col in steps for c in (col, f"{col}_zero_level", f"{col}_visible") if c in rows[0]]]
+            *[c for *_, col in steps
+              for c in (col, f"{col}_zero_level", f"{col}_visible", f"{col}_exact_detail_visible") if c in rows[0]]]
     summary = {c: {"mean": statistics.mean(r[c] for r in rows), "median": statistics.median(r[c] for r in rows),
                    "worst": max(r[c] for r in rows)} for c in cols}
     print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s ({col})" for *_, col in steps) + " |")
