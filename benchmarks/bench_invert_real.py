@@ -38,6 +38,7 @@ with the seconds of each inversion in this process (the service adds upload, que
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import fnmatch
 import json
 import statistics
@@ -95,9 +96,8 @@ def exact_detail_mesh(pipe: Pipeline, coarse_scaled: np.ndarray, pyr: wavelet.Py
     """A sampled coarse volume decoded with the input's own detail D in place of the detail predictor's: how
     much of an inversion's error is the detail predictor's."""
     p = pipe.preset
-    j = p.levels - 1
     coarse = torch.from_numpy(coarse_scaled)[None, None].float() / p.coarse_scale
-    return volume_to_mesh(wavelet.reconstruct(coarse, {j: pyr.details[j]}, p.sizes, p.wavelet)[0, 0].numpy())
+    return volume_to_mesh(dataclasses.replace(pyr, coarse=coarse).compact(p.wavelet)[0, 0].numpy())
 
 
 def visible_surface(mesh, res: int) -> tuple[object, float]:
