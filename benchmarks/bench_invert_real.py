@@ -14,7 +14,8 @@ faithful inversion), of:
 - **representation**: the mesh's TSDF at the model's grid through the exact pyramid with the finest detail
   dropped, as the model represents shapes; no network involved. The floor for every row below
   (``--also-preset paper`` adds the same at that preset's grid, 256³ with J=3);
-- **decoder**: the mesh's own coarse volume C through the detail predictor and the inverse pyramid;
+- **decoder**: the mesh's own coarse volume C through the detail predictor and the inverse pyramid (with
+  ``--visible-res``, also against the visible surface: ``decoder_visible``);
 - **inverted, DDIM k**: the invert job (code = Enc(C), x_T by DDIM inversion in k steps, DDIM sampling back
   in k steps, refine_steps 0); the service's default is ``30:4/3e-3``.
   ``k:f`` adds f fixed-point iterations to each inversion step, Anderson-accelerated as the service runs
@@ -31,6 +32,10 @@ visible surface), and the CD of the representation and of each inversion against
 (columns ``*_visible``), and ``*_exact_detail_visible``: the same sampled coarse volume decoded with the
 input's own detail D instead of the detail predictor's, which separates the detail predictor's share of the
 error from the inversion's.
+
+``--interior visible`` gives the inversions and the representation rows the TSDF whose inside distances
+ignore faces hidden in the solid (``compute_tsdf(..., interior="visible")``; the visible surface itself is
+the same either way).
 
 with the seconds of each inversion in this process (the service adds upload, queueing and GLB encoding).
 """
@@ -56,6 +61,7 @@ from wavediff.models.representation import wavelet
 from wavediff.models.representation.mesh_io import load_normalized
 from wavediff.models.representation.meshing import volume_to_mesh
 from wavediff.models.representation.tsdf import compute_tsdf
+from wavediff.models.representation.upload import SURFACE_POINTS, MeshVolume
 
 REPO = Path(__file__).resolve().parents[1]
 FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
@@ -70,9 +76,12 @@ def cd_x1e3(a, b) -> float:
     return 1e3 * float(chamfer_distance(sample_surface(a, POINTS, seed=0), sample_surface(b, POINTS, seed=1)))
 
 
+INTERIOR = "faces"  # set from --interior
+
+
 def pyramid(p: Preset, mesh) -> tuple[wavelet.Pyramid, np.ndarray]:
     """The mesh's pyramid at the preset's grid, and its exact reconstruction with the finer details dropped."""
-    tsdf = torch.from_numpy(compute_tsdf(mesh, p.resolution, p.clip))[None, None]
+    tsdf = torch.from_numpy(compute_tsdf(mesh, p.resolution, p.clip, INTERIOR))[None, None]
     pyr = wavelet.decompose(tsdf, p.levels, p.wavelet)
     return pyr, pyr.compact(p.wavelet)[0, 0].numpy()
 
@@ -82,11 +91,12 @@ def ceilings(pipe: Pipeline, mesh, pyr: wavelet.Pyramid, exact: np.ndarray, othe
     """CD of the representation alone (also at ``other``'s grid, and against the ``visible`` surface) and of
     the decoder on the mesh's own C."""
     p = pipe.preset
-    decoded = pipe.decode(pyr.coarse * p.coarse_scale)[0]
+    decoded = volume_to_mesh(pipe.decode(pyr.coarse * p.coarse_scale)[0])
     exact_mesh = volume_to_mesh(exact)
-    out = {"representation": cd_x1e3(mesh, exact_mesh), "decoder": cd_x1e3(mesh, volume_to_mesh(decoded))}
+    out = {"representation": cd_x1e3(mesh, exact_mesh), "decoder": cd_x1e3(mesh, decoded)}
     if visible is not None:
         out["representation_visible"] = cd_x1e3(visible, exact_mesh)
+        out["decoder_visible"] = cd_x1e3(visible, decoded)
     if other is not None:
         out[f"representation_{other.name}"] = cd_x1e3(mesh, volume_to_mesh(pyramid(other, mesh)[1]))
     return out
@@ -98,6 +108,15 @@ def exact_detail_mesh(pipe: Pipeline, coarse_scaled: np.ndarray, pyr: wavelet.Py
     p = pipe.preset
     coarse = torch.from_numpy(coarse_scaled)[None, None].float() / p.coarse_scale
     return volume_to_mesh(dataclasses.replace(pyr, coarse=coarse).compact(p.wavelet)[0, 0].numpy())
+
+
+def upload(p: Preset, mesh):
+    """What an invert job gets of the mesh: the mesh itself, or with ``--interior visible`` its upload
+    (TSDF and surface sample, :class:`MeshVolume`) with that TSDF."""
+    if INTERIOR == "faces":
+        return mesh
+    surface = np.asarray(sample_surface(mesh, SURFACE_POINTS, seed=0), dtype=np.float32)
+    return MeshVolume(compute_tsdf(mesh, p.resolution, p.clip, INTERIOR), surface, len(mesh.faces))
 
 
 def visible_surface(mesh, res: int) -> tuple[object, float]:
@@ -157,10 +176,13 @@ def main() -> None:
                     help="Also measure against the input's visible surface: its TSDF's zero level set at this grid.")
     ap.add_argument("--precision", default="auto",
                     help="fp32, bf16 (emulated, seconds a call, on CPUs without AVX-512 BF16 / AMX) or auto")
+    ap.add_argument("--interior", choices=["faces", "visible"], default="faces",
+                    help="The input TSDF's inside distances: to the nearest face (the service's) or to the "
+                         "visible surface, ignoring faces hidden in the solid (compute_tsdf's interior).")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    global POINTS
-    POINTS = args.points
+    global POINTS, INTERIOR
+    POINTS, INTERIOR = args.points, args.interior
     torch.set_num_threads(args.threads)
     pipe = Pipeline.load(args.model, precision=args.precision)
     count_generator_calls(pipe)
@@ -185,7 +207,7 @@ def main() -> None:
         for k, fp, accelerate, tol, col in steps:
             pipe.noise_accelerate, pipe.iterated_noise_steps, pipe.noise_tolerance = accelerate, k, tol
             t0, calls = time.perf_counter(), CALLS["n"]
-            res = invert(pipe, mesh, steps=k, refine_steps=0, fixed_point=fp)
+            res = invert(pipe, upload(pipe.preset, mesh), steps=k, refine_steps=0, fixed_point=fp)
             row[f"{col}_s"] = time.perf_counter() - t0
             row[f"{col}_calls"] = CALLS["n"] - calls
             row[col], row[f"{col}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer
@@ -200,7 +222,7 @@ def main() -> None:
         rows.append(row)
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
-            *[c for c in ("hidden", "representation_visible") if c in rows[0]],
+            *[c for c in ("hidden", "representation_visible", "decoder_visible") if c in rows[0]],
             *[c for *_, col in steps
               for c in (col, f"{col}_zero_level", f"{col}_visible", f"{col}_exact_detail_visible") if c in rows[0]]]
     summary = {c: {"mean": statistics.mean(r[c] for r in rows), "median": statistics.median(r[c] for r in rows),

@@ -38,6 +38,25 @@ def test_distance_exact_vs_brute_force(furniture_dir) -> None:
     assert (brute_force_distance(pts[pick_far], mesh) >= 0.1 - 1e-6).all()
 
 
+def test_faces_hidden_inside_leave_the_field_of_the_visible_solid() -> None:
+    """``interior="visible"``: a box holding a smaller box's faces (a cushion sunk into its frame) gets the
+    outer box's field: the same signs and zero level set, and inside no dip toward 0 at the hidden faces
+    (which the default keeps)."""
+    outer = trimesh.creation.box(extents=(1.6, 1.2, 1.0))
+    hidden = trimesh.creation.box(extents=(0.9, 0.5, 0.45))
+    soup = trimesh.util.concatenate([outer, hidden])
+    n = 48
+    plain = compute_tsdf(normalize_mesh(outer), n)
+    with_hidden = compute_tsdf(normalize_mesh(soup), n, interior="visible")
+    assert np.abs(plain - compute_tsdf(normalize_mesh(soup), n)).max() > 0.05
+    np.testing.assert_array_equal(plain < 0, with_hidden < 0)
+    h = 2 / (n - 1)
+    assert np.abs(plain - with_hidden).max() <= h + 1e-6  # the lower bound is within one voxel
+    edge = ~np.all([np.roll(plain < 0, k, a) == (plain < 0) for a in range(3) for k in (1, -1)], axis=0)
+    np.testing.assert_array_equal(plain[edge], with_hidden[edge])  # all that marching cubes reads
+    assert with_hidden.min() == pytest.approx(-0.1)  # deep inside stays at the clip
+
+
 def test_open_mesh_sign_is_robust() -> None:
     """Holes do not flip the inside: a sphere with 20 faces removed, and a box missing one side."""
     sphere = trimesh.creation.icosphere(3)

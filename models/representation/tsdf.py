@@ -14,9 +14,20 @@ Why this design:
   number is continuous along it); the few left (boxed in by crossings) get their own winding number.
   A component whose samples disagree (it leaks through a hole) falls back to per-voxel winding
   numbers inside the band and on a stride-k subgrid beyond it, and its shell to per-voxel ones.
+- **Faces hidden inside the solid** (game and CAD assets often sink a cushion box into its frame: 45%
+  of a KayKit armchair's faces) count as surface for the distance, so they pull the field toward 0
+  deep inside. No level set shows that at full resolution, but a filtered field (the pyramid without
+  its finest detail) opens cavities and grooves there. ``interior="visible"`` instead raises each
+  inside voxel to its Euclidean distance to the nearest outside voxel less one voxel, a lower bound
+  of its distance to the boundary that leaves every voxel with an outside 6-neighbour (all that
+  marching cubes reads) as it was, so the zero level set stays the same (:func:`interior_to_visible`).
+  It is not the default: with the bundled chair model's detail predictor it makes real armchairs'
+  inversions worse (docs/inversion_real.md).
 """
 
 from __future__ import annotations
+
+from typing import Literal
 
 import numpy as np
 import trimesh
@@ -108,15 +119,33 @@ def _resolve_leaks(mesh: trimesh.Trimesh, unsigned: np.ndarray, shell: np.ndarra
     inside[far] = (winding_number(sub[uniq], mesh) > 0.5)[inv.ravel()]
 
 
-def compute_tsdf(mesh: trimesh.Trimesh, resolution: int = 256, clip: float = DEFAULT_CLIP) -> np.ndarray:
-    """float32 (N,N,N) TSDF, negative inside, clipped to ±clip; the mesh should be normalised first."""
+def compute_tsdf(mesh: trimesh.Trimesh, resolution: int = 256, clip: float = DEFAULT_CLIP,
+                 interior: Literal["faces", "visible"] = "faces") -> np.ndarray:
+    """float32 (N,N,N) TSDF, negative inside, clipped to ±clip; the mesh should be normalised first.
+    ``interior``: inside, the distance to the nearest face ("faces") or a bound of the distance to the
+    visible surface that ignores faces hidden in the solid ("visible"; see the module docstring)."""
+    if interior not in ("faces", "visible"):
+        raise ValueError(f"interior must be 'faces' or 'visible', not {interior!r}")
     if resolution < 8:
         raise ValueError("resolution must be at least 8")
     from wavediff.models.representation.narrowband import band_unsigned
 
     unsigned, cross = band_unsigned(mesh.vertices, mesh.faces, resolution, clip)
     inside = _sign_inside(mesh, unsigned, cross, clip)
-    return np.where(inside, -unsigned, unsigned).astype(np.float32)
+    depth = interior_to_visible(unsigned, inside, clip) if interior == "visible" else unsigned
+    return np.where(inside, -depth, unsigned).astype(np.float32)
+
+
+def interior_to_visible(unsigned: np.ndarray, inside: np.ndarray, clip: float) -> np.ndarray:
+    """Distances of inside voxels raised to their distance to the nearest outside voxel less one voxel
+    (a lower bound of the distance to the boundary), so faces hidden inside the solid stop pulling the
+    field toward 0; ``unsigned`` is clipped at ``clip`` and so is the result. Only the inside voxels of
+    the result are meant to be used."""
+    h = 2.0 / (unsigned.shape[0] - 1)
+    if inside.all() or not inside.any():
+        return unsigned
+    to_outside = ndimage.distance_transform_edt(inside) * h
+    return np.minimum(np.maximum(unsigned, to_outside - h), clip)
 
 
 def set_threads(threads: int) -> None:

@@ -1,4 +1,4 @@
-"""Procedural ``chair`` and ``table`` families with real structural variety.
+"""Procedural ``chair``, ``armchair`` and ``table`` families with real structural variety.
 
 Frame: y up, front toward +z, floor at y = 0 before normalisation. Every shape is deterministic per
 (family, seed) and records its part layout (part name → bounding box in the normalised frame), which
@@ -162,6 +162,62 @@ def make_chair(seed: int) -> ProceduralShape:
     return ProceduralShape("chair", seed, parts, attrs)
 
 
+def make_armchair(seed: int) -> ProceduralShape:
+    """An upholstered armchair: a body of rounded blocks (arms, back, seat frame) holding a seat cushion,
+    a back cushion that may recline, and loose pillows, with seams between the pieces. The ``chair``
+    family's boxes and slats have none of these, which real armchairs and lounge chairs are made of."""
+    r = np.random.default_rng([seed, 3])
+    w, d = r.uniform(0.75, 1.0), r.uniform(0.65, 0.9)
+    soft = r.uniform(0.01, 0.045)  # edge rounding of the upholstery
+    arms = bool(r.random() < 0.85)
+    arm_w = r.uniform(0.08, 0.2) if arms else 0.0
+    base = r.choice(["plinth", "legs", "legs"])
+    y_b = 0.0 if base == "plinth" else r.uniform(0.05, 0.16)
+    seat_top = y_b + r.uniform(0.2, 0.38)
+    cushion_t = r.uniform(0.08, 0.15)
+    back_t = r.uniform(0.1, 0.2)
+    top = seat_top + r.uniform(0.2, 0.5)
+    gap = r.uniform(0.0, 0.015)  # seam between cushions and body
+    parts: list[tuple[str, Primitive]] = []
+    if base == "legs":
+        t = r.uniform(0.04, 0.07)
+        style = str(r.choice(["square", "round"]))
+        for x in (-w / 2 + t, w / 2 - t):
+            for z in (-d / 2 + t, d / 2 - t):
+                parts.append(("legs", _leg(style, x, z, 0.0, y_b + 0.02, t)))
+    frame_top = seat_top - cushion_t - gap
+    inner = w / 2 - arm_w
+    parts.append(("seat", box_from_bounds((-inner, y_b, -d / 2), (inner, frame_top, d / 2), soft / 2)))
+    parts.append(("back", box_from_bounds((-w / 2, y_b, -d / 2), (w / 2, top, -d / 2 + back_t), soft)))
+    if arms:
+        arm_top = min(seat_top + r.uniform(0.08, 0.3), top)
+        front = d / 2 - r.uniform(0.0, 0.06)
+        rolled = r.uniform(soft, max(soft, arm_w * 0.45))  # up to a rolled arm, round across its width
+        for sign in (-1, 1):
+            lo, hi = (sign * w / 2, y_b, -d / 2), (sign * inner, arm_top, front)
+            parts.append(("arms", box_from_bounds(tuple(np.minimum(lo, hi)), tuple(np.maximum(lo, hi)), rolled)))
+    cx = inner - gap
+    recline = r.uniform(0.0, 0.3)
+    bc_t = r.uniform(0.08, 0.16)
+    bc_h = (top - seat_top) * r.uniform(0.8, 1.0)
+    bc_z = -d / 2 + back_t + gap + bc_t / 2 + np.sin(recline) * bc_h / 2
+    parts.append(("back", box_from_bounds((-cx, seat_top, bc_z - bc_t / 2), (cx, seat_top + bc_h, bc_z + bc_t / 2),
+                                          min(soft * 1.5, bc_t / 2.5), recline)))
+    seat_back = -d / 2 + back_t + gap
+    overhang = r.uniform(0.0, 0.03)
+    parts.append(("seat", box_from_bounds((-cx, frame_top + gap, seat_back), (cx, seat_top, d / 2 + overhang),
+                                          min(soft * 1.5, cushion_t / 2.5))))
+    pillows = int(r.choice([0, 0, 1, 2]))
+    for i in range(pillows):
+        pw, pt = r.uniform(0.2, max(0.2, min(0.35, cx))), r.uniform(0.07, 0.12)
+        x = 0.0 if pillows == 1 else (-1) ** i * (cx - pw / 2)
+        z = bc_z + bc_t / 2 + pt / 2 + np.sin(recline) * pw / 4
+        lo, hi = (x - pw / 2, seat_top, z - pt / 2), (x + pw / 2, seat_top + pw, z + pt / 2)
+        parts.append(("pillows", box_from_bounds(lo, hi, pt * 0.4, recline + r.uniform(0.1, 0.3))))
+    attrs = {"base": str(base), "arms": arms, "pillows": pillows, "reclined": bool(recline > 0.15)}
+    return ProceduralShape("armchair", seed, parts, attrs)
+
+
 def make_table(seed: int) -> ProceduralShape:
     r = np.random.default_rng([seed, 2])
     round_top = r.random() < 0.3
@@ -200,7 +256,8 @@ def make_table(seed: int) -> ProceduralShape:
     return ProceduralShape("table", seed, parts, attrs)
 
 
-FAMILIES: dict[str, Callable[[int], ProceduralShape]] = {"chair": make_chair, "table": make_table}
+FAMILIES: dict[str, Callable[[int], ProceduralShape]] = {"chair": make_chair, "armchair": make_armchair,
+                                                         "table": make_table}
 
 
 def make_shape(family: str, seed: int) -> ProceduralShape:

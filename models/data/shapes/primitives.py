@@ -1,7 +1,8 @@
-"""Axis-aligned SDF primitives (numpy, vectorised over (M, 3) points).
+"""SDF primitives (numpy, vectorised over (M, 3) points).
 
 Each primitive knows its exact SDF and its bounding box; a shape is the union (min) of parts, whose
-SDF is exact outside every part and a tight bound inside where parts overlap.
+SDF is exact outside every part and a tight bound inside where parts overlap. Boxes may have rounded
+edges and lean about the x axis, which upholstered shapes (cushions, pillows, reclined backs) need.
 """
 
 from __future__ import annotations
@@ -13,18 +14,37 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Box:
+    """Box of half-extents ``half``; ``radius`` rounds its edges (within ``half``), ``tilt`` turns it
+    about the x axis through its centre (radians; positive leans its top toward −z, backward)."""
+
     centre: tuple[float, float, float]
     half: tuple[float, float, float]
+    radius: float = 0.0
+    tilt: float = 0.0
+
+    def _local(self, p: np.ndarray) -> np.ndarray:
+        q = p - np.asarray(self.centre)
+        if self.tilt == 0.0:
+            return q
+        c, s = np.cos(self.tilt), np.sin(self.tilt)
+        y, z = q[..., 1], q[..., 2]  # undo the lean: the box frame is the world turned back by tilt
+        return np.stack([q[..., 0], c * y - s * z, s * y + c * z], axis=-1)
 
     def sdf(self, p: np.ndarray) -> np.ndarray:
-        q = np.abs(p - np.asarray(self.centre)) - np.asarray(self.half)
+        q = np.abs(self._local(p)) - (np.asarray(self.half) - self.radius)
         outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
         inside = np.minimum(q.max(axis=-1), 0.0)
-        return outside + inside
+        return outside + inside - self.radius
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         c, h = np.asarray(self.centre), np.asarray(self.half)
-        return c - h, c + h
+        if self.tilt == 0.0:
+            return c - h, c + h
+        cs, sn = np.cos(self.tilt), np.sin(self.tilt)
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
+        world = np.stack([corners[:, 0], cs * corners[:, 1] + sn * corners[:, 2],
+                          -sn * corners[:, 1] + cs * corners[:, 2]], axis=-1)
+        return c + world.min(axis=0), c + world.max(axis=0)
 
 
 @dataclass(frozen=True)
@@ -53,6 +73,8 @@ class Cylinder:
 Primitive = Box | Cylinder
 
 
-def box_from_bounds(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> Box:
+def box_from_bounds(lo: tuple[float, float, float], hi: tuple[float, float, float], radius: float = 0.0,
+                    tilt: float = 0.0) -> Box:
+    """The box spanning [lo, hi] before any tilt (which turns it about its centre)."""
     lo_a, hi_a = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-    return Box(tuple((lo_a + hi_a) / 2), tuple((hi_a - lo_a) / 2))
+    return Box(tuple((lo_a + hi_a) / 2), tuple((hi_a - lo_a) / 2), radius, tilt)
