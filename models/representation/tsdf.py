@@ -18,9 +18,10 @@ Why this design:
   of a KayKit armchair's faces) count as surface for the distance, so they pull the field toward 0
   deep inside. No level set shows that at full resolution, but a filtered field (the pyramid without
   its finest detail) opens cavities and grooves there. ``interior="visible"`` instead raises each
-  inside voxel to its Euclidean distance to the nearest outside voxel less one voxel, a lower bound
-  of its distance to the boundary that leaves every voxel with an outside 6-neighbour (all that
-  marching cubes reads) as it was, so the zero level set stays the same (:func:`interior_to_visible`).
+  inside voxel to its Euclidean distance to the nearest outside voxel less one voxel: a lower bound
+  of its distance to the boundary wherever the outside is at least a voxel wide (a narrower gap, which
+  no voxel samples, loses the dip it left). It leaves every voxel with an outside 6-neighbour (all
+  that marching cubes reads) as it was, so the zero level set stays the same (:func:`interior_to_visible`).
   It is not the default: with the bundled chair model's detail predictor it makes real armchairs'
   inversions worse (docs/inversion_real.md).
 """
@@ -138,9 +139,9 @@ def compute_tsdf(mesh: trimesh.Trimesh, resolution: int = 256, clip: float = DEF
 
 def interior_to_visible(unsigned: np.ndarray, inside: np.ndarray, clip: float) -> np.ndarray:
     """Distances of inside voxels raised to their distance to the nearest outside voxel less one voxel
-    (a lower bound of the distance to the boundary), so faces hidden inside the solid stop pulling the
-    field toward 0; ``unsigned`` is clipped at ``clip`` and so is the result. Only the inside voxels of
-    the result are meant to be used."""
+    (a lower bound of the distance to the boundary where the outside is at least a voxel wide), so faces
+    hidden inside the solid stop pulling the field toward 0. ``unsigned`` is clipped at ``clip``, and so is
+    the result; only its inside voxels are meant to be used."""
     h = 2.0 / (unsigned.shape[0] - 1)
     if inside.all() or not inside.any():
         return unsigned
