@@ -61,7 +61,7 @@ from wavediff.models.representation import wavelet
 from wavediff.models.representation.mesh_io import load_normalized
 from wavediff.models.representation.meshing import volume_to_mesh
 from wavediff.models.representation.tsdf import compute_tsdf
-from wavediff.models.representation.upload import SURFACE_POINTS, MeshVolume
+from wavediff.models.representation.upload import volume_of_mesh
 
 REPO = Path(__file__).resolve().parents[1]
 FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
@@ -79,10 +79,11 @@ def cd_x1e3(a, b) -> float:
 INTERIOR = "faces"  # set from --interior
 
 
-def pyramid(p: Preset, mesh) -> tuple[wavelet.Pyramid, np.ndarray]:
-    """The mesh's pyramid at the preset's grid, and its exact reconstruction with the finer details dropped."""
-    tsdf = torch.from_numpy(compute_tsdf(mesh, p.resolution, p.clip, INTERIOR))[None, None]
-    pyr = wavelet.decompose(tsdf, p.levels, p.wavelet)
+def pyramid(p: Preset, mesh, tsdf: np.ndarray | None = None) -> tuple[wavelet.Pyramid, np.ndarray]:
+    """The mesh's pyramid at the preset's grid (from ``tsdf`` where the caller has it), and its exact
+    reconstruction with the finer details dropped."""
+    volume = compute_tsdf(mesh, p.resolution, p.clip, INTERIOR) if tsdf is None else tsdf
+    pyr = wavelet.decompose(torch.from_numpy(volume)[None, None], p.levels, p.wavelet)
     return pyr, pyr.compact(p.wavelet)[0, 0].numpy()
 
 
@@ -113,10 +114,7 @@ def exact_detail_mesh(pipe: Pipeline, coarse_scaled: np.ndarray, pyr: wavelet.Py
 def upload(p: Preset, mesh):
     """What an invert job gets of the mesh: the mesh itself, or with ``--interior visible`` its upload
     (TSDF and surface sample, :class:`MeshVolume`) with that TSDF."""
-    if INTERIOR == "faces":
-        return mesh
-    surface = np.asarray(sample_surface(mesh, SURFACE_POINTS, seed=0), dtype=np.float32)
-    return MeshVolume(compute_tsdf(mesh, p.resolution, p.clip, INTERIOR), surface, len(mesh.faces))
+    return mesh if INTERIOR == "faces" else volume_of_mesh(mesh, p.resolution, p.clip, INTERIOR)
 
 
 def visible_surface(mesh, res: int) -> tuple[object, float]:
@@ -200,14 +198,15 @@ def main() -> None:
     for path in paths:
         mesh = load_normalized(path.read_bytes(), file_type=path.suffix[1:])
         visible, hidden = visible_surface(mesh, args.visible_res) if args.visible_res else (None, None)
-        pyr, exact = pyramid(pipe.preset, mesh)
+        job_input = upload(pipe.preset, mesh)  # once per mesh, as the TSDF of the pyramid below
+        pyr, exact = pyramid(pipe.preset, mesh, getattr(job_input, "tsdf", None))
         row: dict = {"mesh": path.name, "sampling_floor": cd_x1e3(mesh, mesh),
                      **ceilings(pipe, mesh, pyr, exact, other, visible),
                      **({"hidden": hidden} if visible is not None else {})}
         for k, fp, accelerate, tol, col in steps:
             pipe.noise_accelerate, pipe.iterated_noise_steps, pipe.noise_tolerance = accelerate, k, tol
             t0, calls = time.perf_counter(), CALLS["n"]
-            res = invert(pipe, upload(pipe.preset, mesh), steps=k, refine_steps=0, fixed_point=fp)
+            res = invert(pipe, job_input, steps=k, refine_steps=0, fixed_point=fp)
             row[f"{col}_s"] = time.perf_counter() - t0
             row[f"{col}_calls"] = CALLS["n"] - calls
             row[col], row[f"{col}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer

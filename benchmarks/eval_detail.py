@@ -82,12 +82,10 @@ def main() -> None:
         raise SystemExit(f"the models use different grids {sorted(sizes)}; compare models of one grid")
     globs = [g for g in args.meshes.lower().split(",") if g]
     pairs = real_pairs(next(iter(pipes.values())), globs) if globs else {}
-    result: dict[str, dict] = {}
-    for m, pipe in pipes.items():
-        res: dict[str, dict] = {"sets": {s: on_set(pipe, s) for s in args.data.split(",") if s}}
-        res["real"] = {name: float(errors(pipe, c[None], d[None])[1][0]) for name, (c, d) in pairs.items()}
-        result[m] = res
     sets = [s for s in args.data.split(",") if s]
+    result = {m: {"sets": {s: on_set(pipe, s) for s in sets},
+                  "real": {name: float(errors(pipe, c[None], d[None])[1][0]) for name, (c, d) in pairs.items()}}
+              for m, pipe in pipes.items()}
     print("| model | " + " | ".join(f"{Path(s).name}: MSE / median rel. L2" for s in sets)
           + (" | real: mean / median / worst rel. L2" if pairs else "") + " |")
     print("|---" * (1 + len(sets) + bool(pairs)) + "|")

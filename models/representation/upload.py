@@ -8,8 +8,12 @@ and memory budget (:mod:`wavediff.worker.sandbox`) and get back a few megabytes,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import trimesh
 
 SURFACE_POINTS = 2048  # what the inversion's Chamfer distance compares
 
@@ -26,11 +30,18 @@ class MeshVolume:
 def mesh_volume(data: bytes, file_type: str | None, resolution: int, clip: float,
                 max_faces: int | None = None) -> MeshVolume:
     """Parse, validate and normalise ``data``, then its TSDF and surface sample (deterministic)."""
-    from wavediff.models.evaluation.sampling import sample_surface
     from wavediff.models.representation.mesh_io import DEFAULT_MAX_FACES, load_normalized
-    from wavediff.models.representation.tsdf import compute_tsdf
 
     mesh = load_normalized(data, file_type=file_type, max_faces=max_faces or DEFAULT_MAX_FACES)
-    sdf = compute_tsdf(mesh, resolution, clip).astype(np.float32, copy=False)
+    return volume_of_mesh(mesh, resolution, clip)
+
+
+def volume_of_mesh(mesh: trimesh.Trimesh, resolution: int, clip: float,
+                   interior: Literal["faces", "visible"] = "faces") -> MeshVolume:
+    """A normalised mesh's TSDF (``interior`` as in :func:`compute_tsdf`) and surface sample."""
+    from wavediff.models.evaluation.sampling import sample_surface
+    from wavediff.models.representation.tsdf import compute_tsdf
+
+    sdf = compute_tsdf(mesh, resolution, clip, interior).astype(np.float32, copy=False)
     surface = np.asarray(sample_surface(mesh, SURFACE_POINTS, seed=0), dtype=np.float32)
     return MeshVolume(sdf, surface, int(len(mesh.faces)))

@@ -24,11 +24,7 @@ class Box:
 
     def _local(self, p: np.ndarray) -> np.ndarray:
         q = p - np.asarray(self.centre)
-        if self.tilt == 0.0:
-            return q
-        c, s = np.cos(self.tilt), np.sin(self.tilt)
-        y, z = q[..., 1], q[..., 2]  # undo the lean: the box frame is the world turned back by tilt
-        return np.stack([q[..., 0], c * y - s * z, s * y + c * z], axis=-1)
+        return q if self.tilt == 0.0 else _turn_x(q, self.tilt)  # undo the lean
 
     def sdf(self, p: np.ndarray) -> np.ndarray:
         q = np.abs(self._local(p)) - (np.asarray(self.half) - self.radius)
@@ -40,11 +36,16 @@ class Box:
         c, h = np.asarray(self.centre), np.asarray(self.half)
         if self.tilt == 0.0:
             return c - h, c + h
-        cs, sn = np.cos(self.tilt), np.sin(self.tilt)
         corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
-        world = np.stack([corners[:, 0], cs * corners[:, 1] + sn * corners[:, 2],
-                          -sn * corners[:, 1] + cs * corners[:, 2]], axis=-1)
+        world = _turn_x(corners, -self.tilt)
         return c + world.min(axis=0), c + world.max(axis=0)
+
+
+def _turn_x(v: np.ndarray, angle: float) -> np.ndarray:
+    """(..., 3) vectors turned by ``angle`` about the x axis (+y toward +z)."""
+    c, s = np.cos(angle), np.sin(angle)
+    y, z = v[..., 1], v[..., 2]
+    return np.stack([v[..., 0], c * y - s * z, s * y + c * z], axis=-1)
 
 
 @dataclass(frozen=True)
