@@ -76,7 +76,7 @@ def cd_x1e3(a, b) -> float:
     return 1e3 * float(chamfer_distance(sample_surface(a, POINTS, seed=0), sample_surface(b, POINTS, seed=1)))
 
 
-INTERIOR = "faces"  # set from --interior
+INTERIOR = "faces"  # set from --interior (default: the model's upload_interior)
 
 
 def pyramid(p: Preset, mesh, tsdf: np.ndarray | None = None) -> tuple[wavelet.Pyramid, np.ndarray]:
@@ -112,9 +112,9 @@ def exact_detail_mesh(pipe: Pipeline, coarse_scaled: np.ndarray, pyr: wavelet.Py
 
 
 def upload(p: Preset, mesh):
-    """What an invert job gets of the mesh: the mesh itself, or with ``--interior visible`` its upload
-    (TSDF and surface sample, :class:`MeshVolume`) with that TSDF."""
-    return mesh if INTERIOR == "faces" else volume_of_mesh(mesh, p.resolution, p.clip, INTERIOR)
+    """What an invert job gets of the mesh: its upload (TSDF with ``--interior``'s inside, and surface
+    sample, :class:`MeshVolume`)."""
+    return volume_of_mesh(mesh, p.resolution, p.clip, INTERIOR)
 
 
 def visible_surface(mesh, res: int) -> tuple[object, float]:
@@ -174,15 +174,16 @@ def main() -> None:
                     help="Also measure against the input's visible surface: its TSDF's zero level set at this grid.")
     ap.add_argument("--precision", default="auto",
                     help="fp32, bf16 (emulated, seconds a call, on CPUs without AVX-512 BF16 / AMX) or auto")
-    ap.add_argument("--interior", choices=["faces", "visible"], default="faces",
-                    help="The input TSDF's inside distances: to the nearest face (the service's) or to the "
-                         "visible surface, ignoring faces hidden in the solid (compute_tsdf's interior).")
+    ap.add_argument("--interior", choices=["faces", "visible"], default=None,
+                    help="The input TSDF's inside distances: to the nearest face or to the visible surface, "
+                         "ignoring faces hidden in the solid (compute_tsdf's interior; default: the model's "
+                         "upload_interior, as the service converts uploads).")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     global POINTS, INTERIOR
-    POINTS, INTERIOR = args.points, args.interior
     torch.set_num_threads(args.threads)
     pipe = Pipeline.load(args.model, precision=args.precision)
+    POINTS, INTERIOR = args.points, args.interior or pipe.preset.upload_interior
     count_generator_calls(pipe)
     if args.join_gaps is not None:
         pipe.join_gaps = args.join_gaps
@@ -199,7 +200,7 @@ def main() -> None:
         mesh = load_normalized(path.read_bytes(), file_type=path.suffix[1:])
         visible, hidden = visible_surface(mesh, args.visible_res) if args.visible_res else (None, None)
         job_input = upload(pipe.preset, mesh)  # once per mesh, as the TSDF of the pyramid below
-        pyr, exact = pyramid(pipe.preset, mesh, getattr(job_input, "tsdf", None))
+        pyr, exact = pyramid(pipe.preset, mesh, job_input.tsdf)
         row: dict = {"mesh": path.name, "sampling_floor": cd_x1e3(mesh, mesh),
                      **ceilings(pipe, mesh, pyr, exact, other, visible),
                      **({"hidden": hidden} if visible is not None else {})}

@@ -38,6 +38,7 @@ class EncoderConfig:
 
 
 ENCODER_HEADS = ("flatten", "mean")
+UPLOAD_INTERIORS = ("faces", "visible")
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,15 @@ class Preset:
     # Largest iso-level offset that meshing may use to join a surface that falls into pieces
     # (models.representation.meshing); 0 is the paper's plain zero level set.
     join_gaps: float = 0.0
+    # How an uploaded mesh's TSDF treats faces hidden inside the solid (compute_tsdf's ``interior``):
+    # "faces", the distance to the nearest face, hidden ones included, or "visible", which ignores them.
+    # Which one a model inverts best depends on the data its detail predictor learnt (its model card).
+    upload_interior: str = "faces"
     extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.upload_interior not in UPLOAD_INTERIORS:
+            raise ValueError(f"upload_interior must be one of {UPLOAD_INTERIORS}, not {self.upload_interior!r}")
 
     @property
     def sizes(self) -> list[int]:

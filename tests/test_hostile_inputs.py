@@ -122,6 +122,15 @@ def test_sandbox_converts_a_mesh_like_the_worker_would(sandbox: MeshSandbox) -> 
     here, there = in_process_volume(data, "obj", 32, 0.1), sandbox.volume(data, "obj", 32, 0.1)
     assert there.faces == here.faces == 320
     assert (there.tsdf == here.tsdf).all() and (there.surface == here.surface).all()
+    # a box hidden inside another: the visible-surface TSDF ignores its faces, in the child as here
+    nested = trimesh.util.concatenate([trimesh.creation.box((1.0, 1.0, 1.0)), trimesh.creation.box((0.4, 0.4, 0.4))])
+    data = export_mesh(nested, "obj")
+    faces = sandbox.volume(data, "obj", 32, 0.1)
+    here = in_process_volume(data, "obj", 32, 0.1, interior="visible")
+    there = sandbox.volume(data, "obj", 32, 0.1, interior="visible")
+    assert (there.tsdf == here.tsdf).all() and there.faces == faces.faces == 24
+    # deeper where the hidden box's faces pulled the field toward 0, the same elsewhere
+    assert (there.tsdf <= faces.tsdf).all() and (there.tsdf < faces.tsdf - 0.05).sum() > 100
 
 
 def test_sandbox_times_out_then_serves_the_next_mesh(sandbox: MeshSandbox) -> None:

@@ -93,6 +93,26 @@ def test_resume_matches_uninterrupted(tiny_data: Path, tmp_path: Path) -> None:
         Trainer(_cfg("generator", tiny_data, tmp_path / "b", steps=10))
 
 
+def test_cosine_schedule_decays_to_zero_and_a_resumed_run_follows_it(tiny_data: Path, tmp_path: Path) -> None:
+    from wavediff.models.training.trainer import scheduled_lr
+
+    assert scheduled_lr(1e-3, "constant", 7, 10) == 1e-3
+    lrs = [scheduled_lr(1e-3, "cosine", k, 10) for k in range(11)]
+    assert lrs[0] == pytest.approx(1e-3) and lrs[5] == pytest.approx(5e-4) and lrs[10] == pytest.approx(0.0)
+    assert all(a > b for a, b in zip(lrs, lrs[1:], strict=False))
+    with pytest.raises(ValueError, match="lr_schedule"):
+        Trainer(_cfg("detail", tiny_data, tmp_path / "x", steps=4, lr_schedule="linear"))
+    straight = Trainer(_cfg("detail", tiny_data, tmp_path / "a", steps=6, lr_schedule="cosine"))
+    straight.train()
+    assert straight.opt.param_groups[0]["lr"] == pytest.approx(scheduled_lr(2e-3, "cosine", 5, 6))
+    part = Trainer(_cfg("detail", tiny_data, tmp_path / "b", steps=6, lr_schedule="cosine"))
+    part.train(steps=3)
+    resumed = Trainer(_cfg("detail", tiny_data, tmp_path / "b", steps=6, lr_schedule="cosine"), resume=True)
+    resumed.train()
+    for k, v in straight.nets["detail"].state_dict().items():
+        torch.testing.assert_close(resumed.nets["detail"].state_dict()[k], v, rtol=1e-4, atol=1e-5)
+
+
 def test_export_round_trip(tiny_data: Path, tmp_path: Path) -> None:
     g = Trainer(_cfg("generator", tiny_data, tmp_path / "g", steps=5))
     g.train()

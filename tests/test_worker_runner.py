@@ -72,6 +72,28 @@ def test_a_seed_gives_the_same_shape_alone_or_in_a_batch(pipe: object) -> None:
     assert list(chunked.shapes[0].files) == ["glb", "obj"]
 
 
+def test_an_invert_job_converts_its_upload_with_the_model_s_interior(pipe: object, monkeypatch) -> None:
+    from wavediff.client.contract import InvertRequest
+    from wavediff.models.errors import InvalidMesh
+    from wavediff.worker.runner import run_invert
+
+    seen: list[object] = []
+
+    def volume(*args: object, **kwargs: object) -> object:
+        seen.append(kwargs.get("interior"))
+        raise InvalidMesh("recorded")
+
+    options = RunOptions(mesh_volume=volume)
+    job = JobInput("i", InvertRequest(), {"file_type": "obj"}, payload=b"o")
+    for interior in ("faces", "visible"):
+        monkeypatch.setattr(pipe, "preset", pipe.preset.with_(upload_interior=interior))  # type: ignore[attr-defined]
+        with pytest.raises(InvalidMesh):
+            run_invert(pipe, [job], lambda *s: None, options)  # type: ignore[arg-type]
+    assert seen == ["faces", "visible"]
+    with pytest.raises(ValueError, match="upload_interior"):
+        pipe.preset.with_(upload_interior="hull")  # type: ignore[attr-defined]
+
+
 def test_progress_returning_false_cancels(pipe: object) -> None:
     errors = pytest.importorskip("wavediff.models.errors")
     with pytest.raises(errors.Canceled):

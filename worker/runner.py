@@ -202,7 +202,7 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     check_progress(progress, "encoding", 0, 1)
     t0 = time.perf_counter()
     volume = options.mesh_volume(job.payload, job.params.get("file_type"), pipe.preset.resolution, pipe.preset.clip,
-                                 timeout_s=job.time_left())
+                                 timeout_s=job.time_left(), interior=pipe.preset.upload_interior)
     upload_s = time.perf_counter() - t0
     res = invert(pipe, volume, seed=request.seed, sampler=sampler,
                  steps=steps, refine_steps=request.run_refine_steps(), refine_target=request.refine_target,
@@ -259,7 +259,7 @@ def run_manipulation(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     request = job.request
     assert isinstance(request, ManipulationRequest)
     _, steps = pipe.card.sampling(request)
-    volume = functools.partial(options.mesh_volume, timeout_s=job.time_left())
+    volume = functools.partial(options.mesh_volume, timeout_s=job.time_left(), interior=pipe.preset.upload_interior)
     made, timings = manipulate(pipe, request, steps, job.latents, job.payload, progress, options.max_batch, volume)
     t0 = time.perf_counter()
     shapes = [export_shape(m.mesh, request.format, m.code, m.meta, options.formats) for m in made]

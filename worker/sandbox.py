@@ -23,13 +23,13 @@ from wavediff.client.errors import ERROR_CLASSES, InvalidMesh, MeshTooComplex
 from wavediff.worker.protocol import die_with_parent
 
 if TYPE_CHECKING:  # pragma: no cover
-    from wavediff.models.representation.upload import MeshVolume
+    from wavediff.models.representation.upload import Interior, MeshVolume
 
 log = logging.getLogger("wavediff.worker.sandbox")
 
 VolumeFn = Callable[..., "MeshVolume"]
-"""``(data, file_type, resolution, clip, max_faces=None, timeout_s=None) -> MeshVolume``: an upload's
-conversion, in this process (:func:`in_process_volume`) or in a :class:`MeshSandbox`."""
+"""``(data, file_type, resolution, clip, max_faces=None, timeout_s=None, interior="faces") -> MeshVolume``:
+an upload's conversion, in this process (:func:`in_process_volume`) or in a :class:`MeshSandbox`."""
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ class SandboxLimits:
 
 
 def _child(conn: Connection, limits: SandboxLimits) -> None:
-    """The child's loop: one request (data, file_type, resolution, clip, max_faces) → one reply."""
+    """The child's loop: one request (data, file_type, resolution, clip, max_faces, interior) → one reply."""
     die_with_parent()
     if limits.memory_mb > 0:
         import resource
@@ -110,7 +110,8 @@ class MeshSandbox:
         return parent
 
     def volume(self, data: bytes, file_type: str | None, resolution: int, clip: float,
-               max_faces: int | None = None, timeout_s: float | None = None) -> MeshVolume:
+               max_faces: int | None = None, timeout_s: float | None = None, interior: Interior = "faces"
+               ) -> MeshVolume:
         """The upload's TSDF and surface sample, or :class:`MeshTooComplex` / :class:`InvalidMesh`."""
         limit = self.limits.timeout_s if timeout_s is None else timeout_s
         if self.limits.timeout_s > 0:
@@ -118,7 +119,7 @@ class MeshSandbox:
         with self._lock:
             conn = self._ensure(timeout_s=120.0)
             t0 = time.monotonic()
-            conn.send((data, file_type, resolution, clip, max_faces))
+            conn.send((data, file_type, resolution, clip, max_faces, interior))
             if not conn.poll(limit if limit > 0 else None):
                 self._kill()
                 raise MeshTooComplex(
@@ -168,9 +169,10 @@ class MeshSandbox:
 
 
 def in_process_volume(data: bytes, file_type: str | None, resolution: int, clip: float,
-                      max_faces: int | None = None, timeout_s: float | None = None) -> MeshVolume:
+                      max_faces: int | None = None, timeout_s: float | None = None, interior: Interior = "faces"
+                      ) -> MeshVolume:
     """The same stage in this process, without budgets: for tests, the CLI and ``--mesh-sandbox off``."""
     from wavediff.models.representation.upload import mesh_volume
 
-    return mesh_volume(data, file_type, resolution, clip, max_faces)
+    return mesh_volume(data, file_type, resolution, clip, max_faces, interior)
 

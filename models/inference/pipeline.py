@@ -314,10 +314,12 @@ class Pipeline:
         return [ShapeCode(z) for z in self.encode(coarse_scaled / self.preset.coarse_scale).cpu().numpy()]
 
     def coarse_of_mesh(self, mesh: trimesh.Trimesh) -> torch.Tensor:
-        """Normalised mesh → TSDF at the preset's grid → coarse volume (1,1,C,C,C), unscaled."""
+        """Normalised mesh → TSDF at the preset's grid (inside as its ``upload_interior``) → coarse volume
+        (1,1,C,C,C), unscaled."""
         from wavediff.models.representation.tsdf import compute_tsdf
 
-        return self.coarse_of_tsdf(compute_tsdf(mesh, self.preset.resolution, self.preset.clip))
+        p = self.preset
+        return self.coarse_of_tsdf(compute_tsdf(mesh, p.resolution, p.clip, p.upload_interior))  # type: ignore[arg-type]
 
     def coarse_of_tsdf(self, sdf: np.ndarray) -> torch.Tensor:
         """A TSDF on the preset's grid → coarse volume (1,1,C,C,C), unscaled."""

@@ -15,6 +15,7 @@ import numpy as np
 if TYPE_CHECKING:
     import trimesh
 
+Interior = Literal["faces", "visible"]  # compute_tsdf's treatment of faces hidden in the solid
 SURFACE_POINTS = 2048  # what the inversion's Chamfer distance compares
 
 
@@ -28,16 +29,15 @@ class MeshVolume:
 
 
 def mesh_volume(data: bytes, file_type: str | None, resolution: int, clip: float,
-                max_faces: int | None = None) -> MeshVolume:
+                max_faces: int | None = None, interior: Interior = "faces") -> MeshVolume:
     """Parse, validate and normalise ``data``, then its TSDF and surface sample (deterministic)."""
     from wavediff.models.representation.mesh_io import DEFAULT_MAX_FACES, load_normalized
 
     mesh = load_normalized(data, file_type=file_type, max_faces=max_faces or DEFAULT_MAX_FACES)
-    return volume_of_mesh(mesh, resolution, clip)
+    return volume_of_mesh(mesh, resolution, clip, interior)
 
 
-def volume_of_mesh(mesh: trimesh.Trimesh, resolution: int, clip: float,
-                   interior: Literal["faces", "visible"] = "faces") -> MeshVolume:
+def volume_of_mesh(mesh: trimesh.Trimesh, resolution: int, clip: float, interior: Interior = "faces") -> MeshVolume:
     """A normalised mesh's TSDF (``interior`` as in :func:`compute_tsdf`) and surface sample."""
     from wavediff.models.evaluation.sampling import sample_surface
     from wavediff.models.representation.tsdf import compute_tsdf

@@ -31,6 +31,14 @@ from wavediff.models.nn.networks import detail_input
 from wavediff.models.precision import resolve_precision
 
 ROLES = ("generator", "detail")
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def scheduled_lr(base: float, schedule: str, step: int, steps: int) -> float:
+    """The learning rate of optimiser step ``step`` (0-based) of a run of ``steps``."""
+    if schedule == "cosine":
+        return base * 0.5 * (1.0 + float(np.cos(np.pi * min(1.0, step / max(1, steps)))))
+    return base
 
 
 @dataclass
@@ -43,6 +51,9 @@ class TrainConfig:
     steps: int = 10_000
     batch_size: int = 8
     lr: float = 1e-4
+    # "constant", or "cosine": lr · ½(1 + cos(π·step/steps)), down to 0 at ``steps``. A warm start from
+    # bundled weights ends where a constant rate would keep hopping around the minimum it found.
+    lr_schedule: str = "constant"
     grad_clip: float = 1.0
     ema_decay: float = 0.999
     ckpt_every: int = 500
@@ -80,6 +91,8 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, resume: bool = False):
         if cfg.role not in ROLES:
             raise ValueError(f"role must be one of {ROLES}")
+        if cfg.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}")
         self.cfg = cfg
         self.out = Path(cfg.out)
         self.device = cfg.device
@@ -266,6 +279,8 @@ class Trainer:
         coarse = coarse.to(self.device, memory_format=self.memory_format)
         detail = detail.to(self.device) if detail is not None else None
         g = _step_generator(self.cfg.seed, self.step, self.device)
+        for group in self.opt.param_groups:
+            group["lr"] = scheduled_lr(self.cfg.lr, self.cfg.lr_schedule, self.step, self.cfg.steps)
         with (torch.autocast("cuda", dtype=torch.float16, enabled=self.amp),
               torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16)):
             loss = self.loss(self.step_nets, coarse, detail, g).float()

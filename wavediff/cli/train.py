@@ -37,6 +37,8 @@ _PRECISION = typer.Option("auto", "--precision", help="CPU arithmetic: auto (bf1
                           "BF16, else fp32), bf16 autocast (weights stay fp32), or fp32.")
 _CHANNELS_LAST = typer.Option(None, "--channels-last/--contiguous",
                               help="Memory layout of the 3-D volumes (default: the faster measured for the precision).")
+_LR_SCHEDULE = typer.Option("constant", "--lr-schedule",
+                            help="constant, or cosine (decays to 0 at --steps; a resumed run keeps its --steps).")
 _COMPILE = typer.Option(False, "--compile", help="torch.compile each network (minutes of start-up).")
 
 
@@ -53,12 +55,13 @@ def generator_cmd(data: Path = _DATA, preset: str = _PRESET,
                       1.0, "--high-t-weight", min=1.0,
                       help="γ: weigh each t's ε-MSE by clip(1/SNR, 1, γ) (1 = the paper's uniform loss)."),
                   precision: str = _PRECISION, channels_last: bool | None = _CHANNELS_LAST,
-                  compile: bool = _COMPILE) -> None:
+                  compile: bool = _COMPILE, lr_schedule: str = _LR_SCHEDULE) -> None:
     """Train the coarse-volume diffusion generator (ε-prediction MSE)."""
     _run("generator", data, out, val_data, init_from, resume, preset=preset, encoder=encoder, steps=steps,
          batch_size=batch_size, lr=lr, grad_clip=grad_clip, ema_decay=ema_decay, ckpt_every=ckpt_every,
          sample_every=sample_every, seed=seed, device=device, threads=threads, amp=amp,
-         high_t_weight=high_t_weight, precision=precision, channels_last=channels_last, compile=compile)
+         high_t_weight=high_t_weight, precision=precision, channels_last=channels_last, compile=compile,
+         lr_schedule=lr_schedule)
 
 
 @app.command("detail")
@@ -68,11 +71,12 @@ def detail_cmd(data: Path = _DATA, preset: str = _PRESET, out: Path = typer.Opti
                val_data: Path | None = _VAL, seed: int = 0, device: str = _DEVICE, threads: int = _THREADS,
                resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT,
                precision: str = _PRECISION, channels_last: bool | None = _CHANNELS_LAST,
-               compile: bool = _COMPILE) -> None:
+               compile: bool = _COMPILE, lr_schedule: str = _LR_SCHEDULE) -> None:
     """Train the detail predictor (MSE regression coarse → detail)."""
     _run("detail", data, out, val_data, init_from, resume, preset=preset, steps=steps, batch_size=batch_size,
          lr=lr, grad_clip=grad_clip, ema_decay=ema_decay, ckpt_every=ckpt_every, seed=seed, device=device,
-         threads=threads, amp=amp, precision=precision, channels_last=channels_last, compile=compile)
+         threads=threads, amp=amp, precision=precision, channels_last=channels_last, compile=compile,
+         lr_schedule=lr_schedule)
 
 
 @app.command("detail-pairs")
