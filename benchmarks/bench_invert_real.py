@@ -57,7 +57,7 @@ from wavediff.models.config import Preset, get_preset
 from wavediff.models.evaluation import chamfer_distance, sample_surface
 from wavediff.models.inference.inversion import invert
 from wavediff.models.inference.pipeline import Pipeline
-from wavediff.models.representation import wavelet
+from wavediff.models.representation import INTERIORS, wavelet
 from wavediff.models.representation.mesh_io import load_normalized
 from wavediff.models.representation.meshing import volume_to_mesh
 from wavediff.models.representation.tsdf import compute_tsdf
@@ -174,7 +174,7 @@ def main() -> None:
                     help="Also measure against the input's visible surface: its TSDF's zero level set at this grid.")
     ap.add_argument("--precision", default="auto",
                     help="fp32, bf16 (emulated, seconds a call, on CPUs without AVX-512 BF16 / AMX) or auto")
-    ap.add_argument("--interior", choices=["faces", "visible"], default=None,
+    ap.add_argument("--interior", choices=INTERIORS, default=None,
                     help="The input TSDF's inside distances: to the nearest face or to the visible surface, "
                          "ignoring faces hidden in the solid (compute_tsdf's interior; default: the model's "
                          "upload_interior, as the service converts uploads).")

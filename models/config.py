@@ -6,6 +6,7 @@ import json
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+from wavediff.models.representation import INTERIORS, Interior
 from wavediff.models.representation.wavelet import pyramid_sizes
 
 
@@ -38,7 +39,6 @@ class EncoderConfig:
 
 
 ENCODER_HEADS = ("flatten", "mean")
-UPLOAD_INTERIORS = ("faces", "visible")
 
 
 @dataclass(frozen=True)
@@ -77,12 +77,12 @@ class Preset:
     # How an uploaded mesh's TSDF treats faces hidden inside the solid (compute_tsdf's ``interior``):
     # "faces", the distance to the nearest face, hidden ones included, or "visible", which ignores them.
     # Which one a model inverts best depends on the data its detail predictor learnt (its model card).
-    upload_interior: str = "faces"
+    upload_interior: Interior = "faces"
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.upload_interior not in UPLOAD_INTERIORS:
-            raise ValueError(f"upload_interior must be one of {UPLOAD_INTERIORS}, not {self.upload_interior!r}")
+        if self.upload_interior not in INTERIORS:
+            raise ValueError(f"upload_interior must be one of {INTERIORS}, not {self.upload_interior!r}")
 
     @property
     def sizes(self) -> list[int]:

@@ -23,7 +23,8 @@ from wavediff.client.errors import ERROR_CLASSES, InvalidMesh, MeshTooComplex
 from wavediff.worker.protocol import die_with_parent
 
 if TYPE_CHECKING:  # pragma: no cover
-    from wavediff.models.representation.upload import Interior, MeshVolume
+    from wavediff.models.representation import Interior
+    from wavediff.models.representation.upload import MeshVolume
 
 log = logging.getLogger("wavediff.worker.sandbox")
 

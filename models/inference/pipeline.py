@@ -319,7 +319,7 @@ class Pipeline:
         from wavediff.models.representation.tsdf import compute_tsdf
 
         p = self.preset
-        return self.coarse_of_tsdf(compute_tsdf(mesh, p.resolution, p.clip, p.upload_interior))  # type: ignore[arg-type]
+        return self.coarse_of_tsdf(compute_tsdf(mesh, p.resolution, p.clip, p.upload_interior))
 
     def coarse_of_tsdf(self, sdf: np.ndarray) -> torch.Tensor:
         """A TSDF on the preset's grid → coarse volume (1,1,C,C,C), unscaled."""

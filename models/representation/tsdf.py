@@ -28,11 +28,11 @@ Why this design:
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
 import trimesh
 from scipy import ndimage
+
+from wavediff.models.representation import INTERIORS, Interior
 
 DEFAULT_CLIP = 0.1
 _SAMPLES_PER_COMPONENT = 16
@@ -121,12 +121,12 @@ def _resolve_leaks(mesh: trimesh.Trimesh, unsigned: np.ndarray, shell: np.ndarra
 
 
 def compute_tsdf(mesh: trimesh.Trimesh, resolution: int = 256, clip: float = DEFAULT_CLIP,
-                 interior: Literal["faces", "visible"] = "faces") -> np.ndarray:
+                 interior: Interior = "faces") -> np.ndarray:
     """float32 (N,N,N) TSDF, negative inside, clipped to ±clip; the mesh should be normalised first.
     ``interior``: inside, the distance to the nearest face ("faces") or a bound of the distance to the
     visible surface that ignores faces hidden in the solid ("visible"; see the module docstring)."""
-    if interior not in ("faces", "visible"):
-        raise ValueError(f"interior must be 'faces' or 'visible', not {interior!r}")
+    if interior not in INTERIORS:
+        raise ValueError(f"interior must be one of {INTERIORS}, not {interior!r}")
     if resolution < 8:
         raise ValueError("resolution must be at least 8")
     from wavediff.models.representation.narrowband import band_unsigned

@@ -8,14 +8,15 @@ and memory budget (:mod:`wavediff.worker.sandbox`) and get back a few megabytes,
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from wavediff.models.representation import Interior
 
 if TYPE_CHECKING:
     import trimesh
 
-Interior = Literal["faces", "visible"]  # compute_tsdf's treatment of faces hidden in the solid
 SURFACE_POINTS = 2048  # what the inversion's Chamfer distance compares
 
 
