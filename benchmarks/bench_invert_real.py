@@ -23,7 +23,9 @@ faithful inversion), of:
   ``k:f/tol`` ends a step's iterations once they change ε̂ by less than ``tol`` of its norm (``_toltol``);
   ``*_calls`` counts the generator's forwards, the inversion's and the sampling's.
   Meshed with the model's ``join_gaps`` (``--join-gaps`` overrides it); where that is above 0, the column
-  ``ddimk_zero_level`` is the same sample at the zero level set.
+  ``ddimk_zero_level`` is the same sample at the zero level set. Smoothed as the model's invert jobs are
+  (``invert_mesh_upsample``; ``--mesh-upsample`` overrides it), where ``ddimk_grid_visible`` is the same sample
+  meshed on the grid itself (``mesh_upsample=1``); the rows above are all the grid's own surface.
 
 Game assets often hold faces inside the solid (a cushion box sunk into its frame). No signed distance field
 can represent those, so every row above pays for them. ``--visible-res N`` adds, per mesh, ``hidden``: the
@@ -55,7 +57,7 @@ import torch
 
 from wavediff.models.config import Preset, get_preset
 from wavediff.models.evaluation import chamfer_distance, sample_surface
-from wavediff.models.inference.inversion import invert
+from wavediff.models.inference.inversion import closer_surface, invert
 from wavediff.models.inference.pipeline import Pipeline
 from wavediff.models.representation import INTERIORS, wavelet
 from wavediff.models.representation.mesh_io import load_normalized
@@ -109,6 +111,17 @@ def exact_detail_mesh(pipe: Pipeline, coarse_scaled: np.ndarray, pyr: wavelet.Py
     p = pipe.preset
     coarse = torch.from_numpy(coarse_scaled)[None, None].float() / p.coarse_scale
     return volume_to_mesh(dataclasses.replace(pyr, coarse=coarse).compact(p.wavelet)[0, 0].numpy())
+
+
+def grid_mesh(pipe: Pipeline, coarse_scaled: np.ndarray, surface: np.ndarray):
+    """A sampled coarse volume meshed as an invert job does with ``mesh_upsample=1``: the grid's own surface,
+    joined only where that is closer to the input's ``surface`` points."""
+    volume = pipe.decode(torch.from_numpy(coarse_scaled)[None, None])[0]
+    mesh = volume_to_mesh(volume, join_gaps=pipe.join_gaps)
+    if mesh.metadata.get("iso_level", 0.0) > 0:
+        cd = float(chamfer_distance(surface, sample_surface(mesh, len(surface), seed=0)))
+        mesh, _ = closer_surface(volume, mesh, cd, surface)
+    return mesh
 
 
 def upload(p: Preset, mesh):
@@ -178,6 +191,9 @@ def main() -> None:
                     help="The input TSDF's inside distances: to the nearest face or to the visible surface, "
                          "ignoring faces hidden in the solid (compute_tsdf's interior; default: the model's "
                          "upload_interior, as the service converts uploads).")
+    ap.add_argument("--mesh-upsample", type=int, default=None,
+                    help="The inversions' surface from the field's cubic spline at this many times the grid "
+                         "(default: the model's invert_mesh_upsample, as invert jobs mesh; 1: the grid's own).")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     global POINTS, INTERIOR
@@ -193,6 +209,7 @@ def main() -> None:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")
     other = get_preset(args.also_preset) if args.also_preset else None
     steps = parse_steps(args.steps)  # "" measures the ceilings only
+    upsample = pipe.preset.invert_mesh_upsample if args.mesh_upsample is None else args.mesh_upsample
     if steps:
         invert(pipe, paths[0].read_bytes(), file_type=paths[0].suffix[1:], steps=steps[0][0], refine_steps=0)  # warm-up
     rows = []
@@ -207,7 +224,7 @@ def main() -> None:
         for k, fp, accelerate, tol, col in steps:
             pipe.noise_accelerate, pipe.iterated_noise_steps, pipe.noise_tolerance = accelerate, k, tol
             t0, calls = time.perf_counter(), CALLS["n"]
-            res = invert(pipe, job_input, steps=k, refine_steps=0, fixed_point=fp)
+            res = invert(pipe, job_input, steps=k, refine_steps=0, fixed_point=fp, mesh_upsample=args.mesh_upsample)
             row[f"{col}_s"] = time.perf_counter() - t0
             row[f"{col}_calls"] = CALLS["n"] - calls
             row[col], row[f"{col}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer
@@ -219,12 +236,15 @@ def main() -> None:
             if pipe.join_gaps > 0 and res.coarse is not None:  # the same sample at the zero level set
                 plain = volume_to_mesh(pipe.decode(torch.from_numpy(res.coarse)[None, None])[0])
                 row[f"{col}_zero_level"] = cd_x1e3(mesh, plain)
+            if upsample > 1 and visible is not None and res.coarse is not None:
+                row[f"{col}_grid_visible"] = cd_x1e3(visible, grid_mesh(pipe, res.coarse, job_input.surface))
         rows.append(row)
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
             *[c for c in ("hidden", "representation_visible", "decoder_visible") if c in rows[0]],
             *[c for *_, col in steps
-              for c in (col, f"{col}_zero_level", f"{col}_visible", f"{col}_exact_detail_visible") if c in rows[0]]]
+              for c in (col, f"{col}_zero_level", f"{col}_visible", f"{col}_grid_visible",
+                        f"{col}_exact_detail_visible") if c in rows[0]]]
     summary = {c: {"mean": statistics.mean(r[c] for r in rows), "median": statistics.median(r[c] for r in rows),
                    "worst": max(r[c] for r in rows)} for c in cols}
     print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s ({col})" for *_, col in steps) + " |")
@@ -239,6 +259,7 @@ def main() -> None:
                                          "precision": pipe.precision, "join_gaps": pipe.join_gaps,
                                          "threads": args.threads, "points": POINTS,
                                          "visible_res": args.visible_res, "steps": args.steps,
+                                         "mesh_upsample": args.mesh_upsample or pipe.preset.invert_mesh_upsample,
                                          "rows": rows, "summary": summary}, indent=1))
 
 

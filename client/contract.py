@@ -57,6 +57,8 @@ JOIN_GAPS_HELP = ("Where a shape's surface falls into pieces (thin legs or slats
                   "Unset: the model's default (GET /v1/models).")
 
 # A model's name is its folder's name; it is part of Redis keys ({ns}:jobs:{model}), hence no ':' or spaces.
+MAX_MESH_UPSAMPLE = 4  # = wavediff.models.representation.MAX_UPSAMPLE (tests/test_meshing.py)
+
 MODEL_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
 _MODEL_NAME = re.compile(MODEL_NAME_PATTERN)
 
@@ -232,6 +234,11 @@ class InvertRequest(NoiseChoice, JobRequest):
         "round trip retrace the shape more exactly; each costs one network call, and a step's iterations stop "
         f"once they change ε̂ by less than {INVERSION_TOLERANCE:.1%} (plain inversion: 1 call per step). "
         f"0: plain DDIM inversion. Unset: the service's default, {INVERSION_ITERS}."))
+    mesh_upsample: int | None = Field(None, ge=1, le=MAX_MESH_UPSAMPLE, description=(
+        "Take the surface from the decoded field's cubic spline at this many times the model's grid, simplified "
+        "back to the grid's own triangle count (about 0.5 s at 3× on a 64³ model): closer to the upload than "
+        "the grid's own marching cubes. 1: the grid's own (as the paper and generate jobs). Unset: the "
+        "model's invert_mesh_upsample (GET /v1/models)."))
 
     def run_refine_steps(self) -> int:
         return refine_steps_for(self.noise, self.refine_steps)
@@ -566,6 +573,8 @@ class ModelCard(BaseModel):
     reconstruct: list[str] = Field(default_factory=list, description=(
         "Input kinds POST /v1/reconstruct takes for this model: 'points' (a point cloud), 'image' (one view)."))
     join_gaps: float = Field(0.0, description="The model's default join_gaps for jobs that send none.")
+    invert_mesh_upsample: int = Field(1, description="The model's default mesh_upsample for invert jobs that "
+                                                     "send none (1: the grid's own marching cubes).")
 
     @property
     def default_steps(self) -> int:

@@ -396,12 +396,15 @@ class Client:
                noise: str = "inverted", steps: int | None = None,
                refine_steps: int | None = None, refine_target: str = REFINE_TARGET, format: str = "glb",
                filename: str | None = None, idempotency_key: str | None = None, model: str | None = None,
-               join_gaps: float | None = None, inversion_iters: int | None = None) -> Job:
-        """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion."""
+               join_gaps: float | None = None, inversion_iters: int | None = None,
+               mesh_upsample: int | None = None) -> Job:
+        """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion.
+        ``mesh_upsample``: the surface from the field's cubic spline at that many times the grid (unset: the
+        model's; 1: the grid's own marching cubes)."""
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
                            refine_target=refine_target, format=format, model=model, join_gaps=join_gaps,
-                           inversion_iters=inversion_iters)
+                           inversion_iters=inversion_iters, mesh_upsample=mesh_upsample)
         return self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
     def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None, noise: str = "none",
@@ -623,11 +626,12 @@ class AsyncClient:
                      refine_steps: int | None = None, refine_target: str = REFINE_TARGET,
                      format: str = "glb", filename: str | None = None,
                      idempotency_key: str | None = None, model: str | None = None,
-                     join_gaps: float | None = None, inversion_iters: int | None = None) -> AsyncJob:
+                     join_gaps: float | None = None, inversion_iters: int | None = None,
+                     mesh_upsample: int | None = None) -> AsyncJob:
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
                            refine_target=refine_target, format=format, model=model, join_gaps=join_gaps,
-                           inversion_iters=inversion_iters)
+                           inversion_iters=inversion_iters, mesh_upsample=mesh_upsample)
         return await self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
     async def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None,

@@ -6,7 +6,7 @@ import json
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from wavediff.models.representation import INTERIORS, Interior
+from wavediff.models.representation import INTERIORS, MAX_UPSAMPLE, Interior
 from wavediff.models.representation.wavelet import pyramid_sizes
 
 
@@ -78,11 +78,17 @@ class Preset:
     # "faces", the distance to the nearest face, hidden ones included, or "visible", which ignores them.
     # Which one a model inverts best depends on the data its detail predictor learnt (its model card).
     upload_interior: Interior = "faces"
+    # Invert jobs take their surface from the decoded field's cubic spline at this many times the grid
+    # (models.representation.meshing's upsample; 1: the grid's own marching cubes, as generation does).
+    invert_mesh_upsample: int = 1
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.upload_interior not in INTERIORS:
             raise ValueError(f"upload_interior must be one of {INTERIORS}, not {self.upload_interior!r}")
+        if not 1 <= self.invert_mesh_upsample <= MAX_UPSAMPLE:
+            raise ValueError(f"invert_mesh_upsample must be between 1 and {MAX_UPSAMPLE}, "
+                             f"not {self.invert_mesh_upsample!r}")
 
     @property
     def sizes(self) -> list[int]:

@@ -159,3 +159,31 @@ def test_auto_precision_is_bf16_only_where_measured_and_fast(monkeypatch: pytest
         assert module.resolve_precision("auto", "cpu", auto=nwd.default_precision) == expected
         assert module.resolve_precision("auto", "cpu", auto=tiny.default_precision) == "fp32"  # not measured: fp32
         assert module.resolve_precision("fp32", "cpu", auto=nwd.default_precision) == "fp32"
+
+
+def test_invert_smooths_its_surface_as_the_model_says(pipe: Pipeline, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An invert job meshes the decoded field's cubic spline at the model's ``invert_mesh_upsample`` (or at the
+    job's own ``mesh_upsample``); generation keeps the grid's own surface."""
+    from wavediff.models.representation import meshing
+
+    data = trimesh.creation.box(extents=(1.0, 0.5, 0.7)).export(file_type="obj").encode()
+    seen: list[int] = []
+    real = meshing.smooth_mesh
+
+    def recorded(vol: np.ndarray, level: float, upsample: int, face_count: int) -> trimesh.Trimesh:
+        seen.append(upsample)
+        return real(vol, level, upsample, face_count)
+
+    monkeypatch.setattr(meshing, "smooth_mesh", recorded)
+    plain = invert(pipe, data, file_type="obj", steps=3, refine_steps=0)  # the tiny preset: 1
+    assert seen == []
+    monkeypatch.setattr(pipe, "preset", pipe.preset.with_(invert_mesh_upsample=3))
+    assert pipe.card.invert_mesh_upsample == 3
+    smooth = invert(pipe, data, file_type="obj", steps=3, refine_steps=0)
+    asked = invert(pipe, data, file_type="obj", steps=3, refine_steps=0, mesh_upsample=1)
+    assert seen == [3] and pipe.mesh_upsample == 1  # restored after the job
+    np.testing.assert_array_equal(asked.mesh.vertices, plain.mesh.vertices)
+    assert len(smooth.mesh.faces) <= len(plain.mesh.faces)
+    assert smooth.mesh.vertices.shape != plain.mesh.vertices.shape \
+        or not np.allclose(smooth.mesh.vertices, plain.mesh.vertices)
+    assert len(pipe.generate([1], "ddim", 2)[0].mesh.faces) and seen == [3]

@@ -94,6 +94,27 @@ def test_an_invert_job_converts_its_upload_with_the_model_s_interior(pipe: objec
         pipe.preset.with_(upload_interior="hull")  # type: ignore[attr-defined]
 
 
+def test_an_invert_job_hands_its_mesh_upsample_to_the_inversion(pipe: object, monkeypatch) -> None:
+    from wavediff.client.contract import InvertRequest
+    from wavediff.models.errors import InvalidMesh
+    from wavediff.models.inference import inversion
+    from wavediff.worker.runner import run_invert
+
+    seen: list[object] = []
+
+    def invert(*args: object, **kwargs: object) -> object:
+        seen.append(kwargs.get("mesh_upsample"))
+        raise InvalidMesh("recorded")
+
+    monkeypatch.setattr(inversion, "invert", invert)
+    options = RunOptions(mesh_volume=lambda *a, **k: object())
+    for asked in (None, 1, 3):
+        job = JobInput("i", InvertRequest(mesh_upsample=asked), {"file_type": "obj"}, payload=b"o")
+        with pytest.raises(InvalidMesh):
+            run_invert(pipe, [job], lambda *s: None, options)  # type: ignore[arg-type]
+    assert seen == [None, 1, 3]  # None: the model's invert_mesh_upsample, decided by invert
+
+
 def test_progress_returning_false_cancels(pipe: object) -> None:
     errors = pytest.importorskip("wavediff.models.errors")
     with pytest.raises(errors.Canceled):

@@ -207,7 +207,8 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     res = invert(pipe, volume, seed=request.seed, sampler=sampler,
                  steps=steps, refine_steps=request.run_refine_steps(), refine_target=request.refine_target,
                  progress=progress, noise=request.noise, fixed_point=request.inversion_iters,
-                 join_if_closer=request.join_gaps is None)  # a job's own join_gaps is applied as asked
+                 join_if_closer=request.join_gaps is None,  # a job's own join_gaps is applied as asked
+                 mesh_upsample=request.mesh_upsample)
     meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise, "input_faces": volume.faces}
     return _one_shape(res.mesh, res.code, request, meta, options, {"upload": upload_s, **res.timings})
 

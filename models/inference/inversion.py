@@ -131,7 +131,8 @@ def _refine(pipe: Pipeline, params: list[torch.Tensor], eps: Callable[[torch.Ten
 def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type: str | None = None, seed: int = 0,
            sampler: str = "ddim", steps: int = 100, refine_steps: int = 400, refine_target: str = "projections",
            progress: ProgressFn | None = None, noise: str = "inverted",
-           fixed_point: int | None = None, join_if_closer: bool = True) -> InversionResult:
+           fixed_point: int | None = None, join_if_closer: bool = True,
+           mesh_upsample: int | None = None) -> InversionResult:
     """Uploaded mesh → code (:func:`code_of_mesh`) → conditional sampling → mesh, with Chamfer.
 
     ``noise='inverted'`` samples by deterministic DDIM from the shape's own x_T (``sampler`` must
@@ -139,7 +140,8 @@ def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type
     can represent it. ``'seed'`` is the paper's conditional sampling from the seed's noise, where only the
     code carries the shape. ``fixed_point``: iterations per inversion step (None: the pipeline's default).
     ``join_if_closer``: a surface the pipeline joined (``join_gaps``) is kept only where it is closer to the
-    input than the zero level set (:func:`closer_surface`).
+    input than the zero level set (:func:`closer_surface`). ``mesh_upsample``: the surface from the field's cubic
+    spline at that many times the grid (None: the model's ``invert_mesh_upsample``; 1: the grid's own).
 
     A :class:`MeshVolume` (an upload already converted, e.g. in the worker's sandbox) skips parsing."""
     check_noise_mode(noise, sampler)
@@ -152,27 +154,29 @@ def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type
         surface = sample_surface(mesh_in, SURFACE_POINTS, seed=0)
     code, losses, t = code_of_mesh(pipe, mesh_in, refine_steps, refine_target, seed, progress,
                                    sampling_steps=steps, fixed_point=fixed_point)
-    shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code], use_noise=noise == "inverted",
-                          clamp=noise != "inverted",
-                          keep_volume=join_if_closer and pipe.join_gaps > 0)[0]
+    upsample = pipe.preset.invert_mesh_upsample if mesh_upsample is None else mesh_upsample
+    with pipe.smoothing(upsample):
+        shape = pipe.generate([seed], sampler, steps, progress=progress, codes=[code],
+                              use_noise=noise == "inverted", clamp=noise != "inverted",
+                              keep_volume=join_if_closer and pipe.join_gaps > 0)[0]
     t.update(shape.timings)
     cd = chamfer_distance(surface, sample_surface(shape.mesh, SURFACE_POINTS, seed=0))
     mesh = shape.mesh
     if shape.volume is not None and mesh.metadata.get("iso_level", 0.0) > 0:  # kept only to join if closer
         t0 = time.perf_counter()
-        mesh, cd = closer_surface(shape.volume, mesh, float(cd), surface)
+        mesh, cd = closer_surface(shape.volume, mesh, float(cd), surface, upsample)
         t["meshing"] = t.get("meshing", 0.0) + time.perf_counter() - t0
     return InversionResult(mesh, code, float(cd), t, losses, shape.coarse)
 
 
 def closer_surface(volume: np.ndarray, joined: trimesh.Trimesh, joined_cd: float,
-                   surface: np.ndarray) -> tuple[trimesh.Trimesh, float]:
+                   surface: np.ndarray, upsample: int = 1) -> tuple[trimesh.Trimesh, float]:
     """A surface joined from ``volume`` (Chamfer ``joined_cd`` to the input's ``surface`` points) or the
     volume's zero level set, whichever is closer to the input, with its Chamfer distance.
 
     Joining thickens a shape that fell into pieces, which serves a sample that should be whole; an input
     in pieces (armchairs whose cushions are separate bodies) comes back in pieces when inverted faithfully,
     and joining it cost CD×10³ 9.2 → 19.5 on one such chair (``benchmarks/bench_invert_real.py``)."""
-    plain = volume_to_mesh(volume)
+    plain = volume_to_mesh(volume, upsample=upsample)
     plain_cd = float(chamfer_distance(surface, sample_surface(plain, SURFACE_POINTS, seed=0)))
     return (plain, plain_cd) if plain_cd < joined_cd else (joined, joined_cd)

@@ -90,6 +90,7 @@ class Pipeline:
         self.precision = precision = resolve_precision(precision, device, auto=preset.default_precision)
         self.nets = {k: v.to(device).eval() for k, v in nets.items()}
         self.join_gaps = preset.join_gaps  # what mesh() joins with; a job may change it (joining)
+        self.mesh_upsample = 1  # what mesh() smooths with (volume_to_mesh's upsample); invert jobs raise it
         if precision == "bf16":  # oneDNN's bf16 conv3d is fastest channels-last (benchmarks/bench_nwd_speed.py)
             for role in ("generator", "detail"):
                 if role in self.nets:
@@ -163,7 +164,7 @@ class Pipeline:
                          default_sampler=p.default_sampler, sampler_steps=self.sampler_steps,
                          detail_backend=self.detail_backend, precision=self.precision,
                          reconstruct=sorted(self.recon) if "encoder" in self.nets else [],
-                         join_gaps=p.join_gaps)
+                         join_gaps=p.join_gaps, invert_mesh_upsample=p.invert_mesh_upsample)
 
     @property
     def sampler_steps(self) -> dict[str, int]:
@@ -287,9 +288,9 @@ class Pipeline:
         return wavelet.reconstruct(coarse, details, p.sizes, p.wavelet)[:, 0].cpu().numpy()
 
     def mesh(self, volume: np.ndarray) -> trimesh.Trimesh:
-        """A decoded TSDF volume → its surface, joined up to :attr:`join_gaps` (see
-        :mod:`~wavediff.models.representation.meshing`)."""
-        return volume_to_mesh(volume, join_gaps=self.join_gaps)
+        """A decoded TSDF volume → its surface, joined up to :attr:`join_gaps` and smoothed by
+        :attr:`mesh_upsample` (see :mod:`~wavediff.models.representation.meshing`)."""
+        return volume_to_mesh(volume, join_gaps=self.join_gaps, upsample=self.mesh_upsample)
 
     @contextmanager
     def joining(self, join_gaps: float | None) -> Iterator[None]:
@@ -301,6 +302,17 @@ class Pipeline:
             yield
         finally:
             self.join_gaps = before
+
+    @contextmanager
+    def smoothing(self, upsample: int) -> Iterator[None]:
+        """Inside the block, :meth:`mesh` takes the surface from the field's cubic spline at ``upsample``× the
+        grid (1: the grid's own marching cubes), restored after it."""
+        before = self.mesh_upsample
+        self.mesh_upsample = int(upsample)
+        try:
+            yield
+        finally:
+            self.mesh_upsample = before
 
     @torch.no_grad()
     def encode(self, coarse: torch.Tensor) -> torch.Tensor:

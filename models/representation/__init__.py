@@ -7,3 +7,7 @@ from typing import Literal, get_args
 # ``upload_interior``). Here, importing nothing, so that configs and the TSDF share it without a cycle.
 Interior = Literal["faces", "visible"]
 INTERIORS: tuple[str, ...] = get_args(Interior)
+
+# Most times finer than its grid that a surface is taken from a field's cubic spline (meshing's upsample):
+# 64³ → 253³, about 16 M voxels; 4× measured no closer than 3× (docs/inversion_real.md).
+MAX_UPSAMPLE = 4

@@ -7,6 +7,14 @@ instead at the lowest level in steps of :data:`JOIN_STEP` up to ``join_gaps`` at
 dilation by at most ``join_gaps`` (TSDF units; a 64³ voxel is 0.032), applied only to shapes that need it, so
 whole shapes keep their exact zero level set. A shape that no such level joins keeps its zero level set.
 ``join_gaps=0`` is the plain zero level set of the paper.
+
+Smoothing (``upsample``): the surface at the chosen level is taken instead from the field's interpolating cubic
+spline on a grid ``upsample`` times finer (:mod:`.upsample`; held inside the range of the grid's own samples
+around each point, so that no surface appears where the grid has none), then simplified by quadric edge
+collapse (fast-simplification, through trimesh) back to the triangle count of the grid's own surface, so a
+mesh costs the same to send. On 20 real chairs an invert job's mesh at 3× lies closer to the input's visible
+surface than the grid's own (CD×10³ mean 0.820 → 0.805, worst 2.060 → 1.980; ``docs/inversion_real.md``), for
+0.3–0.9 s a shape. The level is chosen on the grid itself, so joining decides as it would at 1×.
 """
 
 from __future__ import annotations
@@ -17,14 +25,18 @@ from scipy import ndimage
 from skimage import measure
 
 from wavediff.models.errors import EmptySurface
+from wavediff.models.representation import MAX_UPSAMPLE
+from wavediff.models.representation.upsample import cubic_upsample
 
 JOIN_STEP = 0.01  # TSDF units between the levels joining tries
 _FULL_3D = np.ones((3, 3, 3), dtype=bool)  # 26-connectivity: any two inside voxels that touch
 
 
-def volume_to_mesh(volume: np.ndarray, level: float = 0.0, join_gaps: float = 0.0) -> trimesh.Trimesh:
+def volume_to_mesh(volume: np.ndarray, level: float = 0.0, join_gaps: float = 0.0,
+                   upsample: int = 1) -> trimesh.Trimesh:
     """Extract the ``level`` set of an (N,N,N) TSDF sampled on ``linspace(-1, 1, N)`` ('ij'); with
-    ``join_gaps`` > 0, a surface in pieces is joined as the module docstring says.
+    ``join_gaps`` > 0, a surface in pieces is joined, and with ``upsample`` > 1 smoothed, as the module
+    docstring says.
 
     Vertices come back in the sampling frame (not voxel indices, not the authors' half-size
     frame) and triangles face outward (negative = inside); ``mesh.metadata["iso_level"]`` is the level used.
@@ -36,6 +48,44 @@ def volume_to_mesh(volume: np.ndarray, level: float = 0.0, join_gaps: float = 0.
         raise EmptySurface("volume has non-finite values")
     if not (vol.min() < level < vol.max()):
         raise EmptySurface("volume has no zero crossing: the shape is empty or fills the whole frame")
+    if not 1 <= upsample <= MAX_UPSAMPLE:
+        raise ValueError(f"upsample must be between 1 and {MAX_UPSAMPLE}, not {upsample}")
+    mesh = _joined(vol, level, join_gaps)
+    return mesh if upsample == 1 else smooth_mesh(vol, mesh.metadata["iso_level"], upsample, len(mesh.faces))
+
+
+def smooth_mesh(vol: np.ndarray, level: float, upsample: int, face_count: int) -> trimesh.Trimesh:
+    """The ``level`` set of ``vol``'s cubic spline at ``upsample``× the grid, simplified to ``face_count``
+    triangles."""
+    lo, hi = _surface_block(vol, level)
+    h = 2.0 / (vol.shape[0] - 1)
+    fine = _marching_cubes(cubic_upsample(vol, upsample, bounded=True, lo=lo, hi=hi), level,
+                           spacing=h / upsample, origin=np.asarray(lo) * h - 1.0)
+    # Where the spline passes exactly through the level at a sample, marching cubes emits zero-area triangles
+    # that would leave the surface open; the grid's own samples practically never do.
+    fine.update_faces(fine.nondegenerate_faces())
+    fine.remove_unreferenced_vertices()
+    if len(fine.faces) > face_count:
+        fine = fine.simplify_quadric_decimation(face_count=face_count)
+    fine.metadata["iso_level"] = round(float(level), 6)
+    return fine
+
+
+def _surface_block(vol: np.ndarray, level: float) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+    """The first and last sample, per axis, of the block of cells whose corners reach ``level`` (plus one
+    sample around it). A bounded spline (:func:`cubic_upsample`) crosses the level nowhere else, so the
+    surface lies inside the block and never meets its sides."""
+    n = vol.shape[0]
+    corners = [vol[a:n - 1 + a, b:n - 1 + b, c:n - 1 + c] for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+    active = (np.minimum.reduce(corners) <= level) & (np.maximum.reduce(corners) >= level)
+    where = [np.flatnonzero(active.any(axis=tuple(j for j in range(3) if j != axis))) for axis in range(3)]
+    lo = tuple(max(int(w[0]) - 1, 0) for w in where)
+    hi = tuple(min(int(w[-1]) + 2, n - 1) for w in where)
+    return lo, hi  # type: ignore[return-value]
+
+
+def _joined(vol: np.ndarray, level: float, join_gaps: float) -> trimesh.Trimesh:
+    """The ``level`` set, or the lowest level up to ``level + join_gaps`` at which it is one piece."""
     mesh = _marching_cubes(vol, level)
     if join_gaps <= 0 or piece_count(mesh) == 1:
         return mesh
@@ -67,11 +117,12 @@ def piece_count(mesh: trimesh.Trimesh) -> int:
     return int(face_components(mesh).max()) + 1 if len(mesh.faces) else 0
 
 
-def _marching_cubes(vol: np.ndarray, level: float) -> trimesh.Trimesh:
-    n = vol.shape[0]
-    h = 2.0 / (n - 1)
+def _marching_cubes(vol: np.ndarray, level: float, spacing: float | None = None,
+                    origin: np.ndarray | float = -1.0) -> trimesh.Trimesh:
+    """The ``level`` set of samples ``spacing`` apart from ``origin`` (default: the whole [-1, 1] frame)."""
+    h = 2.0 / (vol.shape[0] - 1) if spacing is None else spacing
     verts, faces, _normals, _ = measure.marching_cubes(vol, level=level, spacing=(h, h, h))
-    verts = verts - 1.0
+    verts = verts + origin
     # skimage orders triangles so that normals point toward increasing values, i.e. outward for a
     # negative-inside TSDF; faces[:, ::-1] would be needed for the opposite convention.
     mesh = trimesh.Trimesh(verts, faces, process=True)
