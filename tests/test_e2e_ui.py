@@ -174,8 +174,12 @@ def test_an_uploaded_mesh_is_inverted_and_drawn(browser: Browser, furniture_dir:
     page.dispatch_event("#dropzone", "drop", {"dataTransfer": dropped})  # dragged in, as a user would
     assert "kenney_chair.glb" in page.inner_text("#drop-label")
     page.fill("#form-invert input[name=refine_steps]", "0")
+    page.select_option("#form-invert select[name=mesh_upsample]", "3")  # the smoothed surface
+    sent: list[bytes] = []
+    page.on("request", lambda r: sent.append(r.post_data_buffer or b"") if r.url.endswith("/v1/invert") else None)
     _submit_and_render(page, "#form-invert")
     assert page.inner_text("#job-status").startswith("invert on tiny: succeeded")
+    assert len(sent) == 1 and b'name="mesh_upsample"\r\n\r\n3\r\n' in sent[0]
     assert _shape_pixels(page) > 0.02
     assert problems == []
     page.close()

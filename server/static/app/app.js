@@ -271,8 +271,11 @@ function invertBody(form) {
   if (!file) throw new Error('Choose or drop a mesh file first.');
   const data = new FormData();
   data.append('file', file, file.name);
-  const steps = new FormData(form).get('refine_steps');
-  if (steps !== '' && steps !== null) data.append('refine_steps', steps);
+  const fields = new FormData(form);
+  for (const name of ['refine_steps', 'mesh_upsample']) {
+    const value = fields.get(name);
+    if (value !== '' && value !== null) data.append(name, value);
+  }
   if (state.model) data.append('model', state.model);
   return data;
 }
