@@ -26,7 +26,7 @@ from skimage import measure
 
 from wavediff.models.errors import EmptySurface
 from wavediff.models.representation import MAX_UPSAMPLE
-from wavediff.models.representation.upsample import cubic_upsample
+from wavediff.models.representation.upsample import Index3, cubic_upsample
 
 JOIN_STEP = 0.01  # TSDF units between the levels joining tries
 _FULL_3D = np.ones((3, 3, 3), dtype=bool)  # 26-connectivity: any two inside voxels that touch
@@ -71,7 +71,7 @@ def smooth_mesh(vol: np.ndarray, level: float, upsample: int, face_count: int) -
     return fine
 
 
-def _surface_block(vol: np.ndarray, level: float) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+def _surface_block(vol: np.ndarray, level: float) -> tuple[Index3, Index3]:
     """The first and last sample, per axis, of the block of cells whose corners reach ``level`` (plus one
     sample around it). A bounded spline (:func:`cubic_upsample`) crosses the level nowhere else, so the
     surface lies inside the block and never meets its sides."""
@@ -79,9 +79,9 @@ def _surface_block(vol: np.ndarray, level: float) -> tuple[tuple[int, int, int],
     corners = [vol[a:n - 1 + a, b:n - 1 + b, c:n - 1 + c] for a in (0, 1) for b in (0, 1) for c in (0, 1)]
     active = (np.minimum.reduce(corners) <= level) & (np.maximum.reduce(corners) >= level)
     where = [np.flatnonzero(active.any(axis=tuple(j for j in range(3) if j != axis))) for axis in range(3)]
-    lo = tuple(max(int(w[0]) - 1, 0) for w in where)
-    hi = tuple(min(int(w[-1]) + 2, n - 1) for w in where)
-    return lo, hi  # type: ignore[return-value]
+    lo = np.maximum([w[0] - 1 for w in where], 0)
+    hi = np.minimum([w[-1] + 2 for w in where], n - 1)
+    return (int(lo[0]), int(lo[1]), int(lo[2])), (int(hi[0]), int(hi[1]), int(hi[2]))
 
 
 def _joined(vol: np.ndarray, level: float, join_gaps: float) -> trimesh.Trimesh:

@@ -23,8 +23,11 @@ def _bspline_taps(t: float) -> tuple[float, float, float, float]:
     return ((1 - t) ** 3 / 6, (3 * t**3 - 6 * t**2 + 4) / 6, (-3 * t**3 + 3 * t**2 + 3 * t + 1) / 6, t**3 / 6)
 
 
+Index3 = tuple[int, int, int]
+
+
 def cubic_upsample(volume: np.ndarray, factor: int, bounded: bool = False,
-                   lo: tuple[int, int, int] | None = None, hi: tuple[int, int, int] | None = None) -> np.ndarray:
+                   lo: Index3 | None = None, hi: Index3 | None = None) -> np.ndarray:
     """(n, n, n) samples on ``linspace(-1, 1, n)`` → ((n-1)·factor+1)³ samples of their interpolating cubic
     spline on ``linspace(-1, 1, (n-1)·factor+1)`` (every ``factor``-th sample is an input sample), float32.
 
@@ -35,17 +38,17 @@ def cubic_upsample(volume: np.ndarray, factor: int, bounded: bool = False,
     if factor < 1:
         raise ValueError(f"upsampling factor must be at least 1, not {factor}")
     vol = np.asarray(volume, dtype=np.float32)
-    lo = lo or (0, 0, 0)
-    hi = hi or tuple(s - 1 for s in vol.shape)  # type: ignore[assignment]
+    first: Index3 = lo if lo is not None else (0, 0, 0)
+    last: Index3 = hi if hi is not None else (vol.shape[0] - 1, vol.shape[1] - 1, vol.shape[2] - 1)
     if factor == 1:
-        return vol[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
+        return vol[first[0]:last[0] + 1, first[1]:last[1] + 1, first[2]:last[2] + 1]
     coef = ndimage.spline_filter(vol, order=3, mode="mirror", output=np.float32)
     # Mirror boundary (scipy's "mirror"): c[-1] = c[1], c[n] = c[n-2], c[n+1] = c[n-3]; then the taps of the
     # block only, coefficients lo-1 .. hi+2 per axis.
-    up = np.pad(coef, [(1, 2)] * 3, mode="reflect")[lo[0]:hi[0] + 4, lo[1]:hi[1] + 4, lo[2]:hi[2] + 4]  # type: ignore[index]
+    up = np.pad(coef, [(1, 2)] * 3, mode="reflect")[first[0]:last[0] + 4, first[1]:last[1] + 4, first[2]:last[2] + 4]
     for axis in range(vol.ndim):
         up = _upsample_axis(up, axis, factor)
-    return _hold_in_range(up, vol, factor, lo, hi) if bounded else np.ascontiguousarray(up)  # type: ignore[arg-type]
+    return _hold_in_range(up, vol, factor, first, last) if bounded else np.ascontiguousarray(up)
 
 
 def _upsample_axis(padded: np.ndarray, axis: int, factor: int) -> np.ndarray:
@@ -61,8 +64,7 @@ def _upsample_axis(padded: np.ndarray, axis: int, factor: int) -> np.ndarray:
     return np.moveaxis(out, 0, axis)
 
 
-def _hold_in_range(up: np.ndarray, vol: np.ndarray, factor: int, lo: tuple[int, int, int],
-                   hi: tuple[int, int, int]) -> np.ndarray:
+def _hold_in_range(up: np.ndarray, vol: np.ndarray, factor: int, lo: Index3, hi: Index3) -> np.ndarray:
     """Clip each fine sample to the min / max of the input samples of the grid element it lies in: per axis
     the one sample it sits on, or the two it lies between (separable, so a min of mins along each axis)."""
     low = high = vol[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
