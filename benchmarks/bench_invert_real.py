@@ -113,10 +113,9 @@ def exact_detail_mesh(pipe: Pipeline, coarse_scaled: np.ndarray, pyr: wavelet.Py
     return volume_to_mesh(dataclasses.replace(pyr, coarse=coarse).compact(p.wavelet)[0, 0].numpy())
 
 
-def grid_mesh(pipe: Pipeline, coarse_scaled: np.ndarray, surface: np.ndarray):
-    """A sampled coarse volume meshed as an invert job does with ``mesh_upsample=1``: the grid's own surface,
-    joined only where that is closer to the input's ``surface`` points."""
-    volume = pipe.decode(torch.from_numpy(coarse_scaled)[None, None])[0]
+def grid_mesh(pipe: Pipeline, volume: np.ndarray, surface: np.ndarray):
+    """A decoded volume meshed as an invert job does with ``mesh_upsample=1``: the grid's own surface, joined
+    only where that is closer to the input's ``surface`` points."""
     mesh = volume_to_mesh(volume, join_gaps=pipe.join_gaps)
     if mesh.metadata.get("iso_level", 0.0) > 0:
         cd = float(chamfer_distance(surface, sample_surface(mesh, len(surface), seed=0)))
@@ -224,7 +223,7 @@ def main() -> None:
         for k, fp, accelerate, tol, col in steps:
             pipe.noise_accelerate, pipe.iterated_noise_steps, pipe.noise_tolerance = accelerate, k, tol
             t0, calls = time.perf_counter(), CALLS["n"]
-            res = invert(pipe, job_input, steps=k, refine_steps=0, fixed_point=fp, mesh_upsample=args.mesh_upsample)
+            res = invert(pipe, job_input, steps=k, refine_steps=0, fixed_point=fp, mesh_upsample=upsample)
             row[f"{col}_s"] = time.perf_counter() - t0
             row[f"{col}_calls"] = CALLS["n"] - calls
             row[col], row[f"{col}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer
@@ -233,11 +232,13 @@ def main() -> None:
                 row[f"{col}_visible"] = cd_x1e3(visible, res.mesh)
                 if res.coarse is not None:  # the same sample decoded with the input's own detail D
                     row[f"{col}_exact_detail_visible"] = cd_x1e3(visible, exact_detail_mesh(pipe, res.coarse, pyr))
-            if pipe.join_gaps > 0 and res.coarse is not None:  # the same sample at the zero level set
-                plain = volume_to_mesh(pipe.decode(torch.from_numpy(res.coarse)[None, None])[0])
-                row[f"{col}_zero_level"] = cd_x1e3(mesh, plain)
-            if upsample > 1 and visible is not None and res.coarse is not None:
-                row[f"{col}_grid_visible"] = cd_x1e3(visible, grid_mesh(pipe, res.coarse, job_input.surface))
+            grid = upsample > 1 and visible is not None
+            if res.coarse is not None and (pipe.join_gaps > 0 or grid):  # the same sample, decoded again
+                volume = pipe.decode(torch.from_numpy(res.coarse)[None, None])[0]
+                if pipe.join_gaps > 0:  # at the zero level set
+                    row[f"{col}_zero_level"] = cd_x1e3(mesh, volume_to_mesh(volume))
+                if grid:  # meshed on the grid itself
+                    row[f"{col}_grid_visible"] = cd_x1e3(visible, grid_mesh(pipe, volume, job_input.surface))
         rows.append(row)
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
@@ -259,7 +260,7 @@ def main() -> None:
                                          "precision": pipe.precision, "join_gaps": pipe.join_gaps,
                                          "threads": args.threads, "points": POINTS,
                                          "visible_res": args.visible_res, "steps": args.steps,
-                                         "mesh_upsample": args.mesh_upsample or pipe.preset.invert_mesh_upsample,
+                                         "mesh_upsample": upsample,
                                          "rows": rows, "summary": summary}, indent=1))
 
 

@@ -51,14 +51,13 @@ MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
 MAX_VARIANTS = 8  # part-regenerate outputs
 MAX_BOXES = 8  # boxes per region
 MAX_JOIN_GAPS = 0.1  # the TSDF's clip: no level beyond it exists
+MAX_MESH_UPSAMPLE = 4  # = wavediff.models.representation.MAX_UPSAMPLE (tests/test_meshing.py)
 JOIN_GAPS_HELP = ("Where a shape's surface falls into pieces (thin legs or slats parted), mesh it at the lowest "
                   "iso level up to this offset (TSDF units, steps of 0.01; a 64³ voxel is 0.032) at which it is "
                   "one piece; whole shapes keep their zero level set. 0: the plain zero level set (the paper). "
                   "Unset: the model's default (GET /v1/models).")
 
 # A model's name is its folder's name; it is part of Redis keys ({ns}:jobs:{model}), hence no ':' or spaces.
-MAX_MESH_UPSAMPLE = 4  # = wavediff.models.representation.MAX_UPSAMPLE (tests/test_meshing.py)
-
 MODEL_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
 _MODEL_NAME = re.compile(MODEL_NAME_PATTERN)
 
@@ -236,7 +235,7 @@ class InvertRequest(NoiseChoice, JobRequest):
         f"0: plain DDIM inversion. Unset: the service's default, {INVERSION_ITERS}."))
     mesh_upsample: int | None = Field(None, ge=1, le=MAX_MESH_UPSAMPLE, description=(
         "Take the surface from the decoded field's cubic spline at this many times the model's grid, simplified "
-        "back to the grid's own triangle count (about 0.5 s at 3× on a 64³ model): closer to the upload than "
+        "back to the grid's own triangle count (0.3–0.9 s at 3× on a 64³ model): closer to the upload than "
         "the grid's own marching cubes. 1: the grid's own (as the paper and generate jobs). Unset: the "
         "model's invert_mesh_upsample (GET /v1/models)."))
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -292,27 +292,24 @@ class Pipeline:
         :attr:`mesh_upsample` (see :mod:`~wavediff.models.representation.meshing`)."""
         return volume_to_mesh(volume, join_gaps=self.join_gaps, upsample=self.mesh_upsample)
 
-    @contextmanager
-    def joining(self, join_gaps: float | None) -> Iterator[None]:
+    def joining(self, join_gaps: float | None) -> AbstractContextManager[None]:
         """Inside the block, :meth:`mesh` joins with ``join_gaps`` (None: the model's default): one job's
         setting, restored after it."""
-        before = self.join_gaps
-        self.join_gaps = self.preset.join_gaps if join_gaps is None else float(join_gaps)
-        try:
-            yield
-        finally:
-            self.join_gaps = before
+        return self._meshing("join_gaps", self.preset.join_gaps if join_gaps is None else float(join_gaps))
 
-    @contextmanager
-    def smoothing(self, upsample: int) -> Iterator[None]:
+    def smoothing(self, upsample: int) -> AbstractContextManager[None]:
         """Inside the block, :meth:`mesh` takes the surface from the field's cubic spline at ``upsample``× the
         grid (1: the grid's own marching cubes), restored after it."""
-        before = self.mesh_upsample
-        self.mesh_upsample = int(upsample)
+        return self._meshing("mesh_upsample", int(upsample))
+
+    @contextmanager
+    def _meshing(self, setting: str, value: float) -> Iterator[None]:
+        before = getattr(self, setting)
+        setattr(self, setting, value)
         try:
             yield
         finally:
-            self.mesh_upsample = before
+            setattr(self, setting, before)
 
     @torch.no_grad()
     def encode(self, coarse: torch.Tensor) -> torch.Tensor:
