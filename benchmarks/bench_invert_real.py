@@ -1,7 +1,7 @@
 """How faithfully a model inverts real meshes, and where the error comes from, per mesh.
 
     .venv/bin/python benchmarks/bench_invert_real.py [--model PATH] [--meshes '*chair*'] [--steps 50,50:2,50:2p,200]
-        [--threads 2] [--visible-res 256] [--json docs/invert_real_chair.json]
+        [--threads 2] [--visible-res 256] [--json benchmarks/results/bench_invert_real_DATE.json]
 
 For each mesh of ``../shared/meshes/furniture`` matching the glob (case-insensitive: 20 chairs by default,
 the lounge chairs included), the Chamfer distance to the (normalised)

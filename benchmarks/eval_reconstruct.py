@@ -1,7 +1,7 @@
 """How well a model reconstructs shapes from a point cloud or one image (paper §5.4), beside its ceilings.
 
     .venv/bin/python benchmarks/eval_reconstruct.py --model models/weights/chair --n 20 \
-        --json docs/reconstruct_eval.json --strip docs/reconstruction.png
+        --json benchmarks/results/eval_reconstruct_DATE.json --strip docs/reconstruction.png
 
 Inputs, per shape:
 - held-out procedural chairs (``--holdout``, seeds never trained on): 2048 surface points clean and with

@@ -536,6 +536,9 @@ class JobInfo(BaseModel):
     waiting_for_worker: bool = Field(False, description="Queued, and no live worker has the job's model "
                                                         "loaded: it runs once one does.")
     progress: Progress | None = None
+    stages: list[Progress] = Field(default_factory=list, description=(
+        "Every stage this attempt has passed through, in order, each with the last step reported: a client "
+        "that looks (or subscribes to the events) late still sees what the job did."))
     timings: dict[str, float] = Field(default_factory=dict, description="Seconds per stage.")
     error: ErrorBody | None = None
     params: dict[str, Any] = Field(default_factory=dict)

@@ -355,19 +355,27 @@ def _sse(event: str, data: str, event_id: int | None = None) -> bytes:
                              "description": "`progress` events carry the JobInfo; `done` is the last."},
                        **_NO_JOB})
 async def job_events(request: Request, job_id: str) -> StreamingResponse:
-    """Each change of the job (progress step, status) is one ``progress`` event whose data is the
-    JobInfo JSON; the final state is sent as ``done`` and the stream ends."""
+    """The job's current state first, whenever the client connects (a snapshot: a job that already
+    finished sends one ``done`` event), then one ``progress`` event per change, until ``done``.
+
+    Changes faster than the API polls Redis (``sse_poll_s``) are coalesced: the latest state always
+    arrives, a step in between may not. The history is not lost to a late or slow subscriber: every
+    event's ``stages`` lists each stage the job passed through with its last step. Event ids are the
+    job's version; a reconnect with ``Last-Event-ID`` resumes after it (the final ``done`` is always sent).
+    """
     await load_job(request, job_id)
     settings, store = settings_of(request), store_of(request)
+    resume = request.headers.get("last-event-id", "")
 
     async def stream() -> AsyncIterator[bytes]:
-        seen, last_send = -1, time.monotonic()
+        seen, last_send = int(resume) if resume.isdigit() else -1, time.monotonic()
         yield b"retry: 1000\n\n"
         while not await request.is_disconnected() and not request.app.state.stopping:
             try:
                 record = await store.get(job_id)
                 # the queue position and workers too, only when there is a change to send
-                view = await store.view(job_id) if record is not None and record.version != seen else None
+                changed = record is not None and (record.version != seen or record.status.finished)
+                view = await store.view(job_id) if changed else None
             except redis.RedisError as exc:  # Redis went away mid-stream: say so, end cleanly
                 yield _sse("error", bytes(error_response(503, "redis_unavailable", str(exc)).body).decode())
                 return

@@ -24,10 +24,13 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 STATIC = Path(__file__).with_name("static")
 APP_DIR = STATIC / "app"
 VENDOR_DIR = STATIC / "vendor"
-# What the pages load from the bundle; any one missing means the bundle is not (fully) installed.
+# What the pages load from the bundle (tests/test_ui_static.py follows their imports); any one missing means
+# the bundle is not (fully) installed. The exporters make the UI's OBJ, PLY and STL downloads from the GLB.
 VENDOR_FILES = ("three/three.module.js", "three/three.core.js", "three/addons/loaders/GLTFLoader.js",
-                "three/addons/controls/OrbitControls.js", "swagger-ui/swagger-ui-bundle.js",
-                "swagger-ui/swagger-ui.css")
+                "three/addons/utils/BufferGeometryUtils.js", "three/addons/utils/SkeletonUtils.js",
+                "three/addons/controls/OrbitControls.js", "three/addons/exporters/OBJExporter.js",
+                "three/addons/exporters/PLYExporter.js", "three/addons/exporters/STLExporter.js",
+                "swagger-ui/swagger-ui-bundle.js", "swagger-ui/swagger-ui.css")
 INSTALL_HINT = "make ui   # or: scripts/build_ui.sh (needs npm; installs three.js and Swagger UI from npm)"
 _IMPORTMAP = re.compile(r'<script type="importmap">(.*?)</script>', re.S)
 

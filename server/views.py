@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from wavediff.client.contract import ErrorBody, JobInfo, Progress, ResultInfo
 from wavediff.worker.protocol import JobRecord
 
 
 def job_path(job_id: str) -> str:
     return f"/v1/jobs/{job_id}"
+
+
+def _progress(p: dict[str, Any]) -> Progress:
+    return Progress(stage=str(p.get("stage", "")), step=int(p.get("step", 0)), total=int(p.get("total", 0)))
 
 
 def job_info(record: JobRecord, queue_position: int | None = None, waiting_for_worker: bool = False) -> JobInfo:
@@ -30,11 +36,7 @@ def job_info(record: JobRecord, queue_position: int | None = None, waiting_for_w
             chamfer=meta.get("chamfer"),
             iso_level=meta.get("iso_level"),
         ))
-    progress = None
-    if record.progress:
-        p = record.progress
-        progress = Progress(stage=str(p.get("stage", "")), step=int(p.get("step", 0)),
-                            total=int(p.get("total", 0)))
+    progress = _progress(record.progress) if record.progress else None
     return JobInfo(
         id=record.id,
         type=record.type,
@@ -46,6 +48,7 @@ def job_info(record: JobRecord, queue_position: int | None = None, waiting_for_w
         queue_position=queue_position,
         waiting_for_worker=waiting_for_worker,
         progress=progress,
+        stages=[_progress(p) for p in record.stages if isinstance(p, dict)],
         timings=record.timings,
         error=ErrorBody(**record.error) if record.error else None,
         params=record.params,

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import re
 import secrets
-import time
 from typing import Any
+
+from service_fixtures import wait_until
 
 from wavediff.worker.protocol import Keys
 from wavediff.worker.queue import JobQueue, StoredShape
@@ -19,25 +20,33 @@ def test_rate_limit_is_off_by_default(make_client: Any) -> None:
     assert all(c.get("/v1/models").status_code == 200 for _ in range(30))
 
 
+# One token per 50 s: no bucket refills between two requests of a test, however slow the machine.
+SLOW_RATE = 0.02
+
+
 def test_rate_limit_per_client_with_retry_after(make_client: Any) -> None:
-    c = make_client(models=["chair"], rate_limit_per_s=2.0, rate_limit_burst=3)
+    c = make_client(models=["chair"], rate_limit_per_s=SLOW_RATE, rate_limit_burst=3)
     alice, bob = {"Authorization": "Bearer alice"}, {"Authorization": "Bearer bob"}
     assert [c.get("/v1/models", headers=alice).status_code for _ in range(3)] == [200] * 3
     over = c.get("/v1/models", headers=alice)
     assert over.status_code == 429 and over.json()["error_type"] == "rate_limited", over.text
-    assert int(over.headers["Retry-After"]) >= 1
+    assert 1 <= int(over.headers["Retry-After"]) <= 1 / SLOW_RATE
     assert c.post("/v1/generate", json={"n": 1}, headers=alice).status_code == 429  # submissions count too
     assert c.get("/v1/models", headers=bob).status_code == 200  # another client has its own bucket
-    time.sleep(0.6)  # 2 tokens/s: one more after half a second
-    assert c.get("/v1/models", headers=alice).status_code == 200
-    assert c.get("/v1/models", headers=alice).status_code == 429
     assert c.get("/healthz", headers=alice).status_code == 200  # probes are not rate limited
+
+
+def test_an_empty_bucket_refills_at_the_rate(make_client: Any) -> None:
+    c = make_client(models=["chair"], rate_limit_per_s=2.0, rate_limit_burst=1)
+    codes = [c.get("/v1/models").status_code for _ in range(50)]
+    assert 429 in codes  # 50 requests in a row outrun 2/s
+    wait_until(lambda: c.get("/v1/models").status_code == 200, 10, "a token to refill", interval=0.1)
 
 
 def test_the_bucket_is_shared_by_every_api_process(make_client: Any, redis_server: Any) -> None:
     ns = f"t{secrets.token_hex(4)}"
-    a = make_client(namespace=ns, models=["chair"], rate_limit_per_s=1.0, rate_limit_burst=2)
-    b = make_client(namespace=ns, models=["chair"], rate_limit_per_s=1.0, rate_limit_burst=2)
+    a = make_client(namespace=ns, models=["chair"], rate_limit_per_s=SLOW_RATE, rate_limit_burst=2)
+    b = make_client(namespace=ns, models=["chair"], rate_limit_per_s=SLOW_RATE, rate_limit_burst=2)
     codes = [client.get("/v1/models").status_code for client in (a, b, a, b)]
     assert codes == [200, 200, 429, 429]
 

@@ -4,7 +4,6 @@ and an API process killed and restarted. Every accepted job must reach a final s
 from __future__ import annotations
 
 import subprocess
-import time
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +47,11 @@ def _final_states(url: str, ids: list[str], timeout: float) -> dict[str, Any]:
 
     wait_until(all_final, timeout, f"{len(ids)} jobs to finish", interval=0.5)
     return done
+
+
+def _status(url: str, job_id: str) -> str:
+    with httpx.Client(base_url=url, timeout=10) as http:
+        return str(http.get(f"/v1/jobs/{job_id}").json()["status"])
 
 
 def _assert_all_succeeded(url: str, done: dict[str, Any]) -> None:
@@ -96,7 +100,7 @@ def test_a_deployment_s_redis_killed_and_restarted_on_its_append_only_file(tiny_
     try:
         stack.add_worker(["--threads", "1", "--max-wait-ms", "50"])
         ids = _submit(stack.url, JOBS)
-        time.sleep(1.0)  # some done, some running, most queued
+        wait_until(lambda: _status(stack.url, ids[0]) != "queued", 60, "the first job to start")  # mid-run
         assert redis.proc is not None
         redis.proc.kill()
         redis.proc.wait()

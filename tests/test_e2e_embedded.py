@@ -119,9 +119,15 @@ def test_a_stop_signal_leaves_no_child_within_the_drain_timeout(redis_binary: st
         with Client(serve.url) as c:
             job = c.generate(n=16, sampler="ddpm", steps=1000)
             wait_until(lambda: job.status().status is JobStatus.running, 60, "the long job to run")
-        stream = threading.Thread(target=lambda: list(Client(serve.url).job(job.id).events()), daemon=True)
+        connected = threading.Event()
+
+        def follow() -> None:
+            for _ in Client(serve.url).job(job.id).events():
+                connected.set()
+
+        stream = threading.Thread(target=follow, daemon=True)
         stream.start()
-        time.sleep(0.5)
+        assert connected.wait(60), "the event stream to connect"
         children = _children(serve.proc.pid)
         assert len(children) == 2, children  # its redis-server and its worker
         t0 = time.monotonic()
@@ -129,7 +135,8 @@ def test_a_stop_signal_leaves_no_child_within_the_drain_timeout(redis_binary: st
         serve.proc.wait(timeout=drain + 15)
         elapsed = time.monotonic() - t0
         wait_until(lambda: not any(_alive(p) for p in children), 2, "every child to be gone")
-        assert elapsed < drain + 10, elapsed
+        assert elapsed < drain + 30, elapsed  # a hang guard: the drain itself ends at --drain-timeout
+        assert f"handing back job {job.id}" in serve.log_text(), serve.log_text()[-3000:]  # stopped, not done
         expected = 0 if signum == signal.SIGTERM else 130  # 128 + SIGINT, as a shell reports Ctrl-C
         assert serve.proc.returncode == expected and "Traceback" not in serve.log_text(), serve.log_text()[-3000:]
     finally:

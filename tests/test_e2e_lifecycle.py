@@ -20,6 +20,11 @@ from wavediff.client.errors import JobNotFound, NotReady, RedisUnavailable
 pytest_plugins = ["service_fixtures"]
 pytestmark = pytest.mark.slow
 
+# Jobs a test must catch while they run: 1000 steps take 20-45 s on the tiny model on this 2-core CPU, and
+# 200 steps several seconds, so a poll every 50 ms sees them running on any machine; the jobs that must
+# finish take 200, the ones that are held (and then canceled) 1000.
+HOLD_STEPS, FINISH_STEPS = 1000, 200
+
 
 @pytest.fixture(scope="module")
 def stack(make_stack: Any) -> Any:
@@ -49,7 +54,7 @@ def _alive(stack: Any) -> list[Any]:
 
 
 def test_kill9_mid_job_and_another_worker_finishes_it(stack: Any, client: Client) -> None:
-    job = client.generate(seed=21, steps=10)
+    job = client.generate(seed=21, steps=FINISH_STEPS)
     victim = stack.worker_by_id(_running(stack, job).worker)
     victim.kill9()
     info = job.wait(timeout=90, progress=False)  # reclaimed after --reclaim-idle-ms and re-run
@@ -59,21 +64,24 @@ def test_kill9_mid_job_and_another_worker_finishes_it(stack: Any, client: Client
 
 def test_second_sigterm_hands_the_job_back(stack: Any, client: Client) -> None:
     assert len(_alive(stack)) == 2
-    job = client.generate(seed=23, steps=20)
+    job = client.generate(seed=23, steps=HOLD_STEPS)
     holder = stack.worker_by_id(_running(stack, job).worker)
     holder.proc.send_signal(signal.SIGTERM)
     stack.wait_until(lambda: "draining" in holder.log_text(), 30, "the first signal to be handled")
     holder.proc.send_signal(signal.SIGTERM)  # the second means: now (signals do not queue, hence the wait)
     assert holder.proc.wait(timeout=60) == 0
     assert "handing back job" in holder.log_text()
-    info = job.wait(timeout=120, progress=False)  # the other worker picks it up from the queue
+    info = _running(stack, job)  # the other worker picks it up from the queue
     assert info.attempts == 1  # the handed-back attempt did not count
     assert stack.worker_by_id(info.worker) is not holder
+    assert job.cancel().cancel_requested
+    final = stack.wait_until(lambda: (i := job.status()).status.finished and i, 60, "the cancel to land")
+    assert final.status is JobStatus.canceled
 
 
 def test_redis_restart_is_503_then_recovers(stack: Any, client: Client) -> None:
     assert client.ready()["workers"] == 1
-    running = client.generate(seed=24, steps=200)
+    running = client.generate(seed=24, steps=HOLD_STEPS)
     _running(stack, running)
     stack.redis.stop()
     for call in (running.status, lambda: client.generate(seed=1, steps=1), client.ready):
@@ -93,7 +101,7 @@ def test_redis_restart_is_503_then_recovers(stack: Any, client: Client) -> None:
 
 def test_sigterm_finishes_the_running_job_then_exits(stack: Any, client: Client) -> None:
     (worker,) = _alive(stack)
-    job = client.generate(seed=22, steps=10)
+    job = client.generate(seed=22, steps=FINISH_STEPS)
     _running(stack, job)
     worker.proc.send_signal(signal.SIGTERM)
     assert worker.proc.wait(timeout=90) == 0

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import io
+import os
+import signal
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -126,13 +128,38 @@ def test_reconstruct_from_points_and_an_image(client: Client, stack: Any) -> Non
     assert client.models()[0].reconstruct == ["image", "points"]
 
 
-def test_sse_progress_arrives(client: Client) -> None:
+def test_sse_late_subscriber_gets_one_snapshot_with_the_history(client: Client) -> None:
     job = client.generate(seed=5, steps=4)
-    events = list(job.events())
-    assert events[-1].status is JobStatus.succeeded
-    steps = [(e.progress.stage, e.progress.step) for e in events if e.progress]
-    assert any(stage == "sampling" for stage, _ in steps), steps
-    assert any(e.status is JobStatus.running for e in events)
+    final = job.wait(timeout=120, progress=False)
+    events = list(job.events())  # subscribed after the end: the final state, once, then the stream ends
+    assert [e.status for e in events] == [JobStatus.succeeded]
+    stages = [s.stage for s in events[0].stages]
+    assert stages[:1] == ["sampling"] and "meshing" in stages, stages
+    sampling = events[0].stages[0]
+    assert sampling.step == sampling.total == 4
+    assert events[0].stages == final.stages  # polling and the stream tell the same history
+
+
+def test_sse_streams_from_queued_to_done(client: Client, stack: Any) -> None:
+    worker = stack.workers[0]
+    os.kill(worker.pid, signal.SIGSTOP)  # a real gate: nothing can start while the only worker is stopped
+    try:
+        job = client.generate(seed=6, steps=4)
+        events = job.events()
+        first = next(events)
+        assert first.status is JobStatus.queued and first.stages == [] and first.progress is None
+    finally:
+        os.kill(worker.pid, signal.SIGCONT)
+    rest = list(events)
+    order = [JobStatus.queued, JobStatus.running, JobStatus.succeeded]
+    statuses = [first.status, *(e.status for e in rest)]
+    assert statuses[-1] is JobStatus.succeeded and statuses == sorted(statuses, key=order.index), statuses
+    assert [s.stage for s in rest[-1].stages][:1] == ["sampling"]
+    # a reconnect with a Last-Event-ID still gets the final state, once
+    with httpx.Client(base_url=stack.url) as http, \
+            http.stream("GET", f"/v1/jobs/{job.id}/events", headers={"Last-Event-ID": "999999"}) as resp:
+        body = resp.read().decode()
+    assert body.count("event: done") == 1 and "event: progress" not in body
 
 
 def test_cancel_queued_and_running(client: Client, stack: Any) -> None:
@@ -156,9 +183,15 @@ def test_cancel_queued_and_running(client: Client, stack: Any) -> None:
 
 
 def test_twenty_concurrent_jobs_are_batched_and_exact(stack: Any) -> None:
+    worker = stack.workers[0]
+
     async def run() -> list[tuple[Any, bytes]]:
         async with AsyncClient(stack.url) as c:
-            jobs = await asyncio.gather(*(c.generate(seed=100 + i % 4, steps=2) for i in range(20)))
+            os.kill(worker.pid, signal.SIGSTOP)  # a real gate: all 20 are queued before the worker reads one
+            try:
+                jobs = await asyncio.gather(*(c.generate(seed=100 + i % 4, steps=2) for i in range(20)))
+            finally:
+                os.kill(worker.pid, signal.SIGCONT)
             infos = await asyncio.gather(*(j.wait(timeout=240, poll_interval=0.3) for j in jobs))
             glbs = await asyncio.gather(*(j.result() for j in jobs))
             return list(zip(infos, glbs, strict=True))
@@ -192,7 +225,7 @@ def test_every_awkward_file_ends_cleanly(stack: Any, awkward_dir: Path) -> None:
                 submitted[path.name] = resp.json()["job_id"]
             else:
                 assert resp.json()["error_type"] and resp.json()["error"], path.name
-        deadline = time.monotonic() + 240
+        deadline = time.monotonic() + 900  # a hang guard: ~120 uploads through one worker
         pending = dict(submitted)
         outcomes: dict[str, dict[str, Any]] = {}
         while pending and time.monotonic() < deadline:

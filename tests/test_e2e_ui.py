@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from service_fixtures import EmbeddedServe, setup_missing
 
+from wavediff.client.formats import sniff_format
 from wavediff.server.ui import bundle_missing
 
 pytest_plugins = ["service_fixtures"]
@@ -123,6 +124,43 @@ def _submit_and_render(page: Any, form: str) -> None:
     page.wait_for_function("() => window.__loads.length > 0", timeout=JOB_TIMEOUT_MS)
 
 
+def _download(page: Any, card: Any, fmt: str) -> tuple[str, bytes]:
+    """Click a result's download button and wait for the file the page hands the browser."""
+    with page.expect_download(timeout=JOB_TIMEOUT_MS) as caught:
+        card.get_by_role("button", name=fmt.upper(), exact=True).click()
+    download = caught.value
+    data = Path(download.path()).read_bytes()  # path() waits for the download to finish
+    assert download.failure() is None
+    return download.suggested_filename, data
+
+
+def _check_downloads(page: Any, card: Any, job_id: str) -> None:
+    """The card's GLB (the stored file) and its OBJ, PLY and STL (converted in the browser from that GLB): each
+    named ``<job>_0.<fmt>``, of its own format, and the same mesh: its triangles, its distinct vertices and its
+    bounds. OBJ and PLY keep the GLB's indexed vertices as they are; STL, a triangle soup, has them merged."""
+    import trimesh
+
+    meshes = {}
+    for fmt in ("glb", "obj", "ply", "stl"):
+        name, data = _download(page, card, fmt)
+        assert name == f"{job_id}_0.{fmt}"
+        assert sniff_format(data) == fmt, (fmt, data[:64])
+        if fmt == "ply":
+            assert data.startswith(b"ply\nformat binary_little_endian 1.0\n")
+        if fmt == "stl":
+            assert len(data) == 84 + 50 * int.from_bytes(data[80:84], "little")  # binary
+        meshes[fmt] = (trimesh.load(io.BytesIO(data), file_type=fmt, force="mesh", process=False),
+                       trimesh.load(io.BytesIO(data), file_type=fmt, force="mesh"))
+    raw, glb = meshes["glb"]
+    assert len(glb.faces) > 100 and len(glb.vertices) > 50
+    for fmt, (as_stored, merged) in meshes.items():
+        assert len(merged.faces) == len(glb.faces), fmt
+        assert len(np.unique(merged.vertices, axis=0)) == len(np.unique(glb.vertices, axis=0)), fmt
+        assert np.allclose(merged.bounds, glb.bounds, atol=1e-5), (fmt, merged.bounds, glb.bounds)
+        if fmt != "stl":
+            assert len(as_stored.vertices) == len(raw.vertices) and len(as_stored.faces) == len(raw.faces), fmt
+
+
 def test_page_asks_for_the_key_then_loads_models_without_errors(browser: Browser) -> None:
     page, problems = browser.page(key=False)
     page.wait_for_selector("#error:not([hidden])")
@@ -136,28 +174,31 @@ def test_page_asks_for_the_key_then_loads_models_without_errors(browser: Browser
     page.close()
     page, problems = browser.page()
     page.wait_for_function("() => document.querySelector('#model').options.length > 0")
-    page.wait_for_timeout(300)
+    page.wait_for_load_state("networkidle")  # every request of the start-up answered: any error is logged
     assert problems == []
     page.close()
 
 
-def test_generate_moves_the_progress_bar_and_draws_the_shape(browser: Browser) -> None:
-    page, problems = browser.page()
-    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+def _watch_progress(page: Any) -> None:
+    """Collect every value the progress bar shows (window.__steps)."""
     page.evaluate("""() => { window.__steps = new Set();
         new MutationObserver(() => window.__steps.add(document.querySelector('#job-progress').value))
             .observe(document.querySelector('#job-stage'), {childList: true, characterData: true, subtree: true}); }""")
+
+
+def test_generate_draws_the_shapes_and_downloads_every_format(browser: Browser) -> None:
+    page, problems = browser.page()
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
     page.fill("#form-generate input[name=n]", "2")
     page.fill("#form-generate input[name=seed]", "11")
     page.select_option("#form-generate select[name=sampler]", "ddim")
     page.fill("#form-generate input[name=steps]", "60")
     _submit_and_render(page, "#form-generate")
-    steps = page.evaluate("() => [...window.__steps]")
-    assert len(steps) >= 3, steps  # several progress events between queued and done
     assert page.locator(".result").count() == 2
     assert page.get_attribute("#viewer", "data-state") == "loaded"
     assert _shape_pixels(page) > 0.02
     assert page.locator(".result").first.locator("button", has_text="GLB").count() == 1
+    _check_downloads(page, page.locator(".result").first, page.inner_text("#job-id").strip())
     assert page.locator("#gallery li").first.inner_text().endswith("succeeded, 2 shapes")
     assert problems == []
     page.close()
@@ -225,14 +266,17 @@ def test_manipulation_jobs_run_from_the_gallery_shapes(browser: Browser) -> None
     page.close()
 
 
-def test_cancel_stops_a_job(browser: Browser) -> None:
+def test_the_progress_bar_moves_and_cancel_stops_the_job(browser: Browser) -> None:
     page, _ = browser.page()
     page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    _watch_progress(page)
     page.fill("#form-generate input[name=n]", "16")
     page.select_option("#form-generate select[name=sampler]", "ddpm")
-    page.fill("#form-generate input[name=steps]", "1000")
+    page.fill("#form-generate input[name=steps]", "1000")  # minutes of sampling: canceled long before the end
     page.click("#form-generate button[type=submit]")
     page.wait_for_selector("#cancel:not([disabled])")
+    # several progress events while it samples (a condition, not a count within a time)
+    page.wait_for_function("() => window.__steps.size >= 3", timeout=JOB_TIMEOUT_MS)
     page.click("#cancel")
     _wait_job(page, "canceled")
     assert page.inner_text("#job-status").startswith("generate on tiny: canceled")

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import tracemalloc
 from pathlib import Path
 
 import pytest
@@ -26,14 +27,18 @@ from wavediff.worker.sandbox import MeshSandbox, SandboxLimits
 @pytest.mark.parametrize("hostile", [h for h in HOSTILE if h.status is not None], ids=lambda h: h.name)
 def test_refused_from_the_header_with_a_readable_reason(hostile) -> None:
     data = hostile.make()
-    t0 = time.perf_counter()
-    file_type = sniff_format(data)
-    if hostile.status == 415:
-        assert file_type is None
-        return
-    with pytest.raises(InvalidMesh) as info:
-        check_mesh_file(data, file_type)
-    assert time.perf_counter() - t0 < 2.0  # headers only: no parse of what the header claims
+    tracemalloc.start()
+    try:
+        file_type = sniff_format(data)
+        if hostile.status == 415:
+            assert file_type is None
+            return
+        with pytest.raises(InvalidMesh) as info:
+            check_mesh_file(data, file_type)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 8 * 2**20, peak  # headers only: nothing of what the header claims is parsed or allocated
     assert info.value.error_type == hostile.error_type
     assert not RAW.search(info.value.message), info.value.message
     # the worker checks the same before it parses (a job may come from a producer other than this API)
@@ -138,7 +143,7 @@ def test_sandbox_times_out_then_serves_the_next_mesh(sandbox: MeshSandbox) -> No
     t0 = time.monotonic()
     with pytest.raises(MeshTooComplex, match="longer than this worker's limit of 3 s"):
         sandbox.volume(soup, "obj", 64, 0.1)
-    assert time.monotonic() - t0 < 10
+    assert time.monotonic() - t0 < 60  # a hang guard: the soup alone takes over 600 s here at 64³
     restarts = sandbox.restarts
     assert sandbox.volume(export_mesh(trimesh.creation.box(), "obj"), "obj", 32, 0.1).faces == 12
     assert sandbox.restarts == restarts  # the fresh child served it

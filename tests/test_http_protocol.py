@@ -39,9 +39,10 @@ def server(request: pytest.FixtureRequest) -> Iterator[int]:
                                         timeout_keep_alive=30))
     thread = threading.Thread(target=srv.run, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 60
     while not srv.started and time.monotonic() < deadline:
         time.sleep(0.05)
+    assert srv.started, "uvicorn did not start within 60 s"
     yield port
     srv.should_exit = True
     thread.join(10)
@@ -54,11 +55,12 @@ def test_half_sent_heads_are_closed_and_keep_alive_is_not(server: int) -> None:
     kept = HTTPConnection("127.0.0.1", server, timeout=5)
     kept.request("GET", "/")
     assert kept.getresponse().read() == b"ok"
-    time.sleep(TIMEOUT_S + 0.7)
+    idle_since = time.monotonic()
     for s in (half, silent):
-        s.settimeout(2)
+        s.settimeout(60)  # a wait for the close, however late the server's timer runs
         assert s.recv(1) == b""  # closed by the server
         s.close()
+    time.sleep(max(0.0, idle_since + TIMEOUT_S + 0.5 - time.monotonic()))  # kept idle past the head timeout
     kept.request("GET", "/")  # an idle keep-alive connection between requests stays open
     assert kept.getresponse().read() == b"ok"
     kept.close()

@@ -13,6 +13,7 @@ from typing import Any
 import pytest
 import redis
 import redis.asyncio as aioredis
+from service_fixtures import wait_until
 
 from wavediff.client.contract import JobStatus, ModelCard
 from wavediff.client.errors import IdempotencyConflict, QueueFull, ResultTooLarge
@@ -76,11 +77,11 @@ def test_a_queued_jobs_view_counts_jobs_and_ready_workers_of_its_own_model_only(
     other_first, _ = h.submit(model="other")
     first, _ = h.submit()
     second, _ = h.submit()
-    h.q.heartbeat("ready-1", {"state": "ready"}, [], ttl_ms=5000)
-    h.q.heartbeat("loading", {"state": "loading"}, [], ttl_ms=5000)
-    h.queue("other").heartbeat("ready-other", {"state": "ready"}, [], ttl_ms=5000)
+    h.q.heartbeat("ready-1", {"state": "ready"}, [], ttl_ms=600_000)
+    h.q.heartbeat("loading", {"state": "loading"}, [], ttl_ms=600_000)
+    h.queue("other").heartbeat("ready-other", {"state": "ready"}, [], ttl_ms=600_000)
     h.q.heartbeat("expired", {"state": "ready"}, [], ttl_ms=1)  # its hash expires; it stays in the set
-    time.sleep(0.05)
+    wait_until(lambda: not h.r.exists(h.keys.worker("expired")), 10, "the worker hash to expire")
     view = h.api(lambda s: s.view(second))
     assert view.record.id == second and view.queue_position == 1 and view.ready_workers == 1
     assert h.api(lambda s: s.view(other_first)).queue_position == 0
@@ -181,13 +182,11 @@ def test_dead_consumer_is_reclaimed_then_dead_lettered(h: Harness) -> None:
     job_id, _ = h.submit()
     (d,) = h.q.read("dead-1", 8, 100)
     assert h.q.start(d, "dead-1", max_deliveries=2) == 1  # ... and the worker dies
-    assert h.q.reclaim("w2", min_idle_ms=10_000) == []  # not idle long enough
-    time.sleep(0.25)
-    (d2,) = h.q.reclaim("w2", min_idle_ms=200)
+    assert h.q.reclaim("w2", min_idle_ms=600_000) == []  # not idle long enough
+    (d2,) = wait_until(lambda: h.q.reclaim("w2", min_idle_ms=200), 10, "the entry to idle 200 ms")
     assert d2.job_id == job_id and d2.reclaimed
     assert h.q.start(d2, "w2", max_deliveries=2) == 2  # ... and this worker dies too
-    time.sleep(0.25)
-    (d3,) = h.q.reclaim("w3", min_idle_ms=200)
+    (d3,) = wait_until(lambda: h.q.reclaim("w3", min_idle_ms=200), 10, "the entry to idle 200 ms again")
     assert h.q.start(d3, "w3", max_deliveries=2) == "dead"
     record = h.q.get(job_id)
     assert record is not None and record.status is JobStatus.failed
@@ -200,10 +199,14 @@ def test_heartbeat_keeps_a_live_consumer_s_jobs(h: Harness) -> None:
     h.submit()
     (d,) = h.q.read("alive", 8, 100)
     h.q.start(d, "alive", 3)
-    for _ in range(5):
-        time.sleep(0.08)
-        h.q.heartbeat("alive", {"state": "ready"}, [d.msg_id], ttl_ms=1000)
-    assert h.q.reclaim("thief", min_idle_ms=200) == []
+    # Heartbeats for longer than the reclaim idle time: only a stall of ~2 s between the last heartbeat and
+    # the reclaim below could let the thief in, not the machine's speed.
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 2.5:
+        h.q.heartbeat("alive", {"state": "ready"}, [d.msg_id], ttl_ms=600_000)
+        time.sleep(0.1)
+    h.q.heartbeat("alive", {"state": "ready"}, [d.msg_id], ttl_ms=600_000)
+    assert h.q.reclaim("thief", min_idle_ms=2000) == []
     workers = h.api(lambda s: s.live_workers())
     assert [w["state"] for w in workers] == ["ready"]
     h.q.deregister("alive")

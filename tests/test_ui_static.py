@@ -114,5 +114,17 @@ def test_every_module_the_ui_imports_is_served(client: Any, bundle: None) -> Non
         assert resp.status_code == 200 and "javascript" in resp.headers["content-type"], url
         for spec in re.findall(r"""^\s*(?:import|export)\s[^'"]*?from\s*['"]([^'"]+)['"]""", resp.text, re.M):
             todo.append(resolve(spec, url))
-    assert {"/ui/app/viewer.js", "/ui/vendor/three/three.core.js",
+    assert {"/ui/app/viewer.js", "/ui/app/convert.js", "/ui/vendor/three/three.core.js",
             "/ui/vendor/three/addons/loaders/GLTFLoader.js"} <= seen
+    # the OBJ, PLY and STL downloads are converted in the browser with three.js's exporters
+    assert {f"/ui/vendor/three/addons/exporters/{name}Exporter.js" for name in ("OBJ", "PLY", "STL")} <= seen
+    # and every module the page imports from the bundle is one the bundle check requires
+    assert {url.removeprefix("/ui/vendor/") for url in seen if url.startswith("/ui/vendor/")} <= set(ui.VENDOR_FILES)
+
+
+@pytest.mark.parametrize("name", ui.VENDOR_FILES)
+def test_every_vendor_file_the_pages_need_is_served(client: Any, bundle: None, name: str) -> None:
+    resp = client.get(f"/ui/vendor/{name}")
+    assert resp.status_code == 200 and resp.content, name
+    for header, value in ui.SECURITY_HEADERS.items():
+        assert resp.headers[header] == value, header

@@ -4,5 +4,7 @@ import typer
 
 from wavediff.worker.cli import worker_cmd
 
-if __name__ == "__main__":
-    typer.run(worker_cmd)
+if __name__ == "__main__":  # typer.run, with help printed as written (see wavediff/cli/__init__.py)
+    app = typer.Typer(add_completion=False, rich_markup_mode=None)
+    app.command()(worker_cmd)
+    app()

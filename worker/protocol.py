@@ -183,6 +183,7 @@ class JobRecord:
     attempts: int = 0
     worker: str | None = None
     progress: dict[str, Any] | None = None
+    stages: list[dict[str, Any]] = field(default_factory=list)  # this attempt's stages, in order, last step each
     timings: dict[str, float] = field(default_factory=dict)
     error: dict[str, str] | None = None
     results: list[dict[str, Any]] = field(default_factory=list)
@@ -208,6 +209,7 @@ class JobRecord:
             attempts=int(decoded(d.get("attempts")) or 0),
             worker=decoded(d.get("worker")) or None,
             progress=json_field(d.get("progress"), None),
+            stages=json_field(d.get("stages"), []),
             timings=json_field(d.get("timings"), {}),
             error=json_field(d.get("error"), None),
             results=json_field(d.get("results"), []),
@@ -294,9 +296,17 @@ return {h, redis.call('ZRANK', ARGV[2] .. model, ARGV[1]), ready}
 
 # Progress must never recreate a job hash that expired or vanished with a Redis restart.
 # KEYS: job   ARGV: progress json   -> cancel_requested flag, or 'gone'
+# It also keeps `stages`: each stage of this attempt in order, with its latest step (late SSE subscribers
+# and pollers see the history, not only the current step).
 PROGRESS_SCRIPT = """
 if redis.call('EXISTS', KEYS[1]) == 0 then return 'gone' end
 redis.call('HSET', KEYS[1], 'progress', ARGV[1])
+local p = cjson.decode(ARGV[1])
+local raw = redis.call('HGET', KEYS[1], 'stages')
+local stages = {}
+if raw and raw ~= '' then stages = cjson.decode(raw) end
+if #stages > 0 and stages[#stages]['stage'] == p['stage'] then stages[#stages] = p else stages[#stages + 1] = p end
+redis.call('HSET', KEYS[1], 'stages', cjson.encode(stages))
 redis.call('HINCRBY', KEYS[1], 'version', 1)
 return redis.call('HGET', KEYS[1], 'cancel_requested') or '0'
 """

@@ -187,7 +187,7 @@ class JobQueue:
                           maxlen=DEAD_LETTER_MAXLEN, approximate=True)
                 return "dead"
             pipe.hset(jk, mapping={"status": JobStatus.running.value, "worker": worker_id,
-                                   "started_at": repr(time.time()), "progress": ""})
+                                   "started_at": repr(time.time()), "progress": "", "stages": ""})
             pipe.hincrby(jk, "attempts", 1)
             pipe.hincrby(jk, "version", 1)
             self._unqueue_in(pipe, d.job_id)
@@ -273,7 +273,7 @@ class JobQueue:
             if st == JobStatus.queued.value or (st == JobStatus.running.value and decoded(owner) == worker_id):
                 if st == JobStatus.running.value:
                     pipe.hincrby(jk, "attempts", -1)
-                pipe.hset(jk, mapping={"status": JobStatus.queued.value, "worker": "", "progress": ""})
+                pipe.hset(jk, mapping={"status": JobStatus.queued.value, "worker": "", "progress": "", "stages": ""})
                 pipe.hincrby(jk, "version", 1)
                 score = {d.job_id: float(decoded(created) or time.time())}
                 pipe.zadd(self.keys.queued, score)

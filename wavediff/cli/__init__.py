@@ -12,7 +12,11 @@ from wavediff.cli import convert, evaluate, generate, representation, train
 from wavediff.server.cli import register as register_server
 from wavediff.worker.cli import register as register_worker
 
-app = typer.Typer(help="Neural Wavelet-domain Diffusion: 3D shape generation, served.", no_args_is_help=True)
+# rich_markup_mode=None: help texts are printed as written. Rich markup would turn text such as
+# "synth:FAMILY:N" into an emoji (:family:) and drop "[...]" that look like tags, and no escape exists for
+# the emoji; the sub-apps below inherit this setting (tests/test_cli_help.py checks every help text).
+app = typer.Typer(help="Neural Wavelet-domain Diffusion: 3D shape generation, served.", no_args_is_help=True,
+                  rich_markup_mode=None)
 representation.register(app)
 app.command("generate")(generate.generate_cmd)
 app.command("export-onnx")(generate.export_onnx_cmd)

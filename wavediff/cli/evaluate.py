@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from wavediff.models.evaluation.lfd import Descriptor
 
 app = typer.Typer(help="Measure generation, inversion and novelty (conventions: docs/evaluation.md).",
-                  no_args_is_help=True)
+                  no_args_is_help=True, rich_markup_mode=None)  # help as written (wavediff/cli/__init__.py)
 
 SCALE = {"CD": 1e3, "EMD": 1e2, "LFD": 1.0}  # display units of the tables (JSON stays raw)
 UNIT = {"CD": "x10^3", "EMD": "x10^2", "LFD": "raw"}

@@ -1,13 +1,14 @@
 // The wavediff UI: forms for the job types, live progress, a 3-D view, downloads, and a gallery of this
 // browser's jobs (localStorage). Everything goes through the public API (api.js).
 import { Api, ApiError, isFinished } from './api.js';
+import { MIME_TYPES, convertGlb } from './convert.js';
 import { ShapeViewer } from './viewer.js';
 
 const $ = (selector, root = document) => root.querySelector(selector);
 const GALLERY_KEY = 'wavediff.jobs';
 const KEY_KEY = 'wavediff.apiKey';
 const GALLERY_SIZE = 60;
-const DOWNLOADS = ['glb', 'obj', 'ply', 'stl'];
+const DOWNLOADS = ['glb', 'obj', 'ply', 'stl']; // a format the worker did not store is converted from the GLB
 const AXES = ['x', 'y', 'z'];
 const PART_TABS = new Set(['part-replace', 'part-regenerate']);
 
@@ -367,8 +368,8 @@ function showResults(info) {
     const downloads = document.createElement('div');
     downloads.className = 'row';
     for (const fmt of DOWNLOADS) {
-      const url = r.formats?.[fmt];
-      if (url) downloads.append(button(fmt.toUpperCase(), () => download(url, `${info.id}_${r.index}.${fmt}`)));
+      const file = `${info.id}_${r.index}.${fmt}`;
+      downloads.append(button(fmt.toUpperCase(), () => download(r.formats?.[fmt], glb, fmt, file)));
     }
     const handle = document.createElement('div');
     handle.className = 'row';
@@ -399,9 +400,11 @@ function useAs(name, handle) {
   }
 }
 
-async function download(url, filename) {
+// The stored file where the worker kept this format (url), else one converted here from the GLB.
+async function download(url, glbUrl, fmt, filename) {
   try {
-    const blob = new Blob([await state.api.bytes(url)]);
+    const data = url ? await state.api.bytes(url) : await convertGlb(await state.api.bytes(glbUrl), fmt);
+    const blob = new Blob([data], { type: MIME_TYPES[fmt] });
     const a = Object.assign(document.createElement('a'), { href: URL.createObjectURL(blob), download: filename });
     a.click();
     setTimeout(() => URL.revokeObjectURL(a.href), 10_000);
