@@ -64,6 +64,22 @@ _MODEL_NAME = re.compile(MODEL_NAME_PATTERN)
 Sampler = Literal["ddpm", "ddim", "dpmsolver"]
 OutputFormat = Literal["glb", "obj", "ply", "stl", "off"]
 
+# The axis an upload calls up; the worker turns it to the model's +y by a proper rotation before it
+# normalises (wavediff.models.representation.frame has the rotations and the front each one implies).
+UpAxis = Literal["+y", "-y", "+x", "-x", "+z", "-z"]
+UP_HELP = ("The upload's up axis: +y (glTF's convention, and most game and web assets), or -y, +x, -x, +z (CAD, "
+           "3-D printing, Blender, ModelNet), -z. It is turned to the model's +y by a rotation (no mirror) before "
+           "the shape is normalised; +z keeps the upload's -y as the front, as Blender's glTF export does.")
+UP_OF_AN_IMAGE = ("up applies to point clouds and meshes: an image has no up axis (the image encoder reads a view "
+                  "of the shape in the model's own pose, y up); leave up unset, or +y")
+# Where a result's mesh is: the model's normalised frame, or back where the upload was.
+ResultFrame = Literal["input", "model"]
+FRAME_HELP = ("input (the default): the result is mapped back onto the upload (the inverse of the up rotation and "
+              "of the normalisation), so it overlays the uploaded file in any viewer, at its units; model: the "
+              "model's frame (centred, longest side 1.8, y up), as generated and manipulated shapes are. Either "
+              "way the result's model_from_input records the 4x4 between the two, and its chamfer and shape handle "
+              "stay in the model frame.")
+
 
 class JobStatus(str, Enum):
     """Lifecycle: queued -> running -> succeeded | failed | canceled (queued -> canceled too)."""
@@ -211,7 +227,14 @@ def refine_steps_for(noise: str, requested: int | None) -> int:
     return 0 if noise == "inverted" else REFINE_STEPS
 
 
-class InvertRequest(NoiseChoice, JobRequest):
+class Placement(_Strict):
+    """How an upload's coordinates are read (``up``) and where its result is returned (``frame``)."""
+
+    up: UpAxis = Field("+y", description=UP_HELP)
+    frame: ResultFrame = Field("input", description=FRAME_HELP)
+
+
+class InvertRequest(Placement, NoiseChoice, JobRequest):
     """Options of ``POST /v1/invert`` (multipart form fields beside the uploaded mesh)."""
 
     seed: int = Field(0, ge=0, le=SEED_MAX)
@@ -246,8 +269,10 @@ class InvertRequest(NoiseChoice, JobRequest):
 ReconstructNoise = Literal["none", "inverted", "seed"]
 
 
-class ReconstructRequest(NoiseChoice, JobRequest):
-    """Options of ``POST /v1/reconstruct`` (multipart form fields beside the uploaded point cloud or image)."""
+class ReconstructRequest(Placement, NoiseChoice, JobRequest):
+    """Options of ``POST /v1/reconstruct`` (multipart form fields beside the uploaded point cloud or image).
+    ``up`` and ``frame`` apply to point clouds; an image has neither an up axis nor coordinates, so ``up``
+    other than +y is refused with it and its result is in the model frame (``frame: "model"`` on the result)."""
 
     noise: ReconstructNoise = Field("none", description=(  # type: ignore[assignment]
         "none (the default, the most faithful measured): the encoder's coarse volume goes straight to the "
@@ -300,6 +325,7 @@ class MeshSource(_Strict):
     refine_steps: int | None = Field(None, ge=0, le=MAX_STEPS, description=(
         "Shape-guided latent refinement steps (0: encoder only). Unset: as in InvertRequest, by the job's noise."))
     refine_target: RefineTarget = Field(REFINE_TARGET, description="As in InvertRequest.")
+    up: UpAxis = Field("+y", description=UP_HELP)
 
 
 class UploadRef(_Strict):
@@ -317,6 +343,7 @@ class StoredMeshSource(_Strict):
     upload: UploadRef
     refine_steps: int | None = Field(None, ge=0, le=MAX_STEPS)
     refine_target: RefineTarget = REFINE_TARGET
+    up: UpAxis = "+y"
 
 
 _SOURCE_KINDS = {HandleSource: "handle", SeedSource: "seed", MeshSource: "mesh", StoredMeshSource: "upload"}
@@ -519,6 +546,14 @@ class ResultInfo(BaseModel):
     chamfer: float | None = None
     iso_level: float | None = Field(None, description=(
         "The iso level the surface was taken at: 0, or above it where join_gaps joined a shape in pieces."))
+    frame: ResultFrame = Field("model", description=(
+        "Where this result's mesh is: 'model' (the normalised frame: generated and manipulated shapes, image "
+        "reconstructions, and uploads sent with frame=model) or 'input' (back onto the upload)."))
+    model_from_input: list[list[float]] | None = Field(None, description=(
+        "Invert and point-cloud reconstruct results: the 4x4 matrix M (row-major, acting on column vectors) with "
+        "[x_model, 1] = M [x_input, 1], taking the upload's coordinates (node transforms applied) to the model "
+        "frame: the up rotation, then centring and scaling. A frame='input' result is the model-frame mesh "
+        "mapped by M^-1, so M maps it back; a frame='model' result maps onto the upload by M^-1."))
 
 
 class JobInfo(BaseModel):

@@ -80,11 +80,13 @@ def _options(request_type: type[JobRequest], /, **values: Any) -> Any:
 
 
 def mesh_source(mesh: MeshSource, refine_steps: int | None = None,
-                refine_target: str = REFINE_TARGET) -> dict[str, Any]:
+                refine_target: str = REFINE_TARGET, up: str = "+y") -> dict[str, Any]:
     """An inline mesh source (path or bytes of OBJ, OFF, PLY, STL, GLB, glTF), inverted by the worker;
-    ``refine_steps`` unset: the job's noise decides (0 from own x_T, 400 from seed noise)."""
+    ``refine_steps`` unset: the job's noise decides (0 from own x_T, 400 from seed noise); ``up``: the
+    file's up axis (``UP_HELP``: +y, -y, +x, -x, +z, -z)."""
     data = bytes(mesh) if isinstance(mesh, bytes | bytearray) else Path(mesh).read_bytes()
-    source: dict[str, Any] = {"mesh": base64.b64encode(data).decode("ascii"), "refine_target": refine_target}
+    source: dict[str, Any] = {"mesh": base64.b64encode(data).decode("ascii"), "refine_target": refine_target,
+                              "up": up}
     if refine_steps is not None:
         source["refine_steps"] = refine_steps
     return source
@@ -397,24 +399,27 @@ class Client:
                refine_steps: int | None = None, refine_target: str = REFINE_TARGET, format: str = "glb",
                filename: str | None = None, idempotency_key: str | None = None, model: str | None = None,
                join_gaps: float | None = None, inversion_iters: int | None = None,
-               mesh_upsample: int | None = None) -> Job:
+               mesh_upsample: int | None = None, up: str = "+y", frame: str = "input") -> Job:
         """Upload a mesh (path or bytes: OBJ, OFF, PLY, STL, GLB, glTF) and queue its inversion.
         ``mesh_upsample``: the surface from the field's cubic spline at that many times the grid (unset: the
-        model's; 1: the grid's own marching cubes)."""
+        model's; 1: the grid's own marching cubes). ``up``: the file's up axis (+y, -y, +x, -x, +z, -z; e.g.
+        ``"+z"`` for CAD, 3-D printing and Blender files). ``frame``: ``"input"`` returns the result where the
+        upload was, ``"model"`` in the model's normalised frame; ``ResultInfo.model_from_input`` maps between."""
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
                            refine_target=refine_target, format=format, model=model, join_gaps=join_gaps,
-                           inversion_iters=inversion_iters, mesh_upsample=mesh_upsample)
+                           inversion_iters=inversion_iters, mesh_upsample=mesh_upsample, up=up, frame=frame)
         return self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
     def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None, noise: str = "none",
                     steps: int | None = None, format: str = "glb", filename: str | None = None,
                     idempotency_key: str | None = None, model: str | None = None,
-                    join_gaps: float | None = None) -> Job:
+                    join_gaps: float | None = None, up: str = "+y", frame: str = "input") -> Job:
         """Upload a point cloud (PLY with vertices only, .xyz, .pts, .npy (N, 3)) or one image (PNG, JPEG) of
-        a shape, as a path or bytes, and queue its reconstruction: a mesh and a shape handle, as invert gives."""
+        a shape, as a path or bytes, and queue its reconstruction: a mesh and a shape handle, as invert gives.
+        ``up`` and ``frame`` as in :meth:`invert`, for point clouds (an image has no up axis: +y only)."""
         options = _options(ReconstructRequest, seed=seed, sampler=sampler, noise=noise, steps=steps,
-                           format=format, model=model, join_gaps=join_gaps)
+                           format=format, model=model, join_gaps=join_gaps, up=up, frame=frame)
         return self._submit_upload("reconstruct", source, options, filename, idempotency_key)
 
     def _submit_upload(self, job_type: str, upload: MeshSource, options: JobRequest, filename: str | None,
@@ -627,20 +632,22 @@ class AsyncClient:
                      format: str = "glb", filename: str | None = None,
                      idempotency_key: str | None = None, model: str | None = None,
                      join_gaps: float | None = None, inversion_iters: int | None = None,
-                     mesh_upsample: int | None = None) -> AsyncJob:
+                     mesh_upsample: int | None = None, up: str = "+y", frame: str = "input") -> AsyncJob:
+        """As :meth:`Client.invert`."""
         options = _options(InvertRequest, seed=seed, sampler=sampler,
                            noise=noise, steps=steps, refine_steps=refine_steps,
                            refine_target=refine_target, format=format, model=model, join_gaps=join_gaps,
-                           inversion_iters=inversion_iters, mesh_upsample=mesh_upsample)
+                           inversion_iters=inversion_iters, mesh_upsample=mesh_upsample, up=up, frame=frame)
         return await self._submit_upload("invert", mesh, options, filename, idempotency_key)
 
     async def reconstruct(self, source: MeshSource, seed: int = 0, sampler: str | None = None,
                           noise: str = "none", steps: int | None = None, format: str = "glb",
                           filename: str | None = None, idempotency_key: str | None = None,
                           model: str | None = None,
-                          join_gaps: float | None = None) -> AsyncJob:
+                          join_gaps: float | None = None, up: str = "+y", frame: str = "input") -> AsyncJob:
+        """As :meth:`Client.reconstruct`."""
         options = _options(ReconstructRequest, seed=seed, sampler=sampler, noise=noise, steps=steps,
-                           format=format, model=model, join_gaps=join_gaps)
+                           format=format, model=model, join_gaps=join_gaps, up=up, frame=frame)
         return await self._submit_upload("reconstruct", source, options, filename, idempotency_key)
 
     async def _submit_upload(self, job_type: str, upload: MeshSource, options: JobRequest, filename: str | None,

@@ -31,7 +31,8 @@ def create_app(settings: ServerSettings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         # Connections are opened lazily: the API starts (and answers 503s) while Redis is down.
         client = aioredis.Redis.from_url(settings.redis_url, socket_connect_timeout=settings.redis_timeout_s,
-                                         socket_timeout=settings.redis_timeout_s, health_check_interval=15)
+                                         socket_timeout=settings.redis_timeout_s, health_check_interval=15,
+                                         **settings.redis_options())
         app.state.store = AsyncJobStore(client, Keys(settings.namespace))
         try:
             yield

@@ -12,9 +12,12 @@ import os
 import signal
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
+
+if TYPE_CHECKING:
+    from wavediff.server.settings import ServerSettings
 
 SHUTDOWN_GRACE_S = 5  # after a stop signal, how long open requests (event streams) may go on
 FSYNC_POLICIES = ("always", "everysec")  # embedded Redis's appendfsync (docs/reliability.md, Durability)
@@ -32,7 +35,11 @@ def serve_cmd(
     redis_url: str | None = typer.Option(
         None, "--redis-url", envvar="WAVEDIFF_REDIS_URL",
         help="Queue in this Redis and only enqueue (run `wavediff worker` beside it). Unset: start a "
-             "private redis-server and a worker subprocess (the embedded default)."),
+             "private redis-server and a worker subprocess (the embedded default). rediss://USER:PASSWORD@HOST:"
+             "PORT/0 for TLS and AUTH (or WAVEDIFF_REDIS_USERNAME and WAVEDIFF_REDIS_PASSWORD)."),
+    redis_ca: str | None = typer.Option(
+        None, "--redis-ca", envvar="WAVEDIFF_REDIS_CA", metavar="PATH",
+        help="CA file that signed a rediss:// server's certificate (or ?ssl_ca_certs=PATH in the URL)."),
     model: list[str] = typer.Option(
         [], "--model", envvar="WAVEDIFF_MODEL", metavar="NAME|PATH",
         help="A model to serve, NAME (bundled) or PATH (a model folder); repeatable. Embedded: workers for "
@@ -104,7 +111,11 @@ def serve_cmd(
                  "default_model": default_model or (names[0] if names else None)}
 
     def run(url: str, on_exit_signal: Callable[[], None] | None = None) -> None:
-        settings = ServerSettings.from_env(**overrides, redis_url=url)
+        settings = ServerSettings.from_env(**overrides, redis_url=url, redis_ca=redis_ca)
+        if on_exit_signal is not None:  # embedded: its own password-less loopback Redis, whatever the env says
+            settings.redis_ca = settings.redis_username = settings.redis_password = None
+        else:
+            check_redis(settings)
         # keep-alive longer than clients' idle expiry (httpx: 5 s), so the server never closes a
         # connection at the moment a client reuses it; open event streams are closed after
         # SHUTDOWN_GRACE_S of a stop, or one SSE client would hold the shutdown until its job ends
@@ -168,6 +179,30 @@ def served_names(models: list[str], default_model: str | None) -> list[str]:
         raise typer.BadParameter(f"two --model values have the same name ({', '.join(names)}); a model's name "
                                  "is its folder's name")
     return names
+
+
+def check_redis(settings: ServerSettings) -> None:
+    """Validate the Redis options, and say in one line on stderr when Redis refuses the API for good (wrong
+    password, untrusted certificate): the API still starts, as it does while Redis is down, and its
+    /readyz answers 503 with the same reason until the settings are fixed."""
+    import redis
+
+    from wavediff.worker.protocol import redis_setup_problem
+
+    try:
+        options = settings.redis_options()
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--redis-ca") from exc
+    client = redis.Redis.from_url(settings.redis_url, socket_connect_timeout=settings.redis_timeout_s,
+                                  socket_timeout=settings.redis_timeout_s, **options)
+    try:
+        client.ping()
+    except redis.RedisError as exc:
+        problem = redis_setup_problem(exc, settings.redis_url)
+        if problem:
+            typer.echo(f"error: {problem} (/readyz answers 503 until this is fixed)", err=True)
+    finally:
+        client.close()
 
 
 def _exit_cleanly(signum: int, _frame: Any) -> None:

@@ -24,6 +24,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import quote
 
 import redis
 
@@ -42,6 +43,32 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+# Credentials and CA of an external Redis: never meant for the embedded one, which has neither.
+EXTERNAL_REDIS_ENV = ("WAVEDIFF_REDIS_CA", "WAVEDIFF_REDIS_USERNAME", "WAVEDIFF_REDIS_PASSWORD")
+
+
+@dataclass(frozen=True)
+class RedisTLS:
+    """PEM files of a TLS-only redis-server (its ``tls-port``; no plain port): the server's certificate and
+    key, and the CA that signed it, which clients are told to trust (``?ssl_ca_certs=`` in :attr:`RedisServer.url`).
+    With ``client_cert`` and ``client_key`` (signed by that CA), clients must present a certificate (mutual
+    TLS), and :attr:`RedisServer.url` presents that one."""
+
+    cert: Path
+    key: Path
+    ca: Path
+    client_cert: Path | None = None
+    client_key: Path | None = None
+
+    @property
+    def query(self) -> str:
+        """The URL's query: what redis-py needs to trust (and, with mutual TLS, show) certificates."""
+        files = [("ssl_ca_certs", self.ca)]
+        if self.client_cert and self.client_key:
+            files += [("ssl_certfile", self.client_cert), ("ssl_keyfile", self.client_key)]
+        return "?" + "&".join(f"{name}={quote(str(path))}" for name, path in files)
+
+
 @dataclass
 class RedisServer:
     """A ``redis-server`` child process, loopback only, in its own directory (a temp dir unless given).
@@ -51,18 +78,44 @@ class RedisServer:
     pass's writes before Redis replies, so an accepted job survives a killed redis-server and a power cut;
     ``everysec`` syncs once a second in the background and, when that sync is slow, postpones the write
     itself by up to 2 s, so a ``kill -9`` can lose jobs already accepted (docs/reliability.md, Durability).
-    Without ``appendonly`` (the tests' throwaway servers), nothing is kept on disk."""
+    Without ``appendonly`` (the tests' throwaway servers), nothing is kept on disk.
+
+    ``tls`` serves TLS only (:class:`RedisTLS`); ``password`` turns AUTH on, for the ACL user ``username``
+    (with the rules ``acl``; the ``default`` user is then switched off) or, without one, as ``requirepass``.
+    They go to a config file in ``workdir``, not the command line, where ``ps`` would show the password.
+    :attr:`url` carries all a client needs: ``rediss://USER:PASSWORD@127.0.0.1:PORT/0?ssl_ca_certs=CA``."""
 
     port: int = 0
     workdir: Path | None = None
     appendonly: bool = False
     fsync: str = "always"
+    tls: RedisTLS | None = None
+    username: str | None = None
+    password: str | None = field(default=None, repr=False)
+    acl: str = "~* &* +@all"
     proc: subprocess.Popen[bytes] | None = None
     _tmp: tempfile.TemporaryDirectory[str] | None = field(default=None, repr=False)
 
     @property
     def url(self) -> str:
-        return f"redis://127.0.0.1:{self.port}/0"
+        scheme, query = ("rediss", self.tls.query) if self.tls else ("redis", "")
+        auth = ""
+        if self.password is not None:
+            auth = f"{quote(self.username or '', safe='')}:{quote(self.password, safe='')}@"
+        return f"{scheme}://{auth}127.0.0.1:{self.port}/0{query}"
+
+    def _config_lines(self) -> list[str]:
+        """TLS and AUTH directives (redis.conf syntax), in a file so the password stays off ``ps``."""
+        lines = []
+        if self.tls is not None:
+            lines += [f"tls-port {self.port}", "port 0", f'tls-cert-file "{self.tls.cert}"',
+                      f'tls-key-file "{self.tls.key}"', f'tls-ca-cert-file "{self.tls.ca}"',
+                      f"tls-auth-clients {'yes' if self.tls.client_cert else 'no'}"]
+        if self.password is not None and self.username:
+            lines += ["user default off", f"user {self.username} on >{self.password} {self.acl}"]
+        elif self.password is not None:
+            lines.append(f"requirepass {self.password}")
+        return lines
 
     def start(self, timeout: float = 10.0) -> RedisServer:
         binary = shutil.which("redis-server")
@@ -77,11 +130,18 @@ class RedisServer:
         self.port = self.port or free_port()
         persistence = ["--appendonly", "yes", "--appendfsync", self.fsync] if self.appendonly \
             else ["--appendonly", "no"]
+        config: list[str] = []
+        if self._config_lines():
+            conf = self.workdir / "wavediff-redis.conf"
+            conf.write_text("\n".join(self._config_lines()) + "\n")
+            conf.chmod(0o600)
+            config = [str(conf)]
+        port = [] if self.tls else ["--port", str(self.port)]
         self.proc = subprocess.Popen(
-            [binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", *persistence,
+            [binary, *config, *port, "--bind", "127.0.0.1", "--save", "", *persistence,
              "--dir", str(self.workdir), "--protected-mode", "yes"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=die_with_parent)
-        client = redis.Redis(port=self.port, socket_connect_timeout=0.5)
+        client = redis.Redis.from_url(self.url, socket_connect_timeout=0.5)
         deadline = time.monotonic() + timeout
         while True:
             try:
@@ -188,7 +248,8 @@ class EmbeddedQueue:
 
     def _spawn(self, model: str | None) -> subprocess.Popen[bytes]:
         cmd = worker_command(self.url, model, self.device, self.worker_args)
-        return subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=self._child_setup)
+        env = {k: v for k, v in os.environ.items() if k not in EXTERNAL_REDIS_ENV}  # its URL says it all
+        return subprocess.Popen(cmd, env={**env, "PYTHONUNBUFFERED": "1"}, preexec_fn=self._child_setup)
 
     def _child_setup(self) -> None:
         die_with_parent()

@@ -14,6 +14,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from wavediff.client.errors import WavediffAPIError
+from wavediff.worker.protocol import redis_setup_problem
 
 log = logging.getLogger("wavediff.server")
 
@@ -92,10 +93,16 @@ async def _validation_error(_: Request, exc: Exception) -> JSONResponse:
     return error_response(422, validation_error_type(errors), validation_message(errors))
 
 
-async def _redis_error(_: Request, exc: Exception) -> JSONResponse:
-    log.warning("redis unavailable: %s: %s", type(exc).__name__, exc)
-    return error_response(503, "redis_unavailable", "the job store (Redis) is unavailable; retry shortly",
-                          {"Retry-After": "2"})
+async def _redis_error(request: Request, exc: Exception) -> JSONResponse:
+    """503. Where Redis refuses the API for good (credentials, TLS trust) the message says so, since a retry
+    cannot help: what ``/readyz`` shows while a deployment's Redis settings are wrong."""
+    settings = getattr(request.app.state, "settings", None)
+    url = settings.redis_url if settings is not None else ""
+    problem = redis_setup_problem(exc, url, show_url=False)
+    log.warning("redis unavailable: %s", redis_setup_problem(exc, url) or f"{type(exc).__name__}: {exc}")
+    message = f"the job store refuses the API (its operator must fix this): {problem}" if problem \
+        else "the job store (Redis) is unavailable; retry shortly"
+    return error_response(503, "redis_unavailable", message, {"Retry-After": "2"})
 
 
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:

@@ -23,6 +23,7 @@ from starlette.datastructures import UploadFile
 
 from wavediff.client.contract import (
     JOB_TYPES,
+    UP_OF_AN_IMAGE,
     UPLOAD_JOB_TYPES,
     InvertRequest,
     JobCreated,
@@ -43,6 +44,7 @@ from wavediff.client.errors import (
     QueueFull,
     ResultExpired,
     ResultNotFound,
+    ValidationFailed,
 )
 from wavediff.client.formats import MIME_TYPES, UPLOAD_FORMATS
 from wavediff.client.recon_inputs import ACCEPTED, check_recon_upload
@@ -252,6 +254,8 @@ async def submit_reconstruct(request: Request, idempotency_key: str | None = IDE
     """
     options, data, filename = await read_upload(request, ReconstructRequest)
     found = await run_in_threadpool(check_recon_upload, data)
+    if found.kind == "image" and options.up != "+y":
+        raise ValidationFailed(UP_OF_AN_IMAGE)
     assert options.model is not None
     card = (await store_of(request).model_cards()).get(options.model)
     if card is not None and found.kind not in card.reconstruct:

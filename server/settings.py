@@ -8,12 +8,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from wavediff.worker.protocol import DEFAULT_REDIS_URL, env_value
+from wavediff.worker.protocol import DEFAULT_REDIS_URL, env_value, redis_options
 
 
 @dataclass
 class ServerSettings:
-    redis_url: str = DEFAULT_REDIS_URL
+    redis_url: str = DEFAULT_REDIS_URL  # redis:// or rediss:// (TLS); may hold USER:PASSWORD@ and ?ssl_ca_certs=
+    redis_ca: str | None = None  # CA file that signed a rediss:// server's certificate
+    redis_username: str | None = None  # ACL user, where the URL names none
+    redis_password: str | None = field(default=None, repr=False)  # where the URL has none (e.g. from a Secret)
     namespace: str = "wavediff"
     api_key: str | None = None  # when set, /v1/* needs "Authorization: Bearer <key>"
     max_upload_mb: float = 32.0
@@ -46,6 +49,10 @@ class ServerSettings:
                 values[f.name] = env_value(f.name, f.default)
         values.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**values)
+
+    def redis_options(self) -> dict[str, Any]:
+        """``Redis.from_url`` keyword arguments for the credentials and CA given outside the URL."""
+        return redis_options(self.redis_url, self.redis_ca, self.redis_username, self.redis_password)
 
     @property
     def max_upload_bytes(self) -> int:

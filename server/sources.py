@@ -120,7 +120,7 @@ async def prepare_sources(store: AsyncJobStore, options: ManipulationRequest, ma
                 refs[digest] = UploadRef(offset=len(blob), size=len(data), file_type=file_type)
                 blob += data
             updates[name] = StoredMeshSource(upload=refs[digest], refine_steps=source.refine_steps,
-                                             refine_target=source.refine_target)
+                                             refine_target=source.refine_target, up=source.up)
         elif isinstance(source, StoredMeshSource):
             raise ValidationFailed(f"body.{name}: 'upload' sources are written by the API; send "
                                    '{"mesh": "<base64>"} instead')

@@ -166,12 +166,77 @@ def gltf_data_uri_lie() -> bytes:
     return json.dumps(doc).encode()
 
 
+# Degenerate geometry (issue 37 §5): well-formed files that parse, then fail their job with a sentence a
+# person understands (``job_error``), or succeed where the geometry is still a surface.
+
+_BOX_OBJ = (b"v -1 -1 -1\nv 1 -1 -1\nv 1 1 -1\nv -1 1 -1\nv -1 -1 1\nv 1 -1 1\nv 1 1 1\nv -1 1 1\n"
+            b"f 1 3 2\nf 1 4 3\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\nf 2 3 7\nf 2 7 6\nf 3 4 8\nf 3 8 7\n"
+            b"f 4 1 5\nf 4 5 8\n")
+
+
+def obj_nan_vertex() -> bytes:
+    """A box with one vertex at (nan, 1, 1)."""
+    return _BOX_OBJ.replace(b"v -1 1 1\n", b"v nan 1 1\n")
+
+
+def ply_inf_vertex() -> bytes:
+    """A binary PLY triangle with an infinite coordinate."""
+    header = (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+              b"property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n")
+    verts = np.array([[0, 0, 0], [np.inf, 0, 0], [0, 1, 0]], np.float32).tobytes()
+    return header + verts + struct.pack("<B3i", 3, 0, 1, 2)
+
+
+def obj_missing_vertex() -> bytes:
+    """A box with a face naming vertex 99 of 8."""
+    return _BOX_OBJ + b"f 1 2 99\n"
+
+
+def off_missing_vertex() -> bytes:
+    return b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n"
+
+
+def glb_missing_vertex() -> bytes:
+    """A GLB whose index buffer names vertex 7 of 3."""
+    doc = _triangle_doc(3, {"byteLength": 48})
+    doc["accessors"].append({"bufferView": 1, "componentType": 5125, "count": 3, "type": "SCALAR"})
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": 36, "byteLength": 12})
+    doc["meshes"][0]["primitives"][0]["indices"] = 1
+    return _glb(doc, _TRIANGLE + np.array([0, 1, 7], np.uint32).tobytes())
+
+
+def obj_zero_area() -> bytes:
+    """Faces that are all degenerate: collinear corners, a repeated corner, a point."""
+    return b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 1 1 2\nf 2 2 2\n"
+
+
+def obj_duplicate_faces() -> bytes:
+    """A box whose every face is stored 50 times (the same winding): still a box."""
+    head, _, faces = _BOX_OBJ.partition(b"f ")
+    return head + (b"f " + faces) * 50
+
+
+def obj_double_sided_plane() -> bytes:
+    """A single square stored twice with opposite winding: no inside to find, still a surface."""
+    return b"v -1 0 -1\nv 1 0 -1\nv 1 0 1\nv -1 0 1\nf 1 2 3\nf 1 3 4\nf 3 2 1\nf 4 3 1\n"
+
+
+def ply_point_cloud() -> bytes:
+    """A PLY with vertices only: a point cloud, which /v1/reconstruct takes and /v1/invert does not."""
+    rows = np.random.default_rng(0).uniform(-1, 1, (64, 3))
+    body = "".join(f"{x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in rows).encode()
+    return (b"ply\nformat ascii 1.0\nelement vertex 64\nproperty float x\nproperty float y\nproperty float z\n"
+            b"end_header\n" + body)
+
+
 @dataclass(frozen=True)
 class Hostile:
     name: str  # upload file name (never trusted: content is sniffed)
     make: Callable[[], bytes]
     status: int | None  # the HTTP answer at submission, or None: accepted (202)
     error_type: str | None = None  # expected error_type, where one is certain
+    # accepted files: the job's error_type and a phrase of its message (None: the job succeeds), where certain
+    job_error: tuple[str, str] | None = None
 
 
 HOSTILE = [
@@ -193,3 +258,15 @@ HOSTILE = [
     Hostile("latin1.obj", obj_latin1, None),
     Hostile("triangle_soup.obj", obj_triangle_soup, None),
 ]
+DEGENERATE = [
+    Hostile("nan_vertex.obj", obj_nan_vertex, None, job_error=("invalid_mesh", "1 of the mesh's 8 vertices has a NaN")),
+    Hostile("inf_vertex.ply", ply_inf_vertex, None, job_error=("invalid_mesh", "NaN or infinite coordinate")),
+    Hostile("missing_vertex.obj", obj_missing_vertex, None, job_error=("invalid_mesh", "refers to a vertex")),
+    Hostile("missing_vertex.off", off_missing_vertex, None, job_error=("invalid_mesh", "refers to a vertex")),
+    Hostile("missing_vertex.glb", glb_missing_vertex, None, job_error=("invalid_mesh", "refers to")),
+    Hostile("zero_area.obj", obj_zero_area, None, job_error=("invalid_mesh", "zero surface area")),
+    Hostile("duplicate_faces.obj", obj_duplicate_faces, None),
+    Hostile("double_sided_plane.obj", obj_double_sided_plane, None),
+    Hostile("point_cloud.ply", ply_point_cloud, None, job_error=("invalid_mesh", "/v1/reconstruct")),
+]
+HOSTILE += DEGENERATE

@@ -8,6 +8,7 @@ Every import counts, at module level or inside a function, except those under ``
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -115,7 +116,18 @@ def test_the_graph_is_read() -> None:
     assert "fastapi" in third_party(GRAPH["wavediff.server.app"])
 
 
-@pytest.mark.parametrize("path", sorted({p for p in REPO.rglob("*.py") if ".venv" not in p.parts}),
+def _project_sources() -> list[Path]:
+    """The project's own Python files: tracked or not yet added, never what .gitignore keeps out (the venv,
+    build/ with container storage, node_modules)."""
+    try:
+        out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "*.py"],
+                             cwd=REPO, capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):  # not a git checkout (an unpacked sdist)
+        return sorted(p for p in REPO.rglob("*.py") if not {".venv", "build", "node_modules"} & set(p.parts))
+    return sorted(REPO / line for line in out.splitlines() if (REPO / line).is_file())
+
+
+@pytest.mark.parametrize("path", _project_sources(),
                          ids=lambda p: str(p.relative_to(REPO)))
 def test_nothing_imports_a_bare_top_level_name(path: Path) -> None:
     """The installed names are ``wavediff.*``: a bare ``models``/``client`` import works only by accident."""

@@ -205,22 +205,33 @@ def test_generate_draws_the_shapes_and_downloads_every_format(browser: Browser) 
 
 
 def test_an_uploaded_mesh_is_inverted_and_drawn(browser: Browser, furniture_dir: Path) -> None:
+    """A z-up copy of a chair (as CAD tools write it), dropped with the up selector at +z: the form sends
+    up, and frame=model, the frame the view draws in."""
+    import trimesh
+
+    from wavediff.models.representation.frame import UP_ROTATIONS
+
     page, problems = browser.page()
     page.click("#tabs button[data-tab=invert]")
-    mesh = furniture_dir / "kenney_chair.glb"
+    chair = trimesh.load(furniture_dir / "kenney_chair.glb", force="mesh")
+    z_up = np.eye(4)
+    z_up[:3, :3] = UP_ROTATIONS["+z"].T  # the model's y becomes the file's z
+    data = chair.apply_transform(z_up).export(file_type="glb")
     dropped = page.evaluate_handle("""([b64, name]) => {
         const transfer = new DataTransfer();
         transfer.items.add(new File([Uint8Array.from(atob(b64), c => c.charCodeAt(0))], name));
-        return transfer; }""", [base64.b64encode(mesh.read_bytes()).decode(), mesh.name])
+        return transfer; }""", [base64.b64encode(data).decode(), "chair_z_up.glb"])
     page.dispatch_event("#dropzone", "drop", {"dataTransfer": dropped})  # dragged in, as a user would
-    assert "kenney_chair.glb" in page.inner_text("#drop-label")
+    assert "chair_z_up.glb" in page.inner_text("#drop-label")
     page.fill("#form-invert input[name=refine_steps]", "0")
     page.select_option("#form-invert select[name=mesh_upsample]", "3")  # the smoothed surface
+    page.select_option("#form-invert select[name=up]", "+z")
     sent: list[bytes] = []
     page.on("request", lambda r: sent.append(r.post_data_buffer or b"") if r.url.endswith("/v1/invert") else None)
     _submit_and_render(page, "#form-invert")
     assert page.inner_text("#job-status").startswith("invert on tiny: succeeded")
     assert len(sent) == 1 and b'name="mesh_upsample"\r\n\r\n3\r\n' in sent[0]
+    assert b'name="up"\r\n\r\n+z\r\n' in sent[0] and b'name="frame"\r\n\r\nmodel\r\n' in sent[0]
     assert _shape_pixels(page) > 0.02
     assert problems == []
     page.close()

@@ -12,9 +12,10 @@ import time
 import tracemalloc
 from pathlib import Path
 
+import numpy as np
 import pytest
 import trimesh
-from hostile_files import HOSTILE, RAW, obj_external_references, obj_triangle_soup
+from hostile_files import DEGENERATE, HOSTILE, RAW, obj_external_references, obj_triangle_soup
 
 from wavediff.client.errors import InvalidMesh, MeshTooComplex, MeshTooLarge
 from wavediff.client.formats import sniff_format
@@ -74,6 +75,39 @@ def test_a_parser_failure_reads_as_a_reason_not_an_exception() -> None:
         load_mesh(_glb(doc, _TRIANGLE))
     assert "could not be read as GLB" in info.value.args[0]
     assert not RAW.search(str(info.value)), str(info.value)
+
+
+@pytest.mark.parametrize("hostile", DEGENERATE, ids=lambda h: h.name)
+def test_degenerate_geometry_fails_with_a_sentence(hostile) -> None:
+    """NaN/Inf vertices, faces that name missing vertices, only zero-area faces, a point cloud: what the worker
+    runs on an upload (parse, validate, TSDF) fails with the job's error type and a reason for people; repeated
+    faces and a double-sided plane are still surfaces and convert."""
+    from wavediff.worker.sandbox import in_process_volume
+
+    data = hostile.make()
+    file_type = sniff_format(data)
+    check_mesh_file(data, file_type)  # accepted at submission: the job tells
+    if hostile.job_error is None:
+        assert (in_process_volume(data, file_type, 32, 0.1).tsdf < 0).any()
+        return
+    with pytest.raises(Exception) as info:
+        in_process_volume(data, file_type, 32, 0.1)
+    error_type, phrase = hostile.job_error
+    assert getattr(info.value, "error_type", None) == error_type, info.value
+    assert phrase in str(info.value) and not RAW.search(str(info.value)), str(info.value)
+
+
+def test_too_many_vertices_is_its_own_error() -> None:
+    """More vertices than three per face of the face limit (a face never needs more) is too large to convert."""
+    ply = trimesh.Trimesh(np.arange(120, dtype=float).reshape(40, 3) % 7, [[0, 1, 2]], process=False)
+    with pytest.raises(CoreInvalidMesh, match="40 vertices, over the limit of 30") as info:
+        load_mesh(export_mesh(ply, "ply"), max_faces=10)
+    assert info.value.error_type == "mesh_too_large" and not RAW.search(str(info.value))
+
+
+def test_a_point_cloud_is_pointed_to_reconstruct() -> None:
+    with pytest.raises(CoreInvalidMesh, match="send point clouds to /v1/reconstruct"):
+        load_mesh(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n")
 
 
 def test_latin1_obj_loads() -> None:
@@ -166,3 +200,14 @@ def test_sandbox_passes_typed_errors_through(sandbox: MeshSandbox) -> None:
     with pytest.raises(InvalidMesh, match="no faces") as info:
         sandbox.volume(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "obj", 32, 0.1)
     assert info.value.error_type == "invalid_mesh"
+    restarts = sandbox.restarts
+    for hostile in DEGENERATE:  # each fails or converts in the child, which stays up and serves the next
+        data = hostile.make()
+        try:
+            sandbox.volume(data, sniff_format(data), 32, 0.1)
+        except InvalidMesh as exc:
+            assert hostile.job_error is not None and hostile.job_error[1] in exc.message, (hostile.name, exc)
+        else:
+            assert hostile.job_error is None, hostile.name
+    assert sandbox.volume(export_mesh(trimesh.creation.box(), "obj"), "obj", 32, 0.1).faces == 12
+    assert sandbox.restarts == restarts

@@ -92,7 +92,7 @@ def test_inline_meshes_are_bounded_sniffed_and_stored_apart(api: tuple[TestClien
     job_id = ok.json()["job_id"]
     params = c.get(f"/v1/jobs/{job_id}").json()["params"]
     ref = {"upload": {"offset": 0, "size": len(OBJ), "file_type": "obj"}, "refine_steps": 2,
-           "refine_target": "projections"}
+           "refine_target": "projections", "up": "+y"}
     assert params["a"] == params["b"] == ref and isinstance(params["seed"], int)
     assert q.payload(job_id) == OBJ  # the same mesh twice is stored once, outside the job hash
     wrapped = base64.encodebytes(OBJ).decode()  # line-wrapped base64 is fine

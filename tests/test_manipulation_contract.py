@@ -167,8 +167,8 @@ def test_sdk_source_arguments(tmp_path: Any) -> None:
     path.write_bytes(obj)
     # refine_steps unset: the job's noise decides in the worker (0 from own x_T, 400 from seed noise)
     assert source(obj) == source(path) == source(str(path)) == {"mesh": base64.b64encode(obj).decode(),
-                                                                 "refine_target": "projections"}
-    assert mesh_source(obj, refine_steps=3)["refine_steps"] == 3
+                                                                 "refine_target": "projections", "up": "+y"}
+    assert mesh_source(obj, refine_steps=3)["refine_steps"] == 3 and mesh_source(obj, up="+z")["up"] == "+z"
     assert mesh_source(obj, refine_target="latent")["refine_target"] == "latent"
     with pytest.raises(errors.ValidationFailed):
         source(1.5)

@@ -8,7 +8,7 @@ import trimesh
 
 from wavediff.models.representation.mesh_io import load_normalized
 from wavediff.models.representation.narrowband import band_unsigned, component_samples
-from wavediff.models.representation.tsdf import compute_tsdf, grid_points, unsigned_distance, winding_number
+from wavediff.models.representation.tsdf import SHELL, compute_tsdf, grid_points, unsigned_distance, winding_number
 
 
 def reference_tsdf(mesh: trimesh.Trimesh, n: int, clip: float = 0.1) -> np.ndarray:
@@ -35,7 +35,9 @@ def test_tsdf_equals_per_voxel_reference(furniture_dir, name: str) -> None:
 
 
 def test_plate_thinner_than_a_voxel() -> None:
-    """Crossings stop the sign from leaking through a plate that no voxel centre lies inside."""
+    """Crossings stop the sign from leaking through a plate that no voxel centre lies inside; the plate, which
+    the winding number's inside cannot show on the grid, becomes a solid ``SHELL`` voxels thick on each side (the
+    union with its unsigned distance less t), and the box keeps its own field."""
     n = 33
     h = 2 / (n - 1)
     plate = trimesh.creation.box(extents=(1.6, 1.6, 0.3 * h))
@@ -44,8 +46,10 @@ def test_plate_thinner_than_a_voxel() -> None:
     box.apply_translation([0, 0, -0.5])
     mesh = trimesh.util.concatenate([plate, box])
     sdf = compute_tsdf(mesh, n)
-    np.testing.assert_allclose(sdf, reference_tsdf(mesh, n), atol=1e-6)
-    assert (sdf < 0).sum() > 0
+    t = SHELL * h
+    sheet = np.minimum(unsigned_distance(grid_points(n), plate), 0.1 + t).reshape(n, n, n) - t
+    np.testing.assert_allclose(sdf, np.minimum(reference_tsdf(mesh, n), sheet), atol=1e-6)
+    assert (sdf < 0).sum() > (reference_tsdf(mesh, n) < 0).sum()
 
 
 def test_surface_through_voxel_centres() -> None:

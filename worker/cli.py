@@ -13,7 +13,13 @@ def register(app: typer.Typer) -> None:
 
 def worker_cmd(
     redis_url: str | None = typer.Option(None, "--redis-url", envvar="WAVEDIFF_REDIS_URL",
-                                         help="Redis holding the queue (default redis://127.0.0.1:6379/0)."),
+                                         help="Redis holding the queue (default redis://127.0.0.1:6379/0); "
+                                              "rediss://USER:PASSWORD@HOST:PORT/0 for TLS and AUTH (or "
+                                              "WAVEDIFF_REDIS_USERNAME and WAVEDIFF_REDIS_PASSWORD). A wrong "
+                                              "password or an untrusted certificate exits with code 2."),
+    redis_ca: str | None = typer.Option(None, "--redis-ca", envvar="WAVEDIFF_REDIS_CA", metavar="PATH",
+                                        help="CA file that signed a rediss:// server's certificate (or "
+                                             "?ssl_ca_certs=PATH in the URL)."),
     model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL", metavar="NAME|PATH",
                                      help="NAME (a bundled model) or PATH (a model folder); the bundled chair "
                                           "model if unset. The worker serves only this model's jobs."),
@@ -59,8 +65,8 @@ def worker_cmd(
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         settings = WorkerSettings.from_env(
-            redis_url=redis_url, model=model, device=device, threads=threads, max_batch=max_batch, precision=precision,
-            max_wait_ms=max_wait_ms,
+            redis_url=redis_url, redis_ca=redis_ca, model=model, device=device, threads=threads, max_batch=max_batch,
+            precision=precision, max_wait_ms=max_wait_ms,
             namespace=namespace, heartbeat_ms=heartbeat_ms, reclaim_idle_ms=reclaim_idle_ms,
             max_deliveries=max_deliveries, result_ttl=result_ttl, drain_timeout_s=drain_timeout,
             heartbeat_file=heartbeat_file, formats=formats, job_timeout_s=job_timeout, mesh_timeout_s=mesh_timeout,

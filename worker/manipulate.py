@@ -142,7 +142,8 @@ def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationReq
                 codes: dict[str, bytes | None], payload: bytes | None, progress: ProgressFn,
                 volume: VolumeFn = in_process_volume) -> ShapeCode:
     """The shape code of one source: a stored handle, a generated sample, or an inline mesh converted by
-    ``volume`` and encoded as invert encodes it (:func:`wavediff.models.inference.inversion.code_of_mesh`)."""
+    ``volume`` (its ``up`` turned to +y) and encoded as invert encodes it
+    (:func:`wavediff.models.inference.inversion.code_of_mesh`)."""
     from wavediff.models.inference import manipulation
     from wavediff.models.inference.inversion import code_of_mesh
 
@@ -152,7 +153,7 @@ def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationReq
         return manipulation.code_of_seed(pipe, source.seed, request.run_sampler(), steps, progress=progress,
                                          use_noise=request.noise == "inverted")
     data, file_type = _mesh_bytes(name, source, payload)
-    converted = volume(data, file_type, pipe.preset.resolution, pipe.preset.clip)
+    converted = volume(data, file_type, pipe.preset.resolution, pipe.preset.clip, up=source.up)
     code, _, _ = code_of_mesh(pipe, converted, refine_steps_for(request.noise, source.refine_steps),
                               source.refine_target, seed=request.seed or 0, progress=progress,
                               with_noise=request.noise == "inverted", sampling_steps=steps)

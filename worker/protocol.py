@@ -36,11 +36,15 @@ import hashlib
 import json
 import os
 import signal
+import ssl
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path, PurePath
 from typing import Any
+from urllib.parse import urlsplit, urlunsplit
+
+import redis
 
 from wavediff.client.contract import JobStatus
 
@@ -329,6 +333,57 @@ def env_value(name: str, default: Any) -> Any:
     if isinstance(default, float):
         return float(raw)
     return raw or None if default is None else raw
+
+
+def redis_options(url: str, ca: str | None = None, username: str | None = None,
+                  password: str | None = None) -> dict[str, Any]:
+    """Keyword arguments for ``Redis.from_url(url, ...)`` beyond what the URL says, shared by the API and the
+    workers: credentials kept out of the URL (``WAVEDIFF_REDIS_USERNAME`` / ``WAVEDIFF_REDIS_PASSWORD``, e.g.
+    from a Kubernetes Secret) and the CA file that signed a ``rediss://`` server's certificate
+    (``WAVEDIFF_REDIS_CA``). The URL's own ``user:password@`` and ``?ssl_ca_certs=`` win: redis-py lets URL
+    options override keyword arguments."""
+    options: dict[str, Any] = {}
+    if username:
+        options["username"] = username
+    if password:
+        options["password"] = password
+    if ca:
+        if urlsplit(url).scheme != "rediss":
+            raise ValueError(f"a Redis CA file ({ca}) needs a rediss:// (TLS) URL, not {redacted_url(url)}")
+        options["ssl_ca_certs"] = ca
+    return options
+
+
+def redacted_url(url: str) -> str:
+    """``url`` with its password replaced by ``***``, for logs and error messages."""
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    user = parts.username or ""
+    host = parts.netloc.rpartition("@")[2]
+    return urlunsplit(parts._replace(netloc=f"{user}:***@{host}"))
+
+
+def redis_setup_problem(exc: BaseException, url: str, show_url: bool = True) -> str | None:
+    """Why Redis refuses this client for good, in one line (wrong or missing credentials, an ACL that denies
+    a command, an untrusted TLS certificate, a TLS/plain mismatch, an unreadable TLS file); ``None`` for an
+    outage worth retrying (refused, reset, timed out). A worker exits on the first kind instead of retrying
+    it for ever, and the API names it in its 503s (``show_url=False``: the Redis host is not the callers' business)."""
+    where = f"Redis at {redacted_url(url)}" if show_url else "Redis"
+    cause = exc.__cause__ or exc.__context__
+    if isinstance(exc, redis.AuthenticationError):
+        return (f"{where} refused this client's credentials ({exc}): give the user and password in the URL "
+                "(rediss://USER:PASSWORD@HOST:PORT/0) or as WAVEDIFF_REDIS_USERNAME / WAVEDIFF_REDIS_PASSWORD")
+    if isinstance(exc, (redis.exceptions.AuthorizationError, redis.exceptions.NoPermissionError)):
+        return f"{where}: its ACL denies this user a command the service needs ({exc}); see docs/kubernetes.md"
+    if isinstance(cause, ssl.SSLCertVerificationError):
+        return (f"{where} sent a TLS certificate this client does not trust ({cause.verify_message or cause}): "
+                "give the CA that signed it as ?ssl_ca_certs=/path/ca.pem in the URL or WAVEDIFF_REDIS_CA")
+    if isinstance(cause, ssl.SSLError):
+        return f"TLS with {where} failed ({cause}): is that port TLS (rediss://) or plain (redis://)?"
+    if isinstance(cause, (FileNotFoundError, PermissionError, IsADirectoryError)) and urlsplit(url).scheme == "rediss":
+        return f"cannot read a TLS file for {where} ({cause}): check ssl_ca_certs / WAVEDIFF_REDIS_CA"
+    return None
 
 
 def die_with_parent() -> None:

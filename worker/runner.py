@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from wavediff.client.contract import (
     MANIPULATION_JOB_TYPES,
+    UP_OF_AN_IMAGE,
     GenerateRequest,
     InvertRequest,
     JobRequest,
@@ -202,7 +203,7 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     check_progress(progress, "encoding", 0, 1)
     t0 = time.perf_counter()
     volume = options.mesh_volume(job.payload, job.params.get("file_type"), pipe.preset.resolution, pipe.preset.clip,
-                                 timeout_s=job.time_left(), interior=pipe.preset.upload_interior)
+                                 timeout_s=job.time_left(), interior=pipe.preset.upload_interior, up=request.up)
     upload_s = time.perf_counter() - t0
     res = invert(pipe, volume, seed=request.seed, sampler=sampler,
                  steps=steps, refine_steps=request.run_refine_steps(), refine_target=request.refine_target,
@@ -210,7 +211,8 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
                  join_if_closer=request.join_gaps is None,  # a job's own join_gaps is applied as asked
                  mesh_upsample=request.mesh_upsample)
     meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise, "input_faces": volume.faces}
-    return _one_shape(res.mesh, res.code, request, meta, options, {"upload": upload_s, **res.timings})
+    mesh, placement = placed(res.mesh, request.frame, volume.model_from_input)
+    return _one_shape(mesh, res.code, request, {**meta, **placement}, options, {"upload": upload_s, **res.timings})
 
 
 # --- reconstruct -------------------------------------------------------------------------------------
@@ -231,15 +233,36 @@ def run_reconstruct(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     from wavediff.models.representation.inputs import load_image, load_points
 
     kind, file_type = str(job.params.get("input_kind")), str(job.params.get("file_type"))
+    if kind != "points" and request.up != "+y":
+        raise InvalidInput(UP_OF_AN_IMAGE)
     check_progress(progress, "encoding", 0, 1)
     t0 = time.perf_counter()
-    data = load_points(job.payload, file_type) if kind == "points" else load_image(job.payload)
+    model_from_input = None
+    if kind == "points":
+        from wavediff.models.representation.frame import cloud_to_model
+
+        data, model_from_input = cloud_to_model(load_points(job.payload, file_type), request.up)
+    else:
+        data = load_image(job.payload)
     upload_s = time.perf_counter() - t0
     sampler, steps = pipe.card.sampling(request)
     res = reconstruct(pipe, kind, data, seed=request.seed, sampler=sampler, steps=steps, noise=request.noise,
                       progress=progress)
     meta = {"seed": request.seed, "noise": request.noise, "input_kind": kind, "input_format": file_type}
-    return _one_shape(res.mesh, res.code, request, meta, options, {"upload": upload_s, **res.timings})
+    mesh, placement = placed(res.mesh, request.frame, model_from_input)  # an image: always the model frame
+    return _one_shape(mesh, res.code, request, {**meta, **placement}, options, {"upload": upload_s, **res.timings})
+
+
+def placed(mesh: trimesh.Trimesh, frame: str, model_from_input: Any) -> tuple[trimesh.Trimesh, dict[str, Any]]:
+    """The result in the ``frame`` asked for, and what its record says of it: the frame it is in and the
+    upload's 4×4 to the model frame. Only the exported mesh moves: the chamfer was measured, and the shape
+    code taken, in the model frame (manipulation reuses the code, and regions are given in that frame)."""
+    if model_from_input is None:  # an image: it has no coordinates to return to
+        return mesh, {"frame": "model"}
+    from wavediff.models.representation.frame import as_rows, to_input_frame
+
+    placement = {"frame": frame, "model_from_input": as_rows(model_from_input)}
+    return (to_input_frame(mesh, model_from_input) if frame == "input" else mesh), placement
 
 
 def _one_shape(mesh: trimesh.Trimesh, code: ShapeCode, request: JobRequest, meta: dict[str, Any],

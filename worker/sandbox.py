@@ -29,8 +29,8 @@ if TYPE_CHECKING:  # pragma: no cover
 log = logging.getLogger("wavediff.worker.sandbox")
 
 VolumeFn = Callable[..., "MeshVolume"]
-"""``(data, file_type, resolution, clip, max_faces=None, timeout_s=None, interior="faces") -> MeshVolume``:
-an upload's conversion, in this process (:func:`in_process_volume`) or in a :class:`MeshSandbox`."""
+"""``(data, file_type, resolution, clip, max_faces=None, timeout_s=None, interior="faces", up="+y")
+-> MeshVolume``: an upload's conversion, in this process (:func:`in_process_volume`) or in a :class:`MeshSandbox`."""
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ class SandboxLimits:
 
 
 def _child(conn: Connection, limits: SandboxLimits) -> None:
-    """The child's loop: one request (data, file_type, resolution, clip, max_faces, interior) → one reply."""
+    """The child's loop: one request (data, file_type, resolution, clip, max_faces, interior, up) → one reply."""
     die_with_parent()
     if limits.memory_mb > 0:
         import resource
@@ -111,8 +111,8 @@ class MeshSandbox:
         return parent
 
     def volume(self, data: bytes, file_type: str | None, resolution: int, clip: float,
-               max_faces: int | None = None, timeout_s: float | None = None, interior: Interior = "faces"
-               ) -> MeshVolume:
+               max_faces: int | None = None, timeout_s: float | None = None, interior: Interior = "faces",
+               up: str = "+y") -> MeshVolume:
         """The upload's TSDF and surface sample, or :class:`MeshTooComplex` / :class:`InvalidMesh`."""
         limit = self.limits.timeout_s if timeout_s is None else timeout_s
         if self.limits.timeout_s > 0:
@@ -120,7 +120,7 @@ class MeshSandbox:
         with self._lock:
             conn = self._ensure(timeout_s=120.0)
             t0 = time.monotonic()
-            conn.send((data, file_type, resolution, clip, max_faces, interior))
+            conn.send((data, file_type, resolution, clip, max_faces, interior, up))
             if not conn.poll(limit if limit > 0 else None):
                 self._kill()
                 raise MeshTooComplex(
@@ -170,10 +170,10 @@ class MeshSandbox:
 
 
 def in_process_volume(data: bytes, file_type: str | None, resolution: int, clip: float,
-                      max_faces: int | None = None, timeout_s: float | None = None, interior: Interior = "faces"
-                      ) -> MeshVolume:
+                      max_faces: int | None = None, timeout_s: float | None = None, interior: Interior = "faces",
+                      up: str = "+y") -> MeshVolume:
     """The same stage in this process, without budgets: for tests, the CLI and ``--mesh-sandbox off``."""
     from wavediff.models.representation.upload import mesh_volume
 
-    return mesh_volume(data, file_type, resolution, clip, max_faces, interior)
+    return mesh_volume(data, file_type, resolution, clip, max_faces, interior, up)
 

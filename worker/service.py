@@ -27,7 +27,7 @@ from pydantic import ValidationError
 
 from wavediff.client.contract import JOB_TYPES, JobRequest, ModelCard, is_model_name
 from wavediff.client.errors import HandleModelMismatch, JobTimeout, ResultTooLarge
-from wavediff.worker.protocol import JobRecord, Keys, model_name
+from wavediff.worker.protocol import JobRecord, Keys, model_name, redis_setup_problem
 from wavediff.worker.queue import Delivery, JobQueue, fit_results
 from wavediff.worker.runner import RUNNERS, JobInput, JobOutput, JobRunner, RunOptions, describe_error, load_pipeline
 from wavediff.worker.sandbox import MeshSandbox, SandboxLimits, in_process_volume
@@ -62,7 +62,8 @@ class Worker:
         self.settings = settings
         self.id = f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
         self.redis = redis.Redis.from_url(settings.redis_url, socket_connect_timeout=2,
-                                      socket_timeout=max(10.0, settings.poll_ms / 1000 + 5))
+                                          socket_timeout=max(10.0, settings.poll_ms / 1000 + 5),
+                                          **settings.redis_options())
         self.pipe = pipeline
         self.card: ModelCard | None = pipeline.card if pipeline is not None else None
         # the stream is the model's, named before loading so that a loading worker shows its model
@@ -82,6 +83,7 @@ class Worker:
         self._buffer: deque[Pending] = deque()
         self._next_reclaim = 0.0
         self._next_prune = 0.0
+        self._fatal: str | None = None  # Redis refuses this worker for good (credentials, TLS): exit, say why
 
     # -- lifecycle -----------------------------------------------------------------------------------
     def run(self) -> int:
@@ -89,6 +91,10 @@ class Worker:
         if not is_model_name(self.model):
             log.error("cannot serve a model named %r: a model's name (its folder's) is 1-64 letters, digits, "
                       "'.', '_' or '-'; rename the folder", self.model)
+            return 2
+        problem = self._redis_problem()
+        if problem:  # before loading a model for a minute, and once: no retry loop can fix a wrong password
+            log.error("%s", problem)
             return 2
         self._install_signals()
         hb = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
@@ -124,7 +130,16 @@ class Worker:
         self._shutdown()
         self._hb_stop.set()
         hb.join(timeout=5)
-        return 0
+        return 2 if self._fatal else 0
+
+    def _redis_problem(self) -> str | None:
+        """A reason Redis will never accept this worker (:func:`redis_setup_problem`), or None: reachable, or
+        down for now (the loop retries an outage, as when Redis starts after its workers)."""
+        try:
+            self.redis.ping()
+        except redis.RedisError as exc:
+            return redis_setup_problem(exc, self.settings.redis_url)
+        return None
 
     def stop(self, abort: bool = False) -> None:
         """Stop taking jobs; ``abort`` also interrupts the running batch (it is handed back)."""
@@ -178,8 +193,8 @@ class Worker:
             self.queue.heartbeat(self.id, info, held, self.settings.worker_ttl_ms, card=card or None)
         except redis.RedisError:
             return
-        if self.settings.heartbeat_file:
-            Path(self.settings.heartbeat_file).touch()
+        if self.settings.heartbeat_file:  # its age says alive, its text the state: "ready" once the model is loaded
+            Path(self.settings.heartbeat_file).write_text(self.state)
 
     def _turn(self, backoff: float) -> float:
         """One turn of the loop; returns the next back-off. After any error, entries taken but not yet
@@ -190,6 +205,14 @@ class Worker:
             self._tick()
             return 0.2
         except redis.RedisError as exc:
+            problem = redis_setup_problem(exc, self.settings.redis_url)
+            if problem:  # e.g. the password was rotated under a running worker: exit, its supervisor restarts it
+                log.error("%s; stopping", problem)
+                self._fatal = problem
+                self._buffer.clear()  # no hand-back possible: the entries go idle and other workers reclaim them
+                self._stop.set()
+                self._abort.set()
+                return backoff
             log.warning("redis unavailable (%s); retrying in %.1fs", exc, backoff)
         except Exception:  # a bug outside any job: keep serving
             log.exception("worker loop error; continuing")

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from wavediff.client.formats import EXPORT_FORMATS
-from wavediff.worker.protocol import DEFAULT_REDIS_URL, env_value
+from wavediff.worker.protocol import DEFAULT_REDIS_URL, env_value, redis_options
 
 
 @dataclass
 class WorkerSettings:
-    redis_url: str = DEFAULT_REDIS_URL
+    redis_url: str = DEFAULT_REDIS_URL  # redis:// or rediss:// (TLS); may hold USER:PASSWORD@ and ?ssl_ca_certs=
+    redis_ca: str | None = None  # CA file that signed a rediss:// server's certificate
+    redis_username: str | None = None  # ACL user, where the URL names none
+    redis_password: str | None = field(default=None, repr=False)  # where the URL has none (e.g. from a Secret)
     namespace: str = "wavediff"
     model: str | None = None  # a bundled model's name or a model folder; None = the bundled default
     device: str = "cpu"
@@ -45,6 +48,7 @@ class WorkerSettings:
 
     def validated(self) -> WorkerSettings:
         self.model = self.model or None  # an empty WAVEDIFF_MODEL means the bundled model
+        self.redis_options()  # a CA file with a plain redis:// URL is a mistake: say so before loading
         if self.max_batch < 1:
             raise ValueError("max_batch must be at least 1")
         if self.reclaim_idle_ms < 3 * self.heartbeat_ms:
@@ -59,6 +63,10 @@ class WorkerSettings:
         if unknown:
             raise ValueError(f"unknown formats {sorted(unknown)}; choose from {', '.join(EXPORT_FORMATS)}")
         return self
+
+    def redis_options(self) -> dict[str, Any]:
+        """``Redis.from_url`` keyword arguments for the credentials and CA given outside the URL."""
+        return redis_options(self.redis_url, self.redis_ca, self.redis_username, self.redis_password)
 
     @property
     def format_list(self) -> list[str]:

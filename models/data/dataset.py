@@ -45,18 +45,21 @@ class CoefficientDataset:
         coarse, detail = self.chunks[ci]
         return np.asarray(coarse[k]), np.asarray(detail[k])
 
+    def batch_indices(self, batch_size: int, seed: int, step: int) -> np.ndarray:
+        """The sorted shape indices of batch ``step`` (see :meth:`batches`): a function of the step alone, so
+        that data-parallel ranks can each read their own share of the same global batch."""
+        n = len(self)
+        epoch, pos = divmod(step, max(1, n // batch_size))
+        perm = np.random.default_rng([seed, epoch]).permutation(n)
+        return np.sort(perm[pos * batch_size:(pos + 1) * batch_size])
+
     def batches(self, batch_size: int, seed: int, start_step: int = 0, with_detail: bool = True
                 ) -> Iterator[tuple[torch.Tensor, torch.Tensor | None]]:
         """Endless shuffled batches; epoch e uses permutation seed (seed, e), so resuming at
         ``start_step`` replays exactly the batches a run without interruption would have seen."""
-        n = len(self)
-        per_epoch = max(1, n // batch_size)
         step = start_step
         while True:
-            epoch, pos = divmod(step, per_epoch)
-            perm = np.random.default_rng([seed, epoch]).permutation(n)
-            idx = np.sort(perm[pos * batch_size:(pos + 1) * batch_size])
-            items = [self[int(i)] for i in idx]
+            items = [self[int(i)] for i in self.batch_indices(batch_size, seed, step)]
             c = torch.from_numpy(np.stack([it[0] for it in items]))[:, None]
             d = torch.from_numpy(np.stack([it[1] for it in items]))[:, None] if with_detail else None
             yield c, d

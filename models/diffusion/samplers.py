@@ -163,7 +163,7 @@ def sample(eps_fn: EpsFn, shape: Sequence[int], seeds: Sequence[int], sampler: S
     ``progress(stage, step, total)`` is called after every step; returning ``False`` cancels
     (raises :class:`Canceled`), checked between steps.
     """
-    gens = make_generators(seeds, device)
+    gens = make_generators(seeds)
     noise = per_sample_noise(gens, shape, device)  # drawn even when x_T is given: later draws stay the same
     x = noise if x_T is None else x_T.to(device=device, dtype=noise.dtype)
     total = len(sampler.timesteps)

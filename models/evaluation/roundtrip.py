@@ -11,18 +11,19 @@ import trimesh
 
 from wavediff.models.errors import EmptySurface
 from wavediff.models.representation import wavelet
-from wavediff.models.representation.mesh_io import load_normalized
+from wavediff.models.representation.frame import load_in_model_frame
 from wavediff.models.representation.meshing import volume_to_mesh
 from wavediff.models.representation.tsdf import compute_tsdf
 
 
 def roundtrip(
-    mesh_path: Path | str, resolution: int = 256, levels: int = 3, detail_levels: int = 1
+    mesh_path: Path | str, resolution: int = 256, levels: int = 3, detail_levels: int = 1, up: str = "+y"
 ) -> tuple[dict, trimesh.Trimesh | None]:
-    """Return (report, reconstructed mesh). ``detail_levels`` counts from the coarsest detail D_{J-1}."""
+    """Return (report, reconstructed mesh). ``detail_levels`` counts from the coarsest detail D_{J-1};
+    ``up``: the file's up axis, turned to +y before normalising (:mod:`~wavediff.models.representation.frame`)."""
     t: dict[str, float] = {}
     t0 = time.perf_counter()
-    mesh = load_normalized(mesh_path)
+    mesh, _ = load_in_model_frame(mesh_path, up=up)
     t["load"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     sdf = compute_tsdf(mesh, resolution)

@@ -49,17 +49,18 @@ def refine_latent(pipe: Pipeline, coarse: torch.Tensor, z0: torch.Tensor, steps:
 def refine_projections(pipe: Pipeline, coarse: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 5e-2,
                        seed: int = 0, progress: ProgressFn | None = None) -> tuple[ShapeCode, list[float]]:
     """The authors' later variant, and the default: z stays the encoder's, and Adam refines an offset
-    to every block's projection of z (more freedom than z alone; see :mod:`.codes`)."""
-    base = ShapeCode(z0.detach()[0].cpu().numpy())
+    to every block's projection of z (more freedom than z alone; see :mod:`.codes`). z stays on the device
+    until the code is made (what :meth:`Pipeline.conditioning` of its ShapeCode would give)."""
     offset = torch.zeros(1, sum(pipe.offset_sizes), device=pipe.device, requires_grad=True)
-    proj0, _ = pipe.conditioning([base])
+    with torch.no_grad():
+        proj0 = pipe.nets["generator"].latent_projections(z0.detach()[:1].to(pipe.device, torch.float32))
 
     def eps(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         parts = offset.split(pipe.offset_sizes, dim=1)
         return pipe.eps(x, t, z_proj=[p + o for p, o in zip(proj0, parts, strict=True)])
 
     losses = _refine(pipe, [offset], eps, coarse, steps, lr, seed, progress)
-    return ShapeCode(base.z, offset.detach()[0].cpu().numpy()), losses
+    return ShapeCode(z0.detach()[0].float().cpu().numpy(), offset.detach()[0].cpu().numpy()), losses
 
 
 def code_of_mesh(pipe: Pipeline, mesh: trimesh.Trimesh | MeshVolume, refine_steps: int = 400,
@@ -91,12 +92,13 @@ def code_of_coarse(pipe: Pipeline, coarse: torch.Tensor, refine_steps: int = 400
     t0 = time.perf_counter()
     z = pipe.encode(coarse)
     timings = {"encoding": time.perf_counter() - t0}
-    code, losses = ShapeCode(z[0].cpu().numpy()), []
     if refine_steps > 0:
         t0 = time.perf_counter()
         refine = refine_projections if refine_target == "projections" else refine_latent
         code, losses = refine(pipe, coarse, z, refine_steps, seed=seed, progress=progress)
         timings["refine"] = time.perf_counter() - t0
+    else:
+        code, losses = ShapeCode(z[0].cpu().numpy()), []
     if with_noise:
         t0 = time.perf_counter()
         noisy = pipe.invert_noise(coarse * pipe.preset.coarse_scale, [code], progress, sampling_steps, fixed_point)[0]
@@ -108,13 +110,13 @@ def code_of_coarse(pipe: Pipeline, coarse: torch.Tensor, refine_steps: int = 400
 
 def _refine(pipe: Pipeline, params: list[torch.Tensor], eps: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
             coarse: torch.Tensor, steps: int, lr: float, seed: int, progress: ProgressFn | None) -> list[float]:
-    g = torch.Generator(device=pipe.device)
+    g = torch.Generator(device="cpu")  # a seed names the same draws on every device
     g.manual_seed(seed)
     opt = torch.optim.Adam(params, lr=lr)
     x0 = coarse.to(pipe.device) * pipe.preset.coarse_scale
     gen = pipe.nets["generator"]
     gen.requires_grad_(False)
-    losses = []
+    losses: list[torch.Tensor] = []  # read back once at the end: a read per step would sync a GPU each step
     try:
         for i in range(steps):
             check_progress(progress, "refine", i, steps)
@@ -122,10 +124,10 @@ def _refine(pipe: Pipeline, params: list[torch.Tensor], eps: Callable[[torch.Ten
             opt.zero_grad()
             loss.backward()
             opt.step()
-            losses.append(float(loss.detach()))
+            losses.append(loss.detach())
     finally:
         gen.requires_grad_(True)
-    return losses
+    return torch.stack(losses).tolist() if losses else []
 
 
 def invert(pipe: Pipeline, mesh: bytes | trimesh.Trimesh | MeshVolume, file_type: str | None = None, seed: int = 0,

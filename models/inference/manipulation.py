@@ -69,7 +69,7 @@ def mixed_sample(pipe: Pipeline, main_seeds: Sequence[int], donor_seeds: Sequenc
     check_noise_mode("inverted" if use_noise else "seed", sampler)
     n = len(main_seeds)
     s = pipe.make_sampler(sampler, steps, eta=0.0 if use_noise else 1.0)
-    gens = make_generators([*main_seeds, *donor_seeds], pipe.device)
+    gens = make_generators([*main_seeds, *donor_seeds])
     c = pipe.preset.coarse_size
     x = per_sample_noise(gens, (1, c, c, c), pipe.device)
     if use_noise:

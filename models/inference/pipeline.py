@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import AbstractContextManager, contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -194,8 +194,12 @@ class Pipeline:
             out = out + self.nets["prior"].eps(x, t, self.schedule)
         return out
 
-    def _autocast(self) -> torch.autocast:
-        return torch.autocast(torch.device(self.device).type, dtype=torch.bfloat16, enabled=self.precision == "bf16")
+    def _autocast(self) -> AbstractContextManager[object]:
+        """bf16 autocast where the precision asks for it; no context otherwise, so that a device without
+        autocast (``meta``, where tests run the networks for placement) runs as fp32 does."""
+        if self.precision != "bf16":
+            return nullcontext()
+        return torch.autocast(torch.device(self.device).type, dtype=torch.bfloat16)
 
     @property
     def offset_sizes(self) -> list[int]:
@@ -213,9 +217,9 @@ class Pipeline:
         for k, code in enumerate(codes):
             if code is None:
                 continue
-            z[k] = torch.as_tensor(np.asarray(code.z), dtype=torch.float32)
+            z[k] = torch.as_tensor(np.asarray(code.z), dtype=torch.float32, device=self.device)
             if code.offset is not None:
-                offset[k] = torch.as_tensor(np.asarray(code.offset), dtype=torch.float32)
+                offset[k] = torch.as_tensor(np.asarray(code.offset), dtype=torch.float32, device=self.device)
             mask[k] = 1.0
         proj = self.nets["generator"].latent_projections(z)
         return [p + o for p, o in zip(proj, offset.split(self.offset_sizes, dim=1), strict=True)], mask
@@ -230,7 +234,7 @@ class Pipeline:
     def start_noise(self, seeds: Sequence[int], codes: Sequence[ShapeCode | None] | None = None) -> torch.Tensor:
         """x_T per row: the code's own where it has one, else the seed's."""
         c = self.preset.coarse_size
-        return code_noise(per_sample_noise(make_generators(seeds, self.device), (1, c, c, c), self.device), codes)
+        return code_noise(per_sample_noise(make_generators(seeds), (1, c, c, c), self.device), codes)
 
     def sample_coarse(self, seeds: Sequence[int], sampler: str = "ddpm", steps: int = 100, eta: float = 0.0,
                       codes: Sequence[ShapeCode | None] | None = None,

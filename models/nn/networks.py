@@ -146,7 +146,8 @@ class UNet3D(nn.Module):
         if self.time_mlp is not None:
             if t is None:
                 raise ValueError("this U-Net needs a timestep")
-            emb = self.time_mlp(timestep_embedding(t, self.cfg.base_channels))
+            # in the input's dtype, as the network's weights are (float64 in tests/test_ddp.py)
+            emb = self.time_mlp(timestep_embedding(t, self.cfg.base_channels).to(x.dtype))
         h = self.inp(x)
         hs = [h]
         for blocks, down in zip(self.down, self.downsample, strict=True):

@@ -307,8 +307,10 @@ class NWDGenerator(nn.Module):
                 z_mask: torch.Tensor | None = None, z_proj: list[torch.Tensor] | None = None) -> torch.Tensor:
         """``z_mask`` 1 marks rows with a code (all rows when z or z_proj is given without a mask)."""
         has_code = z is not None or z_proj is not None
-        rows = (z_mask > 0.5) if z_mask is not None else torch.full((x.shape[0],), has_code, device=x.device)
-        if bool(rows.all()) and has_code:
+        if z_mask is None or not has_code:  # one U-Net for the batch, known without reading the mask back
+            return self._conditional(x, t, z, z_proj) if has_code else self._unconditional(x, t)
+        rows = z_mask > 0.5
+        if bool(rows.all()):
             return self._conditional(x, t, z, z_proj)
         if not bool(rows.any()):
             return self._unconditional(x, t)

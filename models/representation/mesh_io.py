@@ -21,6 +21,10 @@ from wavediff.models.errors import InvalidMesh, MeshTooLarge
 
 log = logging.getLogger(__name__)
 
+# Where a point cloud sent to /v1/invert belongs (as /v1/reconstruct points meshes to /v1/invert).
+FOR_POINTS = "send point clouds to /v1/reconstruct, which takes them"
+VERTICES_PER_FACE = 3  # the vertex limit is this many per face of the face limit: more are never referenced
+
 
 def _to_single_mesh(loaded: object) -> trimesh.Trimesh:
     if isinstance(loaded, trimesh.Scene):
@@ -28,12 +32,12 @@ def _to_single_mesh(loaded: object) -> trimesh.Trimesh:
         dumped = loaded.dump() if loaded.geometry else []
         meshes = [g for g in dumped if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not meshes:
-            raise InvalidMesh("the file holds no triangle geometry (point cloud or empty scene)")
+            raise InvalidMesh(f"the file holds no triangle geometry (a point cloud or an empty scene); {FOR_POINTS}")
         return trimesh.util.concatenate(meshes)
     if isinstance(loaded, trimesh.Trimesh):
         return loaded
     if isinstance(loaded, trimesh.PointCloud):
-        raise InvalidMesh("the file holds a point cloud with no faces, not a triangle mesh")
+        raise InvalidMesh(f"the file holds a point cloud with no faces, not a triangle mesh; {FOR_POINTS}")
     raise InvalidMesh(f"the file holds {type(loaded).__name__} with no faces, not a triangle mesh")
 
 
@@ -66,11 +70,20 @@ def load_mesh(
     except Exception as exc:  # trimesh raises many unrelated types on malformed files
         log.info("mesh parser failed: %s: %s", type(exc).__name__, exc)
         kind = (file_type or Path(str(source)).suffix.lstrip(".") or "mesh").upper()
+        if _index_error(exc):
+            raise InvalidMesh(f"the {kind} file has a face that refers to a vertex it does not have (an index past "
+                              f"the end of its vertex list): the file is damaged or was cut short") from exc
         raise InvalidMesh(f"the file could not be read as {kind}: it is damaged, truncated, or uses a part of "
                           f"the format that is not supported; {ACCEPTED}") from exc
     mesh = _to_single_mesh(loaded)
     validate_mesh(mesh, max_faces=max_faces)
     return mesh
+
+
+def _index_error(exc: Exception) -> bool:
+    """Whether a parser failed on a face index out of range (the OBJ reader indexes with it: IndexError; the OFF
+    reader checks it: ValueError naming the index)."""
+    return isinstance(exc, IndexError) or (isinstance(exc, ValueError) and "index" in str(exc).lower())
 
 
 def _check_structure(data: bytes, file_type: str, max_faces: int) -> None:
@@ -84,25 +97,39 @@ def _check_structure(data: bytes, file_type: str, max_faces: int) -> None:
 
 
 def validate_mesh(mesh: trimesh.Trimesh, max_faces: int = DEFAULT_MAX_FACES) -> None:
-    """Reject what cannot be a solid: no faces, non-finite coordinates, zero extent, too many faces."""
+    """Reject what cannot be a solid, with a reason a person can act on: no faces, too many faces or vertices,
+    faces that refer to missing vertices, non-finite coordinates, zero extent, zero area. Some zero-area or
+    repeated faces among real ones are fine (the TSDF measures them as edges; a repeat adds nothing)."""
     faces = np.asarray(mesh.faces)
     verts = np.asarray(mesh.vertices, dtype=np.float64)
     if faces.ndim != 2 or len(faces) == 0:
-        raise InvalidMesh("mesh has no faces (a point cloud or empty file cannot be a solid)")
+        raise InvalidMesh(f"the mesh has no faces: a point cloud or an empty file cannot be a solid; {FOR_POINTS}")
     if len(faces) > max_faces:
-        raise MeshTooLarge(f"mesh has {len(faces)} faces, over the limit of {max_faces}")
+        raise MeshTooLarge(f"the mesh has {len(faces):,} faces, over the limit of {max_faces:,}; simplify it "
+                           "(e.g. a decimate modifier) and upload it again")
+    most = VERTICES_PER_FACE * max_faces
+    if len(verts) > most:
+        raise MeshTooLarge(f"the mesh has {len(verts):,} vertices, over the limit of {most:,} ({VERTICES_PER_FACE} "
+                           f"per face of the {max_faces:,}-face limit); remove unused vertices or simplify it and "
+                           "upload it again")
     if len(verts) == 0 or faces.max() >= len(verts) or faces.min() < 0:
-        raise InvalidMesh("mesh faces reference missing vertices")
-    if not np.isfinite(verts).all():
-        raise InvalidMesh("mesh has NaN or infinite vertex coordinates")
+        bad = int(faces.max()) if len(verts) == 0 or faces.max() >= len(verts) else int(faces.min())
+        raise InvalidMesh(f"a face of the mesh refers to vertex {bad:,}, but the mesh has {len(verts):,} vertices "
+                          f"(numbered 0 to {max(len(verts) - 1, 0):,}): the file is damaged or was cut short")
+    finite = np.isfinite(verts).all(axis=1)
+    if not finite.all():
+        n = int((~finite).sum())
+        raise InvalidMesh(f"{n:,} of the mesh's {len(verts):,} vertices {'has' if n == 1 else 'have'} a NaN or "
+                          "infinite coordinate; every coordinate must be a finite number")
     used = verts[np.unique(faces)]
     extent = used.max(axis=0) - used.min(axis=0)
     if not extent.max() > 1e-12:
-        raise InvalidMesh("mesh has zero extent (all vertices coincide)")
+        raise InvalidMesh("the mesh has zero extent: all its vertices lie at one point, so there is no shape")
     tri = verts[faces]
     area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
     if not area > 0:
-        raise InvalidMesh("mesh has zero surface area (all faces are degenerate)")
+        raise InvalidMesh("the mesh has zero surface area: every face is degenerate (its corners coincide or lie "
+                          "on one line), so there is no surface to make a shape of")
 
 
 def normalize_mesh(mesh: trimesh.Trimesh, half_extent: float = 0.9) -> trimesh.Trimesh:

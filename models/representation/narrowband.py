@@ -309,3 +309,132 @@ def component_samples(labels, counts, k):
             got[c] = j + 1
         seen[c] += 1
     return picks, owners
+
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _lattice_size(tri, t, h, n) -> int:
+    """Subdivisions of triangle t's lattice (points about a voxel apart), 0 for a zero-area triangle."""
+    ax, ay, az = tri[t, 0], tri[t, 1], tri[t, 2]
+    ux, uy, uz = tri[t, 3] - ax, tri[t, 4] - ay, tri[t, 5] - az
+    vx, vy, vz = tri[t, 6] - ax, tri[t, 7] - ay, tri[t, 8] - az
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    if nx * nx + ny * ny + nz * nz <= 0.0:
+        return 0
+    longest = max(np.sqrt(ux * ux + uy * uy + uz * uz), np.sqrt(vx * vx + vy * vy + vz * vz),
+                  np.sqrt((vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2))
+    return min(max(1, int(np.ceil(longest / h))), 4 * n)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _nearest_voxel(tri, t, a, b, g, h, n, axis) -> int:
+    """Index along ``axis`` of the voxel nearest to the point a·(v1 − v0) + b·(v2 − v0) + v0 of triangle t."""
+    x = tri[t, axis] + a * (tri[t, 3 + axis] - tri[t, axis]) + b * (tri[t, 6 + axis] - tri[t, axis])
+    return min(n - 1, max(0, int(np.floor((x - g[0]) / h + 0.5))))
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _loose(tri, g, inside, reach):
+    """Per triangle: 0 when every point of its lattice has an inside voxel within ``reach``, 1 when none has,
+    2 when some have (zero-area triangles: 0)."""
+    n = g.shape[0]
+    h = g[1] - g[0]
+    out = np.zeros(tri.shape[0], dtype=np.int8)
+    for t in prange(tri.shape[0]):
+        m = _lattice_size(tri, t, h, n)
+        if m == 0:  # zero area: no surface to lose
+            continue
+        shown = lost = 0
+        for i in range(m + 1):
+            for j in range(m + 1 - i):
+                c0 = _nearest_voxel(tri, t, i / m, j / m, g, h, n, 0)
+                c1 = _nearest_voxel(tri, t, i / m, j / m, g, h, n, 1)
+                c2 = _nearest_voxel(tri, t, i / m, j / m, g, h, n, 2)
+                found = False
+                for p in range(max(0, c0 - reach), min(n, c0 + reach + 1)):
+                    for q in range(max(0, c1 - reach), min(n, c1 + reach + 1)):
+                        for r in range(max(0, c2 - reach), min(n, c2 + reach + 1)):
+                            if inside[p, q, r]:
+                                found = True
+                                break
+                        if found:
+                            break
+                    if found:
+                        break
+                if found:
+                    shown += 1
+                else:
+                    lost += 1
+        out[t] = 0 if lost == 0 else (1 if shown == 0 else 2)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _cover(tri, g, sdf, value):
+    n = g.shape[0]
+    h = g[1] - g[0]
+    for t in range(tri.shape[0]):
+        m = _lattice_size(tri, t, h, n)
+        if m == 0:
+            continue
+        for i in range(m + 1):
+            for j in range(m + 1 - i):
+                c0 = _nearest_voxel(tri, t, i / m, j / m, g, h, n, 0)
+                c1 = _nearest_voxel(tri, t, i / m, j / m, g, h, n, 1)
+                c2 = _nearest_voxel(tri, t, i / m, j / m, g, h, n, 2)
+                if sdf[c0, c1, c2] >= 0.0:
+                    sdf[c0, c1, c2] = min(sdf[c0, c1, c2], value)
+
+
+def loose_faces(vertices: np.ndarray, faces: np.ndarray, inside: np.ndarray, reach: int) -> np.ndarray:
+    """Faces with a point (on a lattice about one voxel fine) that has no inside voxel within ``reach``
+    voxels (∞-norm, around its nearest voxel): surface that the inside mask does not show, because it bounds
+    no inside (a sheet, an open shell) or one thinner than the grid. Zero-area faces are never loose."""
+    return _loose_codes(_triangles(vertices, faces), inside, reach) > 0
+
+
+def loose_triangles(vertices: np.ndarray, faces: np.ndarray, inside: np.ndarray, reach: int) -> np.ndarray:
+    """The loose surface (:func:`loose_faces`) as (k, 9) triangles: loose faces whole, and of a face loose only in
+    part (an open box's side near its mouth), the pieces about a voxel wide that are loose, so that the shell
+    thickens the surface only where the inside does not show it."""
+    tri = _triangles(vertices, faces)
+    code = _loose_codes(tri, inside, reach)
+    h = 2.0 / (inside.shape[0] - 1)
+    pieces = subdivide(tri[code == 2], h)
+    pieces = pieces[_loose_codes(pieces, inside, reach) > 0]
+    return np.ascontiguousarray(np.vstack([tri[code == 1], pieces]))
+
+
+def _loose_codes(tri: np.ndarray, inside: np.ndarray, reach: int) -> np.ndarray:
+    with _LOCK:
+        return _loose(tri, np.linspace(-1.0, 1.0, inside.shape[0]), np.ascontiguousarray(inside), int(reach))
+
+
+def subdivide(tri: np.ndarray, h: float) -> np.ndarray:
+    """(k, 9) triangles each cut into m² similar ones, m = ⌈longest edge / h⌉ (at most 64)."""
+    out = [np.empty((0, 9))]
+    corner = tri.reshape(-1, 3, 3)
+    longest = np.max(np.linalg.norm(corner - np.roll(corner, 1, axis=1), axis=2), axis=1)
+    ms = np.clip(np.ceil(longest / h), 1, 64).astype(np.int64)
+    for m in np.unique(ms):
+        i, j = (x.ravel() for x in np.meshgrid(np.arange(m), np.arange(m), indexing="ij"))
+        up, down = i + j <= m - 1, i + j <= m - 2  # the pieces pointing like the triangle, and the others
+        piece = np.concatenate([np.stack([i, j, i + 1, j, i, j + 1], -1)[up],
+                                np.stack([i + 1, j, i + 1, j + 1, i, j + 1], -1)[down]]).reshape(-1, 3, 2) / m
+        a = corner[ms == m, 0][:, None, None]
+        u = (corner[ms == m, 1] - corner[ms == m, 0])[:, None, None]
+        w = (corner[ms == m, 2] - corner[ms == m, 0])[:, None, None]
+        out.append((a + piece[None, :, :, :1] * u + piece[None, :, :, 1:] * w).reshape(-1, 9))
+    return np.ascontiguousarray(np.vstack(out))
+
+
+def band_of_triangles(tri: np.ndarray, n: int, clip: float) -> np.ndarray:
+    """:func:`band_unsigned`'s distance to (k, 9) triangles (no crossing masks wanted)."""
+    with _LOCK:
+        return _band(np.ascontiguousarray(tri, dtype=np.float64), np.linspace(-1.0, 1.0, n), float(clip))[0]
+
+
+def cover(tri: np.ndarray, sdf: np.ndarray, value: float) -> None:
+    """Set to ``value`` (< 0) every voxel of ``sdf`` (in place, C-contiguous) that is nearest to a point of the
+    (k, 9) triangles' lattices and not yet inside: a part smaller than the grid keeps a voxel, wherever it falls."""
+    _cover(np.ascontiguousarray(tri, dtype=np.float64), np.linspace(-1.0, 1.0, sdf.shape[0]), sdf, float(value))

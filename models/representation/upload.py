@@ -27,15 +27,20 @@ class MeshVolume:
     tsdf: np.ndarray  # (R, R, R) float32, 'ij' order on linspace(-1, 1, R)
     surface: np.ndarray  # (SURFACE_POINTS, 3) float32 points on the normalised surface
     faces: int  # of the uploaded mesh, for logs and job metadata
+    # (4, 4) M with [x_model, 1] = M [x_input, 1] (frame.py): how a result goes back onto the upload
+    model_from_input: np.ndarray | None = None
 
 
 def mesh_volume(data: bytes, file_type: str | None, resolution: int, clip: float,
-                max_faces: int | None = None, interior: Interior = "faces") -> MeshVolume:
-    """Parse, validate and normalise ``data``, then its TSDF and surface sample (deterministic)."""
-    from wavediff.models.representation.mesh_io import DEFAULT_MAX_FACES, load_normalized
+                max_faces: int | None = None, interior: Interior = "faces", up: str = "+y") -> MeshVolume:
+    """Parse, validate, turn ``up`` to +y and normalise ``data`` (:mod:`.frame`; for +y exactly
+    ``load_normalized``), then its TSDF and surface sample (deterministic), keeping the 4×4 of that map."""
+    from dataclasses import replace
 
-    mesh = load_normalized(data, file_type=file_type, max_faces=max_faces or DEFAULT_MAX_FACES)
-    return volume_of_mesh(mesh, resolution, clip, interior)
+    from wavediff.models.representation.frame import load_in_model_frame
+
+    mesh, model_from_input = load_in_model_frame(data, file_type=file_type, max_faces=max_faces, up=up)
+    return replace(volume_of_mesh(mesh, resolution, clip, interior), model_from_input=model_from_input)
 
 
 def volume_of_mesh(mesh: trimesh.Trimesh, resolution: int, clip: float, interior: Interior = "faces") -> MeshVolume:

@@ -44,8 +44,8 @@ def round_trip(pipe: Pipeline, coarse: torch.Tensor, t0: int, stride: int, seeds
     x̂₀ clamped to the model's training range as sampling clamps it."""
     p = pipe.preset
     x0 = coarse.to(pipe.device) * p.coarse_scale
-    noise = per_sample_noise(make_generators(seeds, pipe.device), x0.shape[1:], pipe.device)
-    x_t = pipe.schedule.q_sample(x0, torch.full((x0.shape[0],), t0), noise)
+    noise = per_sample_noise(make_generators(seeds), x0.shape[1:], pipe.device)
+    x_t = pipe.schedule.q_sample(x0, torch.full((x0.shape[0],), t0, device=pipe.device), noise)
     sampler = pipe.make_sampler("ddim", 1)
     sampler.timesteps = round_trip_steps(t0, stride)
     out = sample(pipe.eps_fn(), x0.shape[1:], seeds, sampler, device=pipe.device, x_T=x_t)

@@ -10,6 +10,18 @@ from pathlib import Path
 
 import typer
 
+UP = typer.Option("+y", "--up", help="The file's up axis: +y (glTF), -y, +x, -x, +z (CAD, 3-D printing, Blender) "
+                  "or -z; turned to +y before normalising, as the service's up field does.")
+
+
+def _up(value: str) -> str:
+    """``--up`` checked here, so a typo is a usage error before any file is read."""
+    from wavediff.models.representation.frame import UP_ROTATIONS
+
+    if value not in UP_ROTATIONS:
+        raise typer.BadParameter(f"{value!r} is not one of {', '.join(UP_ROTATIONS)}", param_hint="--up")
+    return value
+
 
 def register(app: typer.Typer) -> None:
     app.command("tsdf")(tsdf_cmd)
@@ -23,14 +35,16 @@ def tsdf_cmd(
     resolution: int = typer.Option(256, "--resolution", "-r", min=8, max=512),
     out: Path = typer.Option(..., "--out", "-o", help="Output .npy (float32, N³, negative inside)."),
     clip: float = typer.Option(0.1, help="Truncation distance in the normalised frame."),
+    up: str = UP,
 ) -> None:
     """Normalise MESH and write its truncated signed distance field."""
     import numpy as np
 
-    from wavediff.models.representation.mesh_io import load_normalized
+    from wavediff.models.representation.frame import load_in_model_frame
     from wavediff.models.representation.tsdf import compute_tsdf
 
-    volume = compute_tsdf(load_normalized(mesh), resolution, clip)
+    normalised, _ = load_in_model_frame(mesh, up=_up(up))
+    volume = compute_tsdf(normalised, resolution, clip)
     np.save(out, volume)
     typer.echo(f"wrote {out} {volume.shape} inside={float((volume < 0).mean()):.4f}")
 
@@ -42,11 +56,12 @@ def roundtrip_cmd(
     detail_levels: int = typer.Option(1, "--detail-levels", "-K", min=0, help="Coarsest details kept."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Write the reconstructed mesh (.glb/.obj/...)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+    up: str = UP,
 ) -> None:
     """Mesh → TSDF → wavelet pyramid → keep coarse + K details → mesh (the compactness experiment)."""
     from wavediff.models.evaluation.roundtrip import roundtrip
 
-    report, rec_mesh = roundtrip(mesh, resolution, levels, detail_levels)
+    report, rec_mesh = roundtrip(mesh, resolution, levels, detail_levels, up=_up(up))
     if out is not None and rec_mesh is not None:
         from wavediff.models.representation.mesh_io import export_mesh
 

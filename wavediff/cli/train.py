@@ -7,22 +7,36 @@ from pathlib import Path
 
 import typer
 
-app = typer.Typer(help="Train the generator (+ encoder) and the detail predictor.", no_args_is_help=True)
+app = typer.Typer(help="Train the generator (+ encoder) and the detail predictor.", no_args_is_help=True,
+                  rich_markup_mode=None)  # help printed as written (see wavediff/cli/__init__.py)
 
 
 def _run(role: str, data: Path, out: Path, val_data: Path | None, init_from: Path | None, resume: bool,
          **settings: object) -> None:
+    """One rank's run: under ``torchrun`` this process's rank, with its process group; else the only one.
+    Only rank 0 prints; a rank whose peer stopped exits with status 1 and says why."""
+    from dataclasses import replace
+
+    from wavediff.models.training.distributed import PeerLost, process_group, world_from_env
     from wavediff.models.training.trainer import TrainConfig, Trainer
 
     cfg = TrainConfig(role=role, data=str(data), out=str(out), val_data=str(val_data) if val_data else None,
                       init_from=str(init_from) if init_from else None, **settings)  # type: ignore[arg-type]
-    typer.echo(json.dumps(Trainer(cfg, resume=resume).train()))
+    world = world_from_env()
+    try:
+        with process_group(world, cfg.device, cfg.dist_timeout) as device:
+            result = Trainer(replace(cfg, device=device), resume=resume, world=world).train()
+    except PeerLost as exc:
+        typer.echo(f"wavediff train: {exc}", err=True)
+        raise typer.Exit(1) from None
+    if world.main:
+        typer.echo(json.dumps(result))
 
 
 _DATA = typer.Option(..., "--data", exists=True, file_okay=False, help="A folder made by `wavediff prepare`.")
 _PRESET = typer.Option("cpu", "--preset", help="paper, cpu or tiny.")
 _STEPS = typer.Option(10_000, "--steps", min=1)
-_BATCH = typer.Option(8, "--batch-size", min=1)
+_BATCH = typer.Option(8, "--batch-size", min=1, help="The global batch: under torchrun each rank takes its share.")
 _CLIP = typer.Option(1.0, "--grad-clip", help="0 disables.")
 _EMA = typer.Option(0.999, "--ema-decay")
 _CKPT = typer.Option(500, "--ckpt-every", min=1)
@@ -34,12 +48,15 @@ _INIT = typer.Option(None, "--init-from", exists=True, file_okay=False,
                      help="Start a new run from the weights of a checkpoint folder (e.g. the bundled model).")
 _AMP = typer.Option(True, "--amp/--no-amp", help="float16 mixed precision on CUDA (ignored on CPU).")
 _PRECISION = typer.Option("auto", "--precision", help="CPU arithmetic: auto (bf16 where the CPU has AMX / AVX-512 "
-                          "BF16, else fp32), bf16 autocast (weights stay fp32), or fp32.")
+                          "BF16, else fp32), bf16 autocast (weights stay fp32), fp32, or fp64 (float64: slow, "
+                          "for checking that two runs agree).")
 _CHANNELS_LAST = typer.Option(None, "--channels-last/--contiguous",
                               help="Memory layout of the 3-D volumes (default: the faster measured for the precision).")
 _LR_SCHEDULE = typer.Option("constant", "--lr-schedule",
                             help="constant, or cosine (decays to 0 at --steps; a resumed run keeps its --steps).")
 _COMPILE = typer.Option(False, "--compile", help="torch.compile each network (minutes of start-up).")
+_DIST_TIMEOUT = typer.Option(600.0, "--dist-timeout", min=1.0,
+                             help="Under torchrun: seconds a rank waits for the others before it stops.")
 
 
 @app.command("generator")
@@ -55,13 +72,15 @@ def generator_cmd(data: Path = _DATA, preset: str = _PRESET,
                       1.0, "--high-t-weight", min=1.0,
                       help="γ: weigh each t's ε-MSE by clip(1/SNR, 1, γ) (1 = the paper's uniform loss)."),
                   precision: str = _PRECISION, channels_last: bool | None = _CHANNELS_LAST,
-                  compile: bool = _COMPILE, lr_schedule: str = _LR_SCHEDULE) -> None:
-    """Train the coarse-volume diffusion generator (ε-prediction MSE)."""
+                  compile: bool = _COMPILE, lr_schedule: str = _LR_SCHEDULE,
+                  dist_timeout: float = _DIST_TIMEOUT) -> None:
+    """Train the coarse-volume diffusion generator (ε-prediction MSE). Under ``torchrun`` each rank takes
+    its share of the global --batch-size (docs/training.md)."""
     _run("generator", data, out, val_data, init_from, resume, preset=preset, encoder=encoder, steps=steps,
          batch_size=batch_size, lr=lr, grad_clip=grad_clip, ema_decay=ema_decay, ckpt_every=ckpt_every,
          sample_every=sample_every, seed=seed, device=device, threads=threads, amp=amp,
          high_t_weight=high_t_weight, precision=precision, channels_last=channels_last, compile=compile,
-         lr_schedule=lr_schedule)
+         lr_schedule=lr_schedule, dist_timeout=dist_timeout)
 
 
 @app.command("detail")
@@ -71,12 +90,14 @@ def detail_cmd(data: Path = _DATA, preset: str = _PRESET, out: Path = typer.Opti
                val_data: Path | None = _VAL, seed: int = 0, device: str = _DEVICE, threads: int = _THREADS,
                resume: bool = _RESUME, amp: bool = _AMP, init_from: Path | None = _INIT,
                precision: str = _PRECISION, channels_last: bool | None = _CHANNELS_LAST,
-               compile: bool = _COMPILE, lr_schedule: str = _LR_SCHEDULE) -> None:
-    """Train the detail predictor (MSE regression coarse → detail)."""
+               compile: bool = _COMPILE, lr_schedule: str = _LR_SCHEDULE,
+               dist_timeout: float = _DIST_TIMEOUT) -> None:
+    """Train the detail predictor (MSE regression coarse → detail). Under ``torchrun`` each rank takes its
+    share of the global --batch-size."""
     _run("detail", data, out, val_data, init_from, resume, preset=preset, steps=steps, batch_size=batch_size,
          lr=lr, grad_clip=grad_clip, ema_decay=ema_decay, ckpt_every=ckpt_every, seed=seed, device=device,
          threads=threads, amp=amp, precision=precision, channels_last=channels_last, compile=compile,
-         lr_schedule=lr_schedule)
+         lr_schedule=lr_schedule, dist_timeout=dist_timeout)
 
 
 @app.command("detail-pairs")

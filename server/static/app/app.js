@@ -273,10 +273,12 @@ function invertBody(form) {
   const data = new FormData();
   data.append('file', file, file.name);
   const fields = new FormData(form);
-  for (const name of ['refine_steps', 'mesh_upsample']) {
+  for (const name of ['refine_steps', 'mesh_upsample', 'up']) {
     const value = fields.get(name);
     if (value !== '' && value !== null) data.append(name, value);
   }
+  // The view, the region editor and the gallery's shapes share the model's frame, so the result comes back in it.
+  data.append('frame', 'model');
   if (state.model) data.append('model', state.model);
   return data;
 }
