@@ -48,3 +48,22 @@ test: lint redis-server chromium ui lfd
 lint: install
 	$(BIN)/ruff check .
 	MYPY=$(BIN)/mypy scripts/typecheck.sh
+
+# Container images with podman (no Docker daemon or registry needed): docs/containers.md.
+# container-image: podman, runc and debootstrap from apt where missing, a local Debian bookworm base, the CPU
+# image wavediff:cpu from docker/Dockerfile, and build/images/wavediff-cpu.tar (OCI archive).
+# test-containers: tests/containers/ (skipped by a plain pytest) against that image and docker/compose.yaml.
+# container-image-cuda: docker/Dockerfile.cuda the same way (the CPU torch wheel stands in where no GPU is).
+# container-clean: every container, volume and image those left, and their build/ folders.
+.PHONY: container-image test-containers container-image-cuda container-clean
+container-image:
+	scripts/containers/image.sh
+
+test-containers: install container-image
+	scripts/containers/test.sh
+
+container-image-cuda:
+	scripts/containers/cuda.sh
+
+container-clean:
+	scripts/containers/clean.sh

@@ -92,7 +92,7 @@ def test_the_imported_model_serves_all_six_job_types(client: Client) -> None:
     handles = [r.handle for r in info.results]
     assert all(handles)
 
-    inv = client.invert(gen.result(1), refine_steps=0, steps=2, filename="s.glb")
+    inv = client.invert(gen.result(1), refine_steps=0, steps=2, filename="s.glb", frame="model")  # [-1, 1]
     inv_info = inv.wait(**WAIT)
     assert inv_info.status is JobStatus.succeeded and inv_info.results[0].chamfer is not None
     _mesh(inv.result(0))
