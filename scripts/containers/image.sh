@@ -84,8 +84,9 @@ build_image() {
     log "podman build -f $DOCKERFILE -t $IMAGE (base $BASE_IMAGE; output in ${logfile#"$REPO"/})"
     # --format docker: OCI image configs have no HEALTHCHECK; buildah drops it from OCI-format images.
     # Only the step lines on the terminal; the whole output, and its tail on failure, in the log.
-    local rc=0
-    podman build --format docker -f "$DOCKERFILE" -t "$IMAGE" --build-arg BASE="$BASE_IMAGE" \
+    local rc=0 file=$DOCKERFILE
+    [[ $file == /* ]] || file=$REPO/$file
+    podman build --format docker -f "$file" -t "$IMAGE" --build-arg BASE="$BASE_IMAGE" \
         "${secret[@]}" "${wheels[@]}" "$@" "$REPO" 2>&1 | tee "$logfile" \
         | { grep --line-buffered -E '^(\[[0-9]+/[0-9]+\] )?STEP|Using cache' || true; } \
         | while IFS= read -r line; do printf '%s\n' "${line:0:160}" >&2; done || rc=$?

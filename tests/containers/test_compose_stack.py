@@ -108,6 +108,7 @@ def test_kill_9_of_the_worker_running_a_job_finishes_it_on_the_other(stack: Comp
         return info.worker if info.status is JobStatus.running and info.progress else None
 
     worker_id = wait_until(running_with_progress, 300, "the job to run")
+    assert worker_id is not None
     workers = {hostname(str(c["Id"])): str(c["Id"]) for c in stack.containers("worker")}
     victim_host = next(h for h in workers if worker_id.startswith(f"{h}-"))
     victim = workers[victim_host]
