@@ -17,12 +17,14 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 import pytest
 
 from wavediff.server.embedded import RedisServer, free_port, ready_workers, worker_command
+
+T = TypeVar("T")
 
 REPO = Path(__file__).resolve().parents[1]
 # Short timings so reclaim/heartbeat tests take seconds, and one torch thread per worker on 2 cores.
@@ -30,7 +32,8 @@ FAST_WORKER_ARGS = ["--threads", "1", "--heartbeat-ms", "200", "--reclaim-idle-m
                     "--max-wait-ms", "150", "--log-level", "info"]
 
 
-def wait_until(predicate: Callable[[], object], timeout: float, what: str, interval: float = 0.05) -> object:
+def wait_until(predicate: Callable[[], T], timeout: float, what: str, interval: float = 0.05) -> T:
+    """``predicate()``'s first truthy value, polled every ``interval`` s; fails after ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()

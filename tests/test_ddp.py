@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -28,6 +27,7 @@ from wavediff.models.data.prepare import prepare
 from wavediff.models.training import trainer as trainer_module
 from wavediff.models.training.distributed import World
 from wavediff.models.training.trainer import TrainConfig, Trainer
+from wavediff.server.embedded import free_port
 
 WAVEDIFF = Path(sys.executable).with_name("wavediff")
 STEPS = 5
@@ -174,12 +174,6 @@ def test_resume_across_world_sizes_lands_on_the_uninterrupted_run(data: Path, tm
     assert [row.split(",")[0] for row in (run / "log.csv").read_text().splitlines()[1:]] == ["2", "4", "5"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _wait_for(condition: Callable[[], bool], processes: list[subprocess.Popen]) -> None:
     """Until ``condition()`` holds; fails at once if a process ended first, and after DEADLINE_S at most."""
     deadline = time.monotonic() + DEADLINE_S
@@ -195,7 +189,7 @@ def test_a_killed_rank_makes_the_other_exit_with_the_reason(data: Path, tmp_path
     """Ranks started as torchrun starts them (the environment), as on two nodes: no agent is there to stop
     rank 0 when rank 1 is killed, so rank 0 itself must notice and exit with a message, not hang."""
     out = tmp_path / "run"
-    env = {**os.environ, "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(_free_port()), "WORLD_SIZE": "2",
+    env = {**os.environ, "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(free_port()), "WORLD_SIZE": "2",
            "OMP_NUM_THREADS": "1"}
     flags = _flags("generator", data, out, 10**6, ckpt_every=1, **FP32)
     logs = [tmp_path / f"rank{r}.err" for r in range(2)]  # files, not pipes: a full pipe would stall a rank

@@ -110,9 +110,14 @@ def _on(g: torch.Generator | None) -> torch.device:
     return g.device if g is not None else torch.device("cpu")
 
 
+def _normal(shape: Sequence[int]) -> Callable[[torch.Generator | None, int], torch.Tensor]:
+    """A :func:`cpu_draws` draw of k rows of standard normal noise shaped ``shape``."""
+    return lambda g, k: torch.randn((k, *shape), generator=g, device=_on(g))
+
+
 def cpu_noise(gens: Sequence[torch.Generator], shape: Sequence[int]) -> torch.Tensor:
     """(len(gens), *shape) float32 standard normal noise on the CPU, row k drawn only from generator k."""
-    return cpu_draws(gens, len(gens), lambda g, k: torch.randn((k, *shape), generator=g, device=_on(g)))
+    return cpu_draws(gens, len(gens), _normal(shape))
 
 
 def per_sample_noise(gens: Sequence[torch.Generator], shape: Sequence[int], device: str | torch.device = "cpu",
@@ -128,8 +133,7 @@ def draw_timesteps(generator: Generators | None, n: int, T: int, device: str | t
 
 def draw_normal(generator: Generators | None, like: torch.Tensor) -> torch.Tensor:
     """Standard normal noise shaped as ``like``, drawn on the CPU, moved to ``like``'s device and dtype."""
-    shape = tuple(like.shape[1:])
-    noise = cpu_draws(generator, like.shape[0], lambda g, k: torch.randn((k, *shape), generator=g, device=_on(g)))
+    noise = cpu_draws(generator, like.shape[0], _normal(tuple(like.shape[1:])))
     return noise.to(device=like.device, dtype=like.dtype)
 
 

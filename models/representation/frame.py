@@ -37,8 +37,6 @@ from wavediff.client.contract import UpAxis
 if TYPE_CHECKING:
     import trimesh
 
-HALF_EXTENT = 0.9  # = mesh_io.normalize_mesh's and inputs.HALF_EXTENT: the longest side spans ±0.9
-
 # up -> the proper rotation R (rows: the model's x, y, z in the upload's axes): x_model = R @ x_input.
 UP_ROTATIONS: dict[str, np.ndarray] = {
     "+y": np.eye(3),
@@ -59,11 +57,8 @@ def up_rotation(up: str) -> np.ndarray:
         raise ValueError(f"up must be one of {', '.join(UP_ROTATIONS)}, not {up!r}") from None
 
 
-def normalization_matrix(rotation: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                         half_extent: float = HALF_EXTENT) -> np.ndarray:
-    """``M`` (4×4) for points whose rotated bounding box is ``[lo, hi]``: rotate, centre, scale."""
-    centre = (np.asarray(lo, np.float64) + np.asarray(hi, np.float64)) / 2.0
-    scale = 2.0 * half_extent / float((np.asarray(hi) - np.asarray(lo)).max())
+def normalization_matrix(rotation: np.ndarray, centre: np.ndarray, scale: float) -> np.ndarray:
+    """``M`` (4×4): rotate, then ``(x - centre) * scale`` (``mesh_io.box_normalization`` of the turned box)."""
     matrix = np.eye(4)
     matrix[:3, :3] = scale * rotation
     matrix[:3, 3] = -scale * centre
@@ -97,20 +92,23 @@ def to_model_frame(mesh: trimesh.Trimesh, up: str = "+y") -> tuple[trimesh.Trime
     use (a stray unreferenced vertex moves nothing)."""
     import trimesh
 
+    from wavediff.models.representation.mesh_io import box_normalization, used_box
+
     rotation = up_rotation(up)
     faces = np.asarray(mesh.faces)
     turned = _turned(np.asarray(mesh.vertices, dtype=np.float64), up)
-    used = turned[np.unique(faces)]
-    lo, hi = used.min(axis=0), used.max(axis=0)
-    centre, scale = (lo + hi) / 2.0, 2.0 * HALF_EXTENT / float((hi - lo).max())
-    return trimesh.Trimesh((turned - centre) * scale, faces, process=False), normalization_matrix(rotation, lo, hi)
+    centre, scale = box_normalization(*used_box(turned, faces))
+    model = trimesh.Trimesh((turned - centre) * scale, faces, process=False)
+    return model, normalization_matrix(rotation, centre, scale)
 
 
 def cloud_to_model(points: np.ndarray, up: str = "+y") -> tuple[np.ndarray, np.ndarray]:
     """``(points turned to y up, M)`` for a point cloud: the encoder normalises the turned points itself
     (``inputs.normalize_cloud``, the same box and scale), and ``M`` records the whole map."""
+    from wavediff.models.representation.mesh_io import box_normalization
+
     turned = _turned(np.asarray(points, dtype=np.float64), up)
-    return turned, normalization_matrix(up_rotation(up), turned.min(axis=0), turned.max(axis=0))
+    return turned, normalization_matrix(up_rotation(up), *box_normalization(turned.min(axis=0), turned.max(axis=0)))
 
 
 def load_in_model_frame(source: str | Path | bytes, file_type: str | None = None, max_faces: int | None = None,

@@ -132,14 +132,24 @@ def validate_mesh(mesh: trimesh.Trimesh, max_faces: int = DEFAULT_MAX_FACES) -> 
                           "on one line), so there is no surface to make a shape of")
 
 
+def box_normalization(lo: np.ndarray, hi: np.ndarray, half_extent: float = 0.9) -> tuple[np.ndarray, float]:
+    """``(centre, scale)`` that take the box ``[lo, hi]`` to its centre at 0 and its longest side to
+    ``[-half_extent, half_extent]``: ``x_normalised = (x - centre) * scale``. The one definition of the
+    normalisation, for meshes here and for an upload's recorded 4×4 (``frame``)."""
+    return (lo + hi) / 2.0, 2.0 * half_extent / float((hi - lo).max())
+
+
+def used_box(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The bounding box of the vertices the faces use (a stray unreferenced vertex moves nothing)."""
+    used = verts[np.unique(faces)]
+    return used.min(axis=0), used.max(axis=0)
+
+
 def normalize_mesh(mesh: trimesh.Trimesh, half_extent: float = 0.9) -> trimesh.Trimesh:
     """Centre on the bounding-box centre; scale so the longest side spans [-half_extent, half_extent]."""
     verts = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces)
-    used = verts[np.unique(faces)]
-    lo, hi = used.min(axis=0), used.max(axis=0)
-    centre = (lo + hi) / 2.0
-    scale = 2.0 * half_extent / float((hi - lo).max())
+    centre, scale = box_normalization(*used_box(verts, faces), half_extent)
     return trimesh.Trimesh((verts - centre) * scale, faces, process=False)
 
 

@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, TypeVar
+
+from service_fixtures import wait_until as poll_until
 
 from wavediff.client import Client, JobInfo, JobStatus
 from wavediff.client.errors import ServiceUnavailable
@@ -53,21 +54,8 @@ def podman(*args: str, check: bool = True, timeout: float = 300) -> subprocess.C
 
 
 def wait_until(predicate: Callable[[], T], timeout: float, what: str, interval: float = 0.5) -> T:
-    """``predicate()``'s first truthy value, polled until ``timeout`` seconds have passed."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"gave up after {timeout:g} s waiting for {what}")
-        time.sleep(interval)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """:func:`service_fixtures.wait_until` at podman's pace (a poll here is often a podman command)."""
+    return poll_until(predicate, timeout, what, interval)
 
 
 def hostname(container: str) -> str:

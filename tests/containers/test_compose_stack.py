@@ -18,7 +18,6 @@ from podman_stack import (
     IMAGE,
     Compose,
     assert_all_succeeded,
-    free_port,
     hostname,
     podman,
     ready_workers,
@@ -28,6 +27,7 @@ from podman_stack import (
 )
 
 from wavediff.client import Client, JobStatus
+from wavediff.server.embedded import free_port
 
 pytestmark = pytest.mark.slow
 

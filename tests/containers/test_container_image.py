@@ -15,9 +15,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from podman_stack import IMAGE, REPO, free_port, podman, ready_workers, record, state, wait_until
+from podman_stack import IMAGE, REPO, podman, ready_workers, record, state, wait_until
 
 from wavediff.client import Client
+from wavediff.server.embedded import free_port
 
 pytestmark = pytest.mark.slow
 
