@@ -1,7 +1,8 @@
 """Hard uploads through the model pipeline: each hard variant next to its closed original (issue 37 §1).
 
     .venv/bin/python benchmarks/bench_hard_uploads.py [--chairs kenney_chair.glb,...] [--tables kenney_table.glb,...]
-        [--variants holes,open_side,single_sided,double_sided,floating] [--no-generated] [--precision fp32]
+        [--variants holes,open_side,single_sided,double_sided,floating] [--generated sheet_metal_chair,...]
+        [--precision fp32]
         [--threads 2] [--visible-res 256] [--points 16384] [--shell 1.0] [--steps 30:4/3e-3] [--shells 0.5,1.0]
         [--json PATH]
 
@@ -114,8 +115,8 @@ def main() -> None:
     ap.add_argument("--chairs", default=CHAIRS)
     ap.add_argument("--tables", default=TABLES)
     ap.add_argument("--variants", default=",".join(hardset.VARIANTS))
-    ap.add_argument("--no-generated", action="store_true", help="Skip the generated chairs and table.")
-    ap.add_argument("--only-generated", default=None, help="Comma-separated generated cases; no shared meshes.")
+    ap.add_argument("--generated", default=",".join(hardset.GENERATED),
+                    help="Comma-separated generated cases (hardset.GENERATED); '' for none.")
     ap.add_argument("--precision", default="fp32")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--visible-res", type=int, default=256)
@@ -131,13 +132,11 @@ def main() -> None:
     bench_invert_real.POINTS = args.points
     pipes = {m: Pipeline.load(REPO / "models" / "weights" / m, precision=args.precision) for m in ("chair", "table")}
     variants = [v for v in args.variants.split(",") if v]
-    todo = [] if args.only_generated else cases(args.chairs, variants, "chair") + cases(args.tables, variants, "table")
-    if not args.no_generated:
-        for name, (hard, closed, model) in hardset.GENERATED.items():
-            if args.only_generated and name not in args.only_generated.split(","):
-                continue
-            original = closed()
-            todo += [(name, "closed", original, original, model), (name, "hard", hard(), original, model)]
+    todo = cases(args.chairs, variants, "chair") + cases(args.tables, variants, "table")
+    for name in filter(None, args.generated.split(",")):
+        hard, closed, model = hardset.GENERATED[name]
+        original = closed()
+        todo += [(name, "closed", original, original, model), (name, "hard", hard(), original, model)]
     tsdf.warm_up()
     if args.shells:
         shells = [float(x) for x in args.shells.split(",")]

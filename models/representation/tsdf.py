@@ -53,9 +53,9 @@ from wavediff.models.representation import INTERIORS, Interior
 
 DEFAULT_CLIP = 0.1
 # Half-thickness, in voxels, of the solid around surface that bounds no inside: plates two voxels thick. Measured
-# through the bundled models' detail predictor (docs/uploads.md): 0.5 is lost in the coarse volume (CD×10³ up to
-# 136), 1.0 comes back (mean 1.9, worst 6.0), 1.25 and more only add thickness. At or above √3/2 no part of the
-# surface is farther than t from every voxel, so none is lost between them.
+# through the bundled models' detail predictor (docs/uploads.md): 0.5 is lost in the coarse volume (CD×10³ mean 31,
+# up to 132), 1.0 comes back (mean 1.6, worst 5.7), thicker only adds thickness (1.5: mean 2.6). At or above √3/2
+# no point of the surface is farther than t from every voxel, so no part is lost between them.
 SHELL = 1.0
 _SAMPLES_PER_COMPONENT = 16
 _FACE_VOTES = 8192  # faces sampled on both sides to find components that leak (open meshes only)
