@@ -312,9 +312,18 @@ class InvalidMesh(WavediffAPIError):
 
 @_register
 class MeshTooLarge(InvalidMesh):
-    """The mesh has more faces than the limit."""
+    """The mesh has more faces than the limit, or more vertices than 3 per face of it (more are never
+    referenced)."""
 
     error_type = "mesh_too_large"
+    status = 422
+
+
+@_register
+class PointCloudUpload(InvalidMesh):
+    """The upload holds points and no faces: a point cloud, which ``/v1/reconstruct`` takes."""
+
+    error_type = "point_cloud"
     status = 422
 
 

@@ -14,7 +14,7 @@ import re
 import struct
 from typing import Any
 
-from wavediff.client.errors import InvalidMesh, MeshTooLarge
+from wavediff.client.errors import InvalidMesh, MeshTooLarge, PointCloudUpload
 from wavediff.client.formats import describe_content, ply_header
 
 DEFAULT_MAX_FACES = 2_000_000
@@ -22,8 +22,14 @@ MAX_SCENE_DEPTH = 64  # node nesting; real files stay in single digits
 MAX_NODE_INSTANCES = 1_000_000  # nodes placed once the scene graph is walked (shared children count each time)
 MAX_GLTF_JSON_BYTES = 64 * 2**20
 
+FOR_POINTS = "send point clouds to /v1/reconstruct, which takes them"
 ACCEPTED = ("accepted: OBJ, OFF, PLY, binary or ASCII STL, GLB, and glTF with its buffers embedded as "
             "data: URIs")
+
+def point_cloud(points: int, where: str) -> PointCloudUpload:
+    return PointCloudUpload(f"the file holds a point cloud ({points:,} points{where} and no faces), not a triangle "
+                            f"mesh; {FOR_POINTS}")
+
 
 def unrecognised_message(data: bytes, prefix: str = "") -> str:
     return f"{prefix}this is not a mesh file: it is {describe_content(data)}; {ACCEPTED}"
@@ -79,6 +85,8 @@ def _check_ply(data: bytes, max_faces: int) -> None:
     rows = {name: sum(_row_bytes(p) for p in props) for name, _, props in header.elements}  # fewest bytes/row
     if counts.get("face", 0) > max_faces:
         raise _too_many("faces", counts["face"], max_faces)
+    if counts.get("vertex", 0) and not counts.get("face", 0) and not counts.get("tristrips", 0):
+        raise point_cloud(counts["vertex"], " in the PLY header")
     if fmt.startswith("binary"):
         need = sum(n * rows[k] for k, n in counts.items())
         if need > body:
@@ -117,16 +125,24 @@ def _check_off(data: bytes, max_faces: int) -> None:
     n_verts, n_faces = int(m.group(1)), int(m.group(2))
     if n_faces > max_faces:
         raise _too_many("faces", n_faces, max_faces)
+    if n_verts and not n_faces:
+        raise point_cloud(n_verts, " in the OFF header")
     lines = data.count(b"\n")
     if n_verts + n_faces > lines + 1:
         raise InvalidMesh(f"the OFF header declares {n_verts:,} vertices and {n_faces:,} faces but the file has "
                           f"{lines:,} lines: it is truncated or its header is wrong")
 
 
+_OBJ_FACE = re.compile(rb"^[ \t]*f[ \t]", re.MULTILINE)
+_OBJ_VERTEX = re.compile(rb"^[ \t]*v[ \t]", re.MULTILINE)
+
+
 def _check_obj(data: bytes, max_faces: int) -> None:
     n = data.count(b"\nf ") + data.startswith(b"f ")
     if n > max_faces:
         raise _too_many("faces", n, max_faces)
+    if not n and _OBJ_FACE.search(data) is None and _OBJ_VERTEX.search(data) is not None:
+        raise point_cloud(len(_OBJ_VERTEX.findall(data)), " as 'v' lines")
 
 
 # --- glTF / GLB ----------------------------------------------------------------------------------------------
@@ -196,6 +212,9 @@ def _check_gltf_json(text: bytes, max_faces: int, glb_bin: int | None) -> None:
             raise InvalidMesh(f"glTF accessor {i} declares {count:,} elements ({need:,} bytes), more than its "
                               f"bufferView holds ({_int(view.get('byteLength')):,} bytes)")
     faces, distinct = _instanced_faces(doc, accessors, max_faces)
+    points = _point_primitives(doc, accessors)
+    if points:
+        raise point_cloud(points, " in POINTS primitives")
     if faces > max_faces:
         instanced = faces > distinct  # the walk stopped at the limit: there may be many more
         what = "triangles once its scene's instances are placed" if instanced else "triangles"
@@ -258,6 +277,22 @@ def _instanced_faces(doc: dict[str, Any], accessors: list[dict[str, Any]], max_f
         children = node.get("children", [])
         stack += [(c, depth + 1, path | {index}) for c in (children if isinstance(children, list) else [])]
     return total, sum(per_mesh)
+
+
+def _point_primitives(doc: dict[str, Any], accessors: list[dict[str, Any]]) -> int:
+    """Points held by primitives of mode POINTS (0), or 0 when any primitive has triangles (modes 4-6): a
+    glTF point cloud is a file of points alone."""
+    points = 0
+    for mesh in _objects(doc, "meshes"):
+        for prim in mesh.get("primitives", []) if isinstance(mesh.get("primitives"), list) else []:
+            mode = prim.get("mode", 4) if isinstance(prim, dict) else None
+            if mode in (4, 5, 6):
+                return 0
+            if mode == 0:
+                ref = (prim.get("attributes") or {}).get("POSITION")
+                if isinstance(ref, int) and 0 <= ref < len(accessors):
+                    points += _int(accessors[ref].get("count"))
+    return points
 
 
 def _objects(doc: dict[str, Any], key: str) -> list[dict[str, Any]]:

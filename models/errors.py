@@ -20,9 +20,15 @@ class InvalidMesh(WavediffError):
 
 
 class MeshTooLarge(InvalidMesh):
-    """More faces than the configured limit."""
+    """More faces than the configured limit, or more vertices than 3 per face of it."""
 
     error_type = "mesh_too_large"
+
+
+class PointCloudUpload(InvalidMesh):
+    """Points and no faces where a mesh is due (``/v1/reconstruct`` takes point clouds)."""
+
+    error_type = "point_cloud"
 
 
 class EmptySurface(WavediffError):

@@ -21,7 +21,7 @@ import numpy as np
 
 # What a message for users must not contain: exception class names, tracebacks, reprs of internals.
 RAW = re.compile(r"\b\w+(Error|Exception)\b|Traceback|NoneType|object is not|\bat 0x[0-9a-f]+")
-JOB_ERRORS = {"invalid_mesh", "mesh_too_large", "mesh_too_complex", "empty_surface", "job_timeout"}
+JOB_ERRORS = {"invalid_mesh", "point_cloud", "mesh_too_large", "mesh_too_complex", "empty_surface", "job_timeout"}
 
 
 def _glb(doc: dict, binary: bytes = b"") -> bytes:
@@ -229,6 +229,25 @@ def ply_point_cloud() -> bytes:
             b"end_header\n" + body)
 
 
+def obj_point_cloud() -> bytes:
+    """An OBJ of 'v' lines and no faces, as scanners and point-cloud exports write."""
+    rows = np.random.default_rng(1).uniform(-1, 1, (40, 3))
+    return "".join(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in rows).encode()
+
+
+def off_point_cloud() -> bytes:
+    """An OFF declaring vertices and 0 faces."""
+    rows = np.random.default_rng(2).uniform(-1, 1, (20, 3))
+    return b"OFF\n20 0 0\n" + "".join(f"{x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in rows).encode()
+
+
+def glb_point_cloud() -> bytes:
+    """A GLB whose only primitive has mode POINTS (0)."""
+    doc = _triangle_doc(3, {"byteLength": 36})
+    doc["meshes"][0]["primitives"][0]["mode"] = 0
+    return _glb(doc, _TRIANGLE)
+
+
 @dataclass(frozen=True)
 class Hostile:
     name: str  # upload file name (never trusted: content is sniffed)
@@ -257,7 +276,12 @@ HOSTILE = [
     Hostile("external_refs.obj", obj_external_references, None),  # parses; only its geometry is read
     Hostile("latin1.obj", obj_latin1, None),
     Hostile("triangle_soup.obj", obj_triangle_soup, None),
+    Hostile("point_cloud.ply", ply_point_cloud, 422, "point_cloud"),
+    Hostile("point_cloud.obj", obj_point_cloud, 422, "point_cloud"),
+    Hostile("point_cloud.off", off_point_cloud, 422, "point_cloud"),
+    Hostile("point_cloud.glb", glb_point_cloud, 422, "point_cloud"),
 ]
+POINT_CLOUDS = HOSTILE[-4:]
 DEGENERATE = [
     Hostile("nan_vertex.obj", obj_nan_vertex, None, job_error=("invalid_mesh", "1 of the mesh's 8 vertices has a NaN")),
     Hostile("inf_vertex.ply", ply_inf_vertex, None, job_error=("invalid_mesh", "NaN or infinite coordinate")),
@@ -267,6 +291,5 @@ DEGENERATE = [
     Hostile("zero_area.obj", obj_zero_area, None, job_error=("invalid_mesh", "zero surface area")),
     Hostile("duplicate_faces.obj", obj_duplicate_faces, None),
     Hostile("double_sided_plane.obj", obj_double_sided_plane, None),
-    Hostile("point_cloud.ply", ply_point_cloud, None, job_error=("invalid_mesh", "/v1/reconstruct")),
 ]
 HOSTILE += DEGENERATE

@@ -130,3 +130,15 @@ def test_the_check_fails_where_markup_rewrites_help(markup_mode: str) -> None:
 def test_the_same_strings_survive_without_markup() -> None:
     problems, pages = help_problems(_broken_app(None))
     assert problems == [] and ("cmd",) in pages
+
+
+def test_synth_names_every_family_and_refuses_others(tmp_path) -> None:
+    """``wavediff synth`` lists the families users can ask for, and an unknown one is a usage error, not a
+    traceback."""
+    from wavediff.models.data.shapes import FAMILIES
+
+    runner = CliRunner()
+    page = _flat(runner.invoke(wavediff.cli.app, ["synth", "--help"], env=ENV).output)
+    assert all(name in page for name in FAMILIES)
+    result = runner.invoke(wavediff.cli.app, ["synth", "submarine", str(tmp_path)], env=ENV)
+    assert result.exit_code == 2 and "unknown family" in result.output

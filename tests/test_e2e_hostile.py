@@ -80,6 +80,10 @@ def test_every_hostile_file(stack: Any, http: httpx.Client) -> None:
             assert not RAW.search(info["error"]["error"]), (name, info["error"])
         else:
             assert info["status"] == "succeeded", (name, info)
+    for h in HOSTILE:
+        if h.job_error is not None:  # the degenerate ones fail with their own sentence
+            error = outcomes[h.name]["error"]
+            assert error["error_type"] == h.job_error[0] and h.job_error[1] in error["error"], (h.name, error)
     soup = outcomes["triangle_soup.obj"]
     assert soup["status"] == "failed" and soup["error"]["error_type"] == "mesh_too_complex", soup
     assert outcomes["external_refs.obj"]["status"] == "succeeded"  # its geometry is fine; its references ignored

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from hostile_files import DEGENERATE, HOSTILE, RAW, obj_external_references, obj_triangle_soup
+from hostile_files import DEGENERATE, HOSTILE, POINT_CLOUDS, RAW, obj_external_references, obj_triangle_soup
 
 from wavediff.client.errors import InvalidMesh, MeshTooComplex, MeshTooLarge
 from wavediff.client.formats import sniff_format
@@ -105,9 +105,27 @@ def test_too_many_vertices_is_its_own_error() -> None:
     assert info.value.error_type == "mesh_too_large" and not RAW.search(str(info.value))
 
 
-def test_a_point_cloud_is_pointed_to_reconstruct() -> None:
-    with pytest.raises(CoreInvalidMesh, match="send point clouds to /v1/reconstruct"):
-        load_mesh(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+@pytest.mark.parametrize("hostile", POINT_CLOUDS, ids=lambda h: h.name)
+def test_a_point_cloud_is_refused_at_submission_and_pointed_to_reconstruct(hostile) -> None:
+    """PLY, OBJ, OFF and GLB point clouds: refused from their headers (422 ``point_cloud``), with the count of
+    points and the route that takes them; the worker's parser says the same if one gets through."""
+    data = hostile.make()
+    with pytest.raises(InvalidMesh) as info:
+        check_mesh_file(data, sniff_format(data))
+    assert info.value.error_type == "point_cloud" and info.value.status == 422
+    assert "send point clouds to /v1/reconstruct" in info.value.message and " points" in info.value.message
+    with pytest.raises(CoreInvalidMesh, match="send point clouds to /v1/reconstruct") as core:
+        load_mesh(data)
+    assert core.value.error_type == "point_cloud"
+
+
+def test_a_mesh_with_a_points_primitive_beside_its_triangles_is_no_point_cloud() -> None:
+    from hostile_files import _glb, _triangle_doc
+
+    doc = _triangle_doc(3, {"byteLength": 36})
+    doc["meshes"][0]["primitives"].append({"attributes": {"POSITION": 0}, "mode": 0})
+    data = _glb(doc, np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32).tobytes())
+    check_mesh_file(data, "glb")
 
 
 def test_latin1_obj_loads() -> None:
@@ -199,7 +217,7 @@ def test_sandbox_refuses_a_mesh_over_its_memory_budget(sandbox: MeshSandbox) -> 
 def test_sandbox_passes_typed_errors_through(sandbox: MeshSandbox) -> None:
     with pytest.raises(InvalidMesh, match="no faces") as info:
         sandbox.volume(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "obj", 32, 0.1)
-    assert info.value.error_type == "invalid_mesh"
+    assert info.value.error_type == "point_cloud"  # its own type, passed through
     restarts = sandbox.restarts
     for hostile in DEGENERATE:  # each fails or converts in the child, which stays up and serves the next
         data = hostile.make()

@@ -15,14 +15,14 @@ import trimesh
 
 from wavediff.client.errors import InvalidMesh as ContractInvalidMesh
 from wavediff.client.errors import MeshTooLarge as ContractMeshTooLarge
+from wavediff.client.errors import PointCloudUpload as ContractPointCloud
 from wavediff.client.formats import EXPORT_FORMATS, MIME_TYPES, sniff_format
-from wavediff.client.mesh_check import ACCEPTED, DEFAULT_MAX_FACES, check_mesh_file, unrecognised_message
-from wavediff.models.errors import InvalidMesh, MeshTooLarge
+from wavediff.client.mesh_check import ACCEPTED, DEFAULT_MAX_FACES, FOR_POINTS, check_mesh_file, unrecognised_message
+from wavediff.models.errors import InvalidMesh, MeshTooLarge, PointCloudUpload
 
 log = logging.getLogger(__name__)
 
 # Where a point cloud sent to /v1/invert belongs (as /v1/reconstruct points meshes to /v1/invert).
-FOR_POINTS = "send point clouds to /v1/reconstruct, which takes them"
 VERTICES_PER_FACE = 3  # the vertex limit is this many per face of the face limit: more are never referenced
 
 
@@ -37,7 +37,8 @@ def _to_single_mesh(loaded: object) -> trimesh.Trimesh:
     if isinstance(loaded, trimesh.Trimesh):
         return loaded
     if isinstance(loaded, trimesh.PointCloud):
-        raise InvalidMesh(f"the file holds a point cloud with no faces, not a triangle mesh; {FOR_POINTS}")
+        raise PointCloudUpload(f"the file holds a point cloud ({len(loaded.vertices):,} points and no faces), not a "
+                               f"triangle mesh; {FOR_POINTS}")
     raise InvalidMesh(f"the file holds {type(loaded).__name__} with no faces, not a triangle mesh")
 
 
@@ -92,6 +93,8 @@ def _check_structure(data: bytes, file_type: str, max_faces: int) -> None:
         check_mesh_file(data, file_type, max_faces)
     except ContractMeshTooLarge as exc:
         raise MeshTooLarge(exc.message) from None
+    except ContractPointCloud as exc:
+        raise PointCloudUpload(exc.message) from None
     except ContractInvalidMesh as exc:
         raise InvalidMesh(exc.message) from None
 

@@ -75,7 +75,7 @@ def roundtrip_cmd(
 
 
 def synth_cmd(
-    family: str = typer.Argument(..., help="chair or table"),
+    family: str = typer.Argument(..., help="A procedural family: chair, armchair, table, airplane, cabinet or lamp."),
     out_dir: Path = typer.Argument(...),
     n: int = typer.Option(16, "-n", min=1),
     seed: int = typer.Option(0, "--seed"),
@@ -84,8 +84,11 @@ def synth_cmd(
     mesh: bool = typer.Option(True, "--mesh/--no-mesh", help="Write <id>.glb meshes."),
 ) -> None:
     """Write N procedural shapes (seeds S..S+N-1) as GLB meshes and/or TSDFs, plus part layouts."""
+    from wavediff.models.data.shapes import FAMILIES
     from wavediff.models.data.synth import write_family
 
+    if family not in FAMILIES:
+        raise typer.BadParameter(f"unknown family {family!r}; choose one of {', '.join(FAMILIES)}", param_hint="FAMILY")
     written = write_family(family, out_dir, n=n, seed=seed, resolution=resolution, mesh=mesh, tsdf=tsdf)
     typer.echo(f"wrote {written} {family} shapes to {out_dir}")
 
