@@ -49,7 +49,13 @@ def serve_cmd(
         None, "--default-model", envvar="WAVEDIFF_DEFAULT_MODEL", metavar="NAME",
         help="The model of jobs that name none (default: the first --model, else the only known model)."),
     device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="Embedded workers' device."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Embedded worker processes per model."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Embedded worker processes per model (with "
+                                                           "--shared-worker: processes serving every model)."),
+    shared_worker: bool = typer.Option(
+        True, "--shared-worker/--worker-per-model", envvar="WAVEDIFF_SHARED_WORKER",
+        help="Embedded, several models: one worker process serves them all, one batch at a time, in a fraction "
+             "of the memory (docs/measurements.md#memory), or a process per model, whose batches of different "
+             "models run side by side."),
     api_key: str | None = typer.Option(None, "--api-key", envvar="WAVEDIFF_API_KEY",
                                        help="Require 'Authorization: Bearer KEY' on /v1."),
     max_upload_mb: float | None = typer.Option(None, "--max-upload-mb", min=0.001, help="Default 32."),
@@ -147,7 +153,7 @@ def serve_cmd(
     embedded = EmbeddedQueue(models=served or [None], device=device, n_workers=workers,
                              namespace=namespace or os.environ.get("WAVEDIFF_NAMESPACE") or "wavediff",
                              drain_timeout=drain_timeout, data_dir=Path(data_dir) if data_dir else None,
-                             worker_nice=worker_nice, redis_fsync=redis_fsync)
+                             worker_nice=worker_nice, redis_fsync=redis_fsync, shared=shared_worker)
     # uvicorn re-raises the SIGTERM it handled once it has shut down; make that an exception so the
     # `finally` below still stops the embedded worker and redis-server (SIGINT already is one).
     signal.signal(signal.SIGTERM, _exit_cleanly)

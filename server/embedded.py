@@ -179,13 +179,19 @@ class RedisServer:
             self.workdir = None
 
 
-def worker_command(redis_url: str, model: str | None = None, device: str = "cpu",
+def worker_command(redis_url: str, model: str | Sequence[str | None] | None = None, device: str = "cpu",
                    extra: Sequence[str] = ()) -> list[str]:
-    """``python -m wavediff.worker ...`` for the current interpreter."""
+    """``python -m wavediff.worker ...`` for the current interpreter; several models: one shared process."""
     cmd = [sys.executable, "-m", "wavediff.worker", "--redis-url", redis_url, "--device", device]
-    if model:
-        cmd += ["--model", str(model)]
+    models = [model] if model is None or isinstance(model, str) else list(model)
+    for m in models:
+        if m:
+            cmd += ["--model", str(m)]
     return cmd + list(extra)
+
+
+def _slot_name(slot: tuple[str | None, ...]) -> str:
+    return "+".join(model_name(m) for m in slot)
 
 
 def bundled_models() -> list[str]:
@@ -213,7 +219,8 @@ def ready_workers(redis_url: str, namespace: str = "wavediff", model: str | None
 
 
 class EmbeddedQueue:
-    """Context manager: redis-server + ``n_workers`` supervised worker subprocesses per model.
+    """Context manager: redis-server + ``n_workers`` supervised worker subprocesses per model, or with
+    ``shared``, ``n_workers`` processes that each serve every model (:mod:`wavediff.worker.shared`).
 
     ``models`` are ``--model`` values (bundled names or folders), one worker set each; ``None`` in it is
     the worker's own default. A worker that dies is restarted (its job is reclaimed by the new one), and so
@@ -228,14 +235,17 @@ class EmbeddedQueue:
 
     def __init__(self, models: Sequence[str | None] = (None,), device: str = "cpu", n_workers: int = 1,
                  worker_args: Sequence[str] = (), namespace: str = "wavediff", drain_timeout: float = 60.0,
-                 data_dir: Path | None = None, worker_nice: int = 0, redis_fsync: str = "always") -> None:
+                 data_dir: Path | None = None, worker_nice: int = 0, redis_fsync: str = "always",
+                 shared: bool = False) -> None:
         self.redis = RedisServer(workdir=data_dir, appendonly=True, fsync=redis_fsync)
         self.worker_nice = worker_nice
         self.models, self.device, self.n_workers = list(models), device, n_workers
         self.drain_timeout = drain_timeout
         self.worker_args = [*worker_args, "--namespace", namespace, "--drain-timeout", f"{drain_timeout:g}"]
         self.namespace = namespace
-        self.slots = [m for m in self.models for _ in range(n_workers)]  # the --model of each worker
+        # the --model values of each worker process: one model each, or (shared) every model in each
+        groups = [tuple(self.models)] if shared and len(self.models) > 1 else [(m,) for m in self.models]
+        self.slots = [g for g in groups for _ in range(n_workers)]
         self.workers: list[subprocess.Popen[bytes]] = []
         self._stopping = threading.Event()
         self._lock = threading.Lock()  # the supervisor never respawns once a stop has begun
@@ -246,8 +256,8 @@ class EmbeddedQueue:
     def url(self) -> str:
         return self.redis.url
 
-    def _spawn(self, model: str | None) -> subprocess.Popen[bytes]:
-        cmd = worker_command(self.url, model, self.device, self.worker_args)
+    def _spawn(self, slot: tuple[str | None, ...]) -> subprocess.Popen[bytes]:
+        cmd = worker_command(self.url, slot, self.device, self.worker_args)
         env = {k: v for k, v in os.environ.items() if k not in EXTERNAL_REDIS_ENV}  # its URL says it all
         return subprocess.Popen(cmd, env={**env, "PYTHONUNBUFFERED": "1"}, preexec_fn=self._child_setup)
 
@@ -267,8 +277,8 @@ class EmbeddedQueue:
             while not self._all_ready():
                 dead = [(m, w) for m, w in zip(self.slots, self.workers, strict=True) if w.poll() is not None]
                 if dead:
-                    model, w = dead[0]
-                    raise EmbeddedError(f"the worker of model {model_name(model)!r} exited during start-up "
+                    slot, w = dead[0]
+                    raise EmbeddedError(f"the worker of model {_slot_name(slot)!r} exited during start-up "
                                         f"(code {w.returncode}); see its message above")
                 if time.monotonic() > deadline:
                     raise EmbeddedError(f"not every model had a ready worker after {ready_timeout:.0f} s")
@@ -295,7 +305,7 @@ class EmbeddedQueue:
                 for i, w in enumerate(self.workers):
                     if w.poll() is not None:
                         log.warning("embedded worker of model %s exited with code %s; restarting it",
-                                    model_name(self.slots[i]), w.returncode)
+                                    _slot_name(self.slots[i]), w.returncode)
                         self.workers[i] = self._spawn(self.slots[i])
 
     def begin_stop(self) -> None:

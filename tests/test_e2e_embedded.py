@@ -1,5 +1,5 @@
-"""`wavediff serve` with no --redis-url: private redis-server + a worker subprocess per model, then a clean
-stop."""
+"""`wavediff serve` with no --redis-url: private redis-server + worker subprocesses (one serving every model,
+or one per model), then a clean stop."""
 
 from __future__ import annotations
 
@@ -51,11 +51,15 @@ def test_embedded_serve_runs_jobs_and_cleans_up(redis_binary: str, tiny_model: P
     assert "stopped after 1 jobs" in text, text[-3000:]  # the worker drained and left
 
 
-def test_embedded_serve_starts_a_worker_per_model(redis_binary: str, tiny_model: Path, tiny_model_b: Path,
-                                                  tmp_path: Path) -> None:
-    serve = EmbeddedServe(tmp_path, "--model", str(tiny_model), "--model", str(tiny_model_b))
+@pytest.mark.parametrize("layout", ["--worker-per-model", "--shared-worker"])
+def test_embedded_serve_runs_each_model_on_its_own_worker(redis_binary: str, tiny_model: Path, tiny_model_b: Path,
+                                                          tmp_path: Path, layout: str) -> None:
+    """A worker process per model, or one process serving both (each model its own stream and batches)."""
+    serve = EmbeddedServe(tmp_path, "--model", str(tiny_model), "--model", str(tiny_model_b), layout)
     try:
         serve.wait_ready(workers=2)
+        processes = [cmd for cmd, _ in map(_command_and_nice, _children(serve.proc.pid)) if "-m wavediff.worker" in cmd]
+        assert len(processes) == (1 if layout == "--shared-worker" else 2), processes
         with Client(serve.url) as c:
             assert c.ready()["models"] == {"tiny": {"ready": True, "workers": 1},
                                            "tiny-b": {"ready": True, "workers": 1}}
@@ -68,6 +72,16 @@ def test_embedded_serve_starts_a_worker_per_model(redis_binary: str, tiny_model:
     finally:
         serve.kill()
     assert text.count("stopped after 1 jobs") == 2, text[-3000:]  # each model's worker ran its job
+
+
+def test_a_shared_worker_that_cannot_load_one_model_stops_with_the_reason(redis_binary: str, tiny_model: Path,
+                                                                          tmp_path: Path) -> None:
+    serve = EmbeddedServe(tmp_path, "--model", str(tiny_model), "--model", str(tmp_path / "missing"), "--shared-worker")
+    try:
+        assert serve.proc.wait(timeout=180) == 2
+        assert "exited during start-up" in serve.log_text(), serve.log_text()[-3000:]
+    finally:
+        serve.kill()
 
 
 def test_embedded_serve_with_no_model_serves_every_bundled_model(redis_binary: str, tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""``wavediff worker``: one long-lived process that loads the model once and consumes jobs from Redis."""
+"""``wavediff worker``: one long-lived process that loads its model (or models) once and consumes jobs from Redis."""
 
 from __future__ import annotations
 
@@ -20,9 +20,11 @@ def worker_cmd(
     redis_ca: str | None = typer.Option(None, "--redis-ca", envvar="WAVEDIFF_REDIS_CA", metavar="PATH",
                                         help="CA file that signed a rediss:// server's certificate (or "
                                              "?ssl_ca_certs=PATH in the URL)."),
-    model: str | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL", metavar="NAME|PATH",
-                                     help="NAME (a bundled model) or PATH (a model folder); the bundled chair "
-                                          "model if unset. The worker serves only this model's jobs."),
+    model: list[str] | None = typer.Option(None, "--model", envvar="WAVEDIFF_MODEL", metavar="NAME|PATH",
+                                           help="NAME (a bundled model) or PATH (a model folder); the bundled "
+                                                "chair model if unset. The worker serves only this model's jobs. "
+                                                "Repeat it to serve several models from one process (one batch "
+                                                "at a time; a batch never mixes models)."),
     device: str = typer.Option("cpu", "--device", envvar="WAVEDIFF_DEVICE", help="cpu or cuda[:N]."),
     max_batch: int = typer.Option(8, "--max-batch", min=1, help="Shapes sampled together."),
     precision: str | None = typer.Option(None, "--precision", envvar="WAVEDIFF_PRECISION",
@@ -61,16 +63,18 @@ def worker_cmd(
     """Consume jobs: generate and invert shapes, with dynamic batching of compatible jobs."""
     from wavediff.worker.service import Worker
     from wavediff.worker.settings import WorkerSettings
+    from wavediff.worker.shared import SharedWorker
 
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         settings = WorkerSettings.from_env(
-            redis_url=redis_url, redis_ca=redis_ca, model=model, device=device, threads=threads, max_batch=max_batch,
-            precision=precision, max_wait_ms=max_wait_ms,
+            redis_url=redis_url, redis_ca=redis_ca, model=model[0] if model else None, device=device, threads=threads,
+            max_batch=max_batch, precision=precision, max_wait_ms=max_wait_ms,
             namespace=namespace, heartbeat_ms=heartbeat_ms, reclaim_idle_ms=reclaim_idle_ms,
             max_deliveries=max_deliveries, result_ttl=result_ttl, drain_timeout_s=drain_timeout,
             heartbeat_file=heartbeat_file, formats=formats, job_timeout_s=job_timeout, mesh_timeout_s=mesh_timeout,
             mesh_memory_mb=mesh_memory, mesh_sandbox=mesh_sandbox)
+        runner = SharedWorker(settings, list(model)) if model and len(model) > 1 else Worker(settings)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    raise typer.Exit(Worker(settings).run())
+    raise typer.Exit(runner.run())

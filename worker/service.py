@@ -58,7 +58,12 @@ class Pending:
 
 
 class Worker:
-    def __init__(self, settings: WorkerSettings, pipeline: Any | None = None) -> None:
+    """One model's worker. ``sandbox`` and ``compute`` are given when several workers share a process
+    (:class:`worker.shared.SharedWorker`): its owner starts and closes the sandbox, and ``compute`` lets one
+    batch of any of them run at a time, taken before a job is marked running."""
+
+    def __init__(self, settings: WorkerSettings, pipeline: Any | None = None, sandbox: MeshSandbox | None = None,
+                 compute: threading.Lock | None = None) -> None:
         self.settings = settings
         self.id = f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
         self.redis = redis.Redis.from_url(settings.redis_url, socket_connect_timeout=2,
@@ -69,8 +74,12 @@ class Worker:
         # the stream is the model's, named before loading so that a loading worker shows its model
         self.model = self.card.name if self.card is not None else model_name(settings.model)
         self.queue = JobQueue(self.redis, Keys(settings.namespace), self.model)
-        self.sandbox = (MeshSandbox(SandboxLimits(settings.mesh_memory_mb, settings.mesh_timeout_s, settings.threads))
-                        if settings.mesh_sandbox else None)
+        self._owns_sandbox = sandbox is None
+        self.sandbox = sandbox if sandbox is not None else (
+            MeshSandbox(SandboxLimits(settings.mesh_memory_mb, settings.mesh_timeout_s, settings.threads))
+            if settings.mesh_sandbox else None)
+        self._compute: contextlib.AbstractContextManager[Any] = (
+            compute if compute is not None else contextlib.nullcontext())
         self.options = RunOptions(settings.max_batch, tuple(settings.format_list),
                                   self.sandbox.volume if self.sandbox else in_process_volume)
         self.state = "loading"
@@ -108,7 +117,7 @@ class Worker:
                 self.card = self.pipe.card
                 if self.card.name != self.model:  # model_name() and the loaded folder disagree: a bug
                     raise RuntimeError(f"loaded model {self.card.name!r}, expected {self.model!r}")
-            if self.sandbox is not None:
+            if self.sandbox is not None and self._owns_sandbox:
                 self.sandbox.start()
         except Exception as exc:  # no model, no worker: say why and exit non-zero
             error_type, message = describe_error(exc)
@@ -171,7 +180,7 @@ class Worker:
             self._retry(functools.partial(self.queue.hand_back, p.d, self.id), "hand back")
             self._release(p.d)
         self._safely(lambda: self.queue.deregister(self.id))
-        if self.sandbox is not None:
+        if self.sandbox is not None and self._owns_sandbox:
             self.sandbox.close()
         log.info("worker %s stopped after %d jobs", self.id, self.jobs_done)
 
@@ -304,6 +313,10 @@ class Worker:
 
     # -- running -------------------------------------------------------------------------------------
     def _run_batch(self, batch: list[Pending]) -> None:
+        with self._compute:
+            self._start_and_execute(batch)
+
+    def _start_and_execute(self, batch: list[Pending]) -> None:
         started: list[Pending] = []
         for p in batch:
             outcome = self.queue.start(p.d, self.id, self.settings.max_deliveries)

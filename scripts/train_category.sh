@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Train a bundled `cpu`-preset model for one procedural family, from nothing to models/weights/FAMILY:
+#   prepare 1200 training shapes (seeds 0-1199) and 200 held-out ones (seeds 100000-100199) at 64³, J=2;
+#   the generator with its encoder, warm-started from the bundled table model, ε-MSE weighted toward large t;
+#   the detail predictor from scratch; export (EMA weights, float16).
+# Every stage resumes where it stopped (prepare skips finished chunks, training takes --resume), so the
+# script can be run again after an interruption.
+#
+#   scripts/train_category.sh airplane            # GEN_STEPS=4000 DETAIL_STEPS=1500 by default
+#   GEN_STEPS=6000 RUNS=/work/runs scripts/train_category.sh lamp
+set -euo pipefail
+family=${1:?usage: scripts/train_category.sh FAMILY}
+cd "$(dirname "$0")/.."
+wd=${WAVEDIFF:-.venv/bin/wavediff}
+data=${DATA:-data}
+runs=${RUNS:-runs}
+gen_steps=${GEN_STEPS:-4000}
+detail_steps=${DETAIL_STEPS:-1500}
+precision=${PRECISION:-auto}
+version=${VERSION:-1}
+
+"$wd" prepare "synth:$family:1200:0" "$data/${family}64_train" --resolution 64 --levels 2 --workers 2 --chunk-size 100
+"$wd" prepare "synth:$family:200:100000" "$data/${family}64_holdout" --resolution 64 --levels 2 --workers 2 \
+    --chunk-size 100
+
+resume() { [ -d "$1/latest" ] && echo --resume || echo --init-from=models/weights/table; }
+# shellcheck disable=SC2046
+"$wd" train generator --data "$data/${family}64_train" --val-data "$data/${family}64_holdout" --preset cpu \
+    --encoder --out "$runs/${family}_gen" --batch-size 8 --lr 3e-4 --ckpt-every 100 --ema-decay 0.995 \
+    --threads 2 --steps "$gen_steps" --high-t-weight 20 --precision "$precision" $(resume "$runs/${family}_gen")
+detail_resume=()
+[ -d "$runs/${family}_detail/latest" ] && detail_resume=(--resume)
+"$wd" train detail --data "$data/${family}64_train" --val-data "$data/${family}64_holdout" --preset cpu \
+    --out "$runs/${family}_detail" --batch-size 8 --lr 5e-4 --ckpt-every 100 --ema-decay 0.995 --threads 2 \
+    --steps "$detail_steps" --precision "$precision" "${detail_resume[@]}"
+"$wd" train export --generator "$runs/${family}_gen" --detail "$runs/${family}_detail" \
+    --out "models/weights/$family" --category "$family" --version "$version"
