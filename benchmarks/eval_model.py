@@ -1,6 +1,6 @@
 """Model-card numbers: generation quality (MMD/COV/1-NNA with CD) vs held-out procedural shapes.
 
-    .venv/bin/python benchmarks/eval_model.py [--model PATH] [--n 200] [--sweep-n 40] \
+    .venv/bin/python benchmarks/eval_model.py [--model PATH] [--n 80] [--sweep-n 80] \
         [--sweep ddpm:100,ddim:50,dpmsolver:20,dpmsolver:10] [--json OUT] [--gallery docs/gallery.png]
 
 Rows: the default sampler on ``--n`` shapes, meshed with the model's ``join_gaps`` and, where that is not 0,
@@ -96,8 +96,8 @@ def gen_seeds(args: argparse.Namespace, n: int) -> list[int]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=None)
-    ap.add_argument("--n", type=int, default=200)
-    ap.add_argument("--sweep-n", type=int, default=40)
+    ap.add_argument("--n", type=int, default=80, help="Generated and held-out shapes (the bar is judged at 80 vs 80).")
+    ap.add_argument("--sweep-n", type=int, default=80)
     ap.add_argument("--sweep", default="ddpm:100,ddim:50,dpmsolver:20,dpmsolver:10",
                     help="Comma-separated sampler:steps[:eta] (eta: DDIM's noise scale, 0 deterministic, 1 DDPM-like).")
     ap.add_argument("--seed-offset", type=int, default=0,
