@@ -94,15 +94,41 @@ def synth_cmd(
 
 
 def prepare_cmd(
-    src: str = typer.Argument(..., help="A folder of meshes, or synth:FAMILY:N[:SEED] for a procedural set."),
-    out: Path = typer.Argument(..., help="Output dataset folder (resumable)."),
+    paths: list[str] = typer.Argument(..., metavar="SRC OUT",
+                                      help="SRC: a folder of meshes (a ShapeNetCore folder is read as one shape per "
+                                           "model), or synth:FAMILY:N[:SEED] for a procedural set; OUT: the dataset "
+                                           "folder (resumable). With --merge: prepared parts, then OUT."),
     resolution: int = typer.Option(256, "--resolution", "-r", min=16, max=512),
     levels: int = typer.Option(3, "--levels", "-J", min=1, max=6),
     workers: int = typer.Option(1, "--workers", "-w", min=1),
     chunk_size: int = typer.Option(64, "--chunk-size", min=1),
+    shard: str | None = typer.Option(None, "--shard", metavar="K/N",
+                                     help="Prepare the K-th of N disjoint parts (by a hash of each shape's id), one "
+                                          "per machine or process; join them with --merge."),
+    split: Path | None = typer.Option(None, "--split", exists=True, dir_okay=False,
+                                      help="Keep only the model ids this file lists (one per line, or ShapeNet's "
+                                           "CSV with --split-name)."),
+    split_name: str | None = typer.Option(None, "--split-name",
+                                          help="The split of a ShapeNet CSV: train, val or test."),
+    merge_parts: bool = typer.Option(False, "--merge", help="Join prepared parts (the shards of one set) into OUT."),
 ) -> None:
-    """Build a chunked coarse/detail coefficient dataset for training."""
-    from wavediff.models.data.prepare import prepare
+    """Build a chunked coarse/detail coefficient dataset for training. Inputs that fail are listed in
+    OUT/failures.tsv (id, path, reason) and the run goes on."""
+    from wavediff.models.data.prepare import merge, parse_shard, prepare, read_split
 
-    summary = prepare(src, out, resolution=resolution, levels=levels, workers=workers, chunk_size=chunk_size)
+    if merge_parts:
+        if len(paths) < 2:
+            raise typer.BadParameter("--merge takes the prepared parts, then OUT", param_hint="PATHS")
+        summary = merge([Path(p) for p in paths[:-1]], Path(paths[-1]))
+    else:
+        if len(paths) != 2:
+            raise typer.BadParameter(f"takes SRC and OUT, got {len(paths)} paths (--merge joins parts)",
+                                     param_hint="PATHS")
+        try:
+            part = parse_shard(shard) if shard else None
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--shard") from exc
+        ids = read_split(split, split_name) if split else None
+        summary = prepare(paths[0], Path(paths[1]), resolution=resolution, levels=levels, workers=workers,
+                          chunk_size=chunk_size, shard=part, split=ids)
     typer.echo(json.dumps(summary))

@@ -33,14 +33,17 @@ def _run(role: str, data: Path, out: Path, val_data: Path | None, init_from: Pat
         typer.echo(json.dumps(result))
 
 
-_DATA = typer.Option(..., "--data", exists=True, file_okay=False, help="A folder made by `wavediff prepare`.")
+_DATA = typer.Option(..., "--data", exists=True,
+                     help="A folder made by `wavediff prepare`, or the authors' coefficient arrays: a folder of "
+                          "{cat}_{clip}_{wavelet}_{level}_{pad}.npy files, or one coarse file (its detail beside it).")
 _PRESET = typer.Option("cpu", "--preset", help="paper, cpu or tiny.")
 _STEPS = typer.Option(10_000, "--steps", min=1)
 _BATCH = typer.Option(8, "--batch-size", min=1, help="The global batch: under torchrun each rank takes its share.")
 _CLIP = typer.Option(1.0, "--grad-clip", help="0 disables.")
 _EMA = typer.Option(0.999, "--ema-decay")
 _CKPT = typer.Option(500, "--ckpt-every", min=1)
-_VAL = typer.Option(None, "--val-data", help="Held-out prepared set for the raw-vs-EMA validation loss.")
+_VAL = typer.Option(None, "--val-data", help="Held-out prepared set (or the authors' _testing.npy coarse file) "
+                                             "for the raw-vs-EMA validation loss.")
 _DEVICE = typer.Option("cpu", "--device")
 _THREADS = typer.Option(0, "--threads", help="torch CPU threads (0 = torch default).")
 _RESUME = typer.Option(False, "--resume", help="Continue from OUT/latest.")
