@@ -70,6 +70,12 @@ UpAxis = Literal["+y", "-y", "+x", "-x", "+z", "-z"]
 UP_HELP = ("The upload's up axis: +y (glTF's convention, and most game and web assets), or -y, +x, -x, +z (CAD, "
            "3-D printing, Blender, ModelNet), -z. It is turned to the model's +y by a rotation (no mirror) before "
            "the shape is normalised; +z keeps the upload's -y as the front, as Blender's glTF export does.")
+# A mesh upload may also leave the choice to the model (orientation.py): each of the six ups is scored by the
+# model's own training loss, and the lowest wins; measured 73% right on real chairs, so +y stays the default.
+MeshUp = Literal["+y", "-y", "+x", "-x", "+z", "-z", "auto"]
+MESH_UP_HELP = (UP_HELP + " auto: the model picks the up it explains best (its training loss with each of the six; "
+                "right for 88 of 120 real chairs turned six ways, 2026-12-24, and about 5 s more per upload); the "
+                "result records the up it chose.")
 UP_OF_AN_IMAGE = ("up applies to point clouds and meshes: an image has no up axis (the image encoder reads a view "
                   "of the shape in the model's own pose, y up); leave up unset, or +y")
 # Where a result's mesh is: the model's normalised frame, or back where the upload was.
@@ -237,6 +243,8 @@ class Placement(_Strict):
 class InvertRequest(Placement, NoiseChoice, JobRequest):
     """Options of ``POST /v1/invert`` (multipart form fields beside the uploaded mesh)."""
 
+    up: MeshUp = Field("+y", description=MESH_UP_HELP)  # type: ignore[assignment]  # a mesh also takes auto
+
     seed: int = Field(0, ge=0, le=SEED_MAX)
     sampler: Sampler | None = Field(None, description="Unset: ddim with noise='inverted', ddpm with 'seed'.")
     steps: int | None = Field(None, ge=1, le=MAX_STEPS, description=(
@@ -325,7 +333,7 @@ class MeshSource(_Strict):
     refine_steps: int | None = Field(None, ge=0, le=MAX_STEPS, description=(
         "Shape-guided latent refinement steps (0: encoder only). Unset: as in InvertRequest, by the job's noise."))
     refine_target: RefineTarget = Field(REFINE_TARGET, description="As in InvertRequest.")
-    up: UpAxis = Field("+y", description=UP_HELP)
+    up: MeshUp = Field("+y", description=MESH_UP_HELP)
 
 
 class UploadRef(_Strict):
@@ -343,7 +351,7 @@ class StoredMeshSource(_Strict):
     upload: UploadRef
     refine_steps: int | None = Field(None, ge=0, le=MAX_STEPS)
     refine_target: RefineTarget = REFINE_TARGET
-    up: UpAxis = "+y"
+    up: MeshUp = "+y"
 
 
 _SOURCE_KINDS = {HandleSource: "handle", SeedSource: "seed", MeshSource: "mesh", StoredMeshSource: "upload"}
@@ -554,6 +562,11 @@ class ResultInfo(BaseModel):
         "[x_model, 1] = M [x_input, 1], taking the upload's coordinates (node transforms applied) to the model "
         "frame: the up rotation, then centring and scaling. A frame='input' result is the model-frame mesh "
         "mapped by M^-1, so M maps it back; a frame='model' result maps onto the upload by M^-1."))
+    up: UpAxis | None = Field(None, description="Invert results: the up axis the upload was read with (with "
+                                                "up=auto, the one the model chose).")
+    up_scores: dict[str, float] | None = Field(None, description=(
+        "Invert results with up=auto: each up's score, the model's training loss with the shape read so (the "
+        "lowest was chosen)."))
 
 
 class JobInfo(BaseModel):

@@ -37,6 +37,8 @@ def job_info(record: JobRecord, queue_position: int | None = None, waiting_for_w
             iso_level=meta.get("iso_level"),
             frame=meta.get("frame", "model"),  # results stored before frames existed are all model-frame
             model_from_input=meta.get("model_from_input"),
+            up=meta.get("up"),
+            up_scores=meta.get("up_scores"),
         ))
     progress = _progress(record.progress) if record.progress else None
     return JobInfo(

@@ -71,7 +71,8 @@ def test_up_and_frame_are_checked_at_submission(make_client: Any) -> None:
             buf = io.BytesIO()
             np.save(buf, data)
             data = buf.getvalue()
-        for bad in ({"up": "z"}, {"up": "+Z"}, {"up": "up"}, {"frame": "world"}):
+        for bad in ({"up": "z"}, {"up": "+Z"}, {"up": "up"}, {"frame": "world"},
+                    *([{"up": "auto"}] if route == "/v1/reconstruct" else [])):  # auto reads meshes only
             body = assert_error(c.post(route, files={"file": ("f", data)}, data=bad), 422, "validation_error")
             assert next(iter(bad)) in body["error"]
         ok = c.post(route, files={"file": ("f", data)}, data={"up": "-x", "frame": "model"})
@@ -151,6 +152,25 @@ def test_a_z_up_upload_comes_back_where_it_was(client: Client, stack: Any) -> No
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+def test_up_auto_reads_the_upload_with_the_up_it_chose(client: Client) -> None:
+    """up=auto scores the six ups and reads the upload with the best: its result is the one an explicit job with
+    that up gives (same 4×4, same mesh), and records the choice and the six scores. (The tiny random model's
+    choice itself means nothing; benchmarks/bench_auto_up.py measures it on real chairs.)"""
+    upload = z_up_chair().export(file_type="stl")
+    auto = client.invert(upload, up="auto", frame="model", **JOB).wait(timeout=120, progress=False)
+    assert auto.status is JobStatus.succeeded, auto
+    chosen = auto.results[0]
+    assert chosen.up in {"+y", "-y", "+x", "-x", "+z", "-z"} and set(chosen.up_scores or {}) == {
+        "+y", "-y", "+x", "-x", "+z", "-z"}
+    assert chosen.up_scores[chosen.up] == min(chosen.up_scores.values())
+    explicit = client.invert(upload, up=chosen.up, frame="model", **JOB).wait(timeout=120, progress=False)
+    np.testing.assert_allclose(np.array(chosen.model_from_input), np.array(explicit.results[0].model_from_input),
+                               atol=1e-9)
+    assert explicit.results[0].up == chosen.up and explicit.results[0].up_scores is None
+    assert chosen.chamfer == pytest.approx(explicit.results[0].chamfer, rel=1e-5)
+
+
 def test_a_z_up_point_cloud_reconstructs_where_it_was(client: Client) -> None:
     from wavediff.models.evaluation.sampling import sample_surface
 

@@ -206,3 +206,27 @@ def test_the_cli_reads_a_file_with_its_up_axis(tmp_path: Path) -> None:
     np.testing.assert_allclose(np.load(tmp_path / "+z.npy"), np.load(tmp_path / "+y.npy"), atol=1e-6)
     bad = runner.invoke(app, ["tsdf", str(tmp_path / "z_up.ply"), "--up", "z", "-o", str(tmp_path / "x.npy")])
     assert bad.exit_code == 2 and "not one of" in bad.output
+
+
+@pytest.mark.parametrize("up", ["+y", "-y", "+x", "-x", "+z", "-z"])
+def test_turning_the_grid_is_reading_the_upload_with_that_up(up: str) -> None:
+    """up=auto computes one TSDF and turns its grid for each candidate: the same field, surface sample and
+    4×4 as reading the upload with that up (the normalisation commutes with 90° turns)."""
+    from wavediff.models.inference.orientation import turn_volume
+    from wavediff.worker.sandbox import in_process_volume
+
+    data = trimesh.creation.box(extents=(0.6, 1.0, 0.3)).export(file_type="ply")
+    upright = in_process_volume(data, "ply", 24, 0.1)
+    read = in_process_volume(data, "ply", 24, 0.1, up=up)
+    turned = turn_volume(upright, up)
+    np.testing.assert_allclose(turned.tsdf, read.tsdf, atol=1e-6)
+    np.testing.assert_allclose(turned.model_from_input, read.model_from_input, atol=1e-12)
+    np.testing.assert_allclose(np.sort(turned.surface, axis=0), np.sort(read.surface, axis=0), atol=1e-5)
+
+
+def test_only_quarter_turns_turn_a_grid() -> None:
+    from wavediff.models.inference.orientation import rotate_volume
+
+    c, s = np.cos(0.3), np.sin(0.3)
+    with pytest.raises(ValueError, match="signed permutations"):
+        rotate_volume(np.zeros((4, 4, 4)), np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]))

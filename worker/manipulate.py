@@ -29,6 +29,7 @@ from wavediff.client.contract import (
 from wavediff.client.errors import HandleExpired
 from wavediff.client.formats import sniff_format
 from wavediff.worker.sandbox import VolumeFn, in_process_volume
+from wavediff.worker.uploads import upload_volume
 
 if TYPE_CHECKING:  # pragma: no cover
     from wavediff.models.inference.codes import ShapeCode
@@ -153,7 +154,7 @@ def source_code(pipe: Pipeline, name: str, source: Any, request: ManipulationReq
         return manipulation.code_of_seed(pipe, source.seed, request.run_sampler(), steps, progress=progress,
                                          use_noise=request.noise == "inverted")
     data, file_type = _mesh_bytes(name, source, payload)
-    converted = volume(data, file_type, pipe.preset.resolution, pipe.preset.clip, up=source.up)
+    converted, _ = upload_volume(pipe, volume, data, file_type, source.up)
     code, _, _ = code_of_mesh(pipe, converted, refine_steps_for(request.noise, source.refine_steps),
                               source.refine_target, seed=request.seed or 0, progress=progress,
                               with_noise=request.noise == "inverted", sampling_steps=steps)

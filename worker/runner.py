@@ -28,6 +28,7 @@ from wavediff.client.contract import (
 from wavediff.worker.manipulate import ProgressFn, manipulate
 from wavediff.worker.queue import StoredShape
 from wavediff.worker.sandbox import VolumeFn, in_process_volume
+from wavediff.worker.uploads import upload_volume
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
@@ -202,15 +203,16 @@ def run_invert(pipe: Pipeline, jobs: list[JobInput], progress: ProgressFn,
     sampler, steps = pipe.card.sampling(request)
     check_progress(progress, "encoding", 0, 1)
     t0 = time.perf_counter()
-    volume = options.mesh_volume(job.payload, job.params.get("file_type"), pipe.preset.resolution, pipe.preset.clip,
-                                 timeout_s=job.time_left(), interior=pipe.preset.upload_interior, up=request.up)
+    volume, chosen = upload_volume(pipe, options.mesh_volume, job.payload, job.params.get("file_type"), request.up,
+                                   timeout_s=job.time_left())
     upload_s = time.perf_counter() - t0
     res = invert(pipe, volume, seed=request.seed, sampler=sampler,
                  steps=steps, refine_steps=request.run_refine_steps(), refine_target=request.refine_target,
                  progress=progress, noise=request.noise, fixed_point=request.inversion_iters,
                  join_if_closer=request.join_gaps is None,  # a job's own join_gaps is applied as asked
                  mesh_upsample=request.mesh_upsample)
-    meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise, "input_faces": volume.faces}
+    meta = {"seed": request.seed, "chamfer": float(res.chamfer), "noise": request.noise, "input_faces": volume.faces,
+            **chosen}
     mesh, placement = placed(res.mesh, request.frame, volume.model_from_input)
     return _one_shape(mesh, res.code, request, {**meta, **placement}, options, {"upload": upload_s, **res.timings})
 
