@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Train a bundled `cpu`-preset model for one procedural family, from nothing to models/weights/FAMILY:
-#   prepare 1200 training shapes (seeds 0-1199) and 200 held-out ones (seeds 100000-100199) at 64³, J=2;
+#   prepare N_TRAIN training shapes (default 1200, seeds from 0) and N_HOLDOUT held-out ones (default 200,
+#   seeds from 100000) at 64³, J=2;
 #   the generator with its encoder, warm-started from the bundled table model, ε-MSE weighted toward large t;
 #   the detail predictor from scratch; export (EMA weights, float16).
 # Every stage resumes where it stopped (prepare skips finished chunks, training takes --resume), so the
@@ -18,9 +19,11 @@ gen_steps=${GEN_STEPS:-4000}
 detail_steps=${DETAIL_STEPS:-1500}
 precision=${PRECISION:-auto}
 version=${VERSION:-1}
+n_train=${N_TRAIN:-1200}
+n_holdout=${N_HOLDOUT:-200}
 
-"$wd" prepare "synth:$family:1200:0" "$data/${family}64_train" --resolution 64 --levels 2 --workers 2 --chunk-size 100
-"$wd" prepare "synth:$family:200:100000" "$data/${family}64_holdout" --resolution 64 --levels 2 --workers 2 \
+"$wd" prepare "synth:$family:$n_train:0" "$data/${family}64_train" --resolution 64 --levels 2 --workers 2 --chunk-size 100
+"$wd" prepare "synth:$family:$n_holdout:100000" "$data/${family}64_holdout" --resolution 64 --levels 2 --workers 2 \
     --chunk-size 100
 
 resume() { [ -d "$1/latest" ] && echo --resume || echo --init-from=models/weights/table; }

@@ -188,11 +188,17 @@ def _default_stop_signals() -> None:
 
 
 class EmbeddedServe:
-    """``wavediff serve`` with no --redis-url (``python -m wavediff.server``): its own redis-server and a
-    worker per model, as the README's serve command runs it. ``env`` is added to a copy of the environment
-    without any ``WAVEDIFF_*`` of the caller's."""
+    """``wavediff serve`` with no --redis-url (``python -m wavediff.server``): its own redis-server and its
+    workers, as the README's serve command runs them. ``env`` is added to a copy of the environment without
+    any ``WAVEDIFF_*`` of the caller's.
+
+    Its workers run at nice 0 unless ``args`` set ``--worker-nice``: serve's default, 19, lets any other
+    process on the machine go first, so beside a CPU hog a worker would wait minutes for its first slice and
+    every wait on it would measure the other load (the default itself is checked by one test)."""
 
     def __init__(self, cwd: Path, *args: str, env: dict[str, str] | None = None) -> None:
+        if "--worker-nice" not in args:
+            args = (*args, "--worker-nice", "0")
         self.port, self.log = free_port(), cwd / "serve.log"
         self.url = f"http://127.0.0.1:{self.port}"
         clean = {k: v for k, v in os.environ.items() if not k.startswith("WAVEDIFF_")}

@@ -3,6 +3,8 @@ or one per model), then a clean stop."""
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
 import subprocess
 import threading
@@ -35,13 +37,17 @@ def _command_and_nice(pid: int) -> tuple[str, int]:
 
 
 def test_embedded_serve_runs_jobs_and_cleans_up(redis_binary: str, tiny_model: Path, tmp_path: Path) -> None:
-    serve = EmbeddedServe(tmp_path, "--model", str(tiny_model))
+    serve = EmbeddedServe(tmp_path, "--model", str(tiny_model), "--worker-nice", "19")  # serve's default
     try:
+        def kids() -> list[tuple[int, str, int]]:
+            return [(pid, *_command_and_nice(pid)) for pid in _children(serve.proc.pid)]
+
+        found = wait_until(lambda: [k for k in kids() if "-m wavediff.worker" in k[1]] or None, 60, "the worker")
+        assert [nice for _, _, nice in found] == [19], found  # serve's workers yield the CPU to its API
+        assert all(nice == 0 for _, cmd, nice in kids() if "redis-server" in cmd)
+        with contextlib.suppress(PermissionError):  # checked; now let it run at the API's priority, so that
+            os.setpriority(os.PRIO_PROCESS, found[0][0], 0)  # a busy machine does not starve it of its slices
         serve.wait_ready(workers=1)
-        kids = [_command_and_nice(pid) for pid in _children(serve.proc.pid)]
-        workers = [nice for cmd, nice in kids if "-m wavediff.worker" in cmd]
-        assert workers == [19], kids  # serve's workers yield the CPU to its API (--worker-nice 19)
-        assert all(nice == 0 for cmd, nice in kids if "redis-server" in cmd)
         with Client(serve.url) as c:
             info = c.generate(seed=3, steps=1).wait(timeout=120, progress=False)
             assert info.status is JobStatus.succeeded and info.model == "tiny"
