@@ -1,7 +1,11 @@
-"""Data-parallel training on this machine, side by side in one run: 1 process vs N gloo ranks (torchrun).
+"""Data-parallel training on this machine, side by side in one run: 1 process vs N ranks (torchrun).
 
     .venv/bin/python benchmarks/bench_ddp.py [--preset cpu] [--role generator] [--batch 8] [--ranks 2]
-        [--warmup 2] [--iters 6] [--data DIR] [--json OUT]
+        [--warmup 2] [--iters 6] [--device cpu|cuda] [--data DIR] [--json OUT]
+
+On the CPU (gloo) the ranks share the machine's cores; with ``--device cuda`` (NCCL) the process runs on
+GPU 0 and each rank on its own GPU, so the same run gives steps per second on 1 and on N GPUs and the DDP
+equality check on CUDA (``scripts/gpu_check.sh``).
 
 Both sides run the trainer's own step (forward, backward, clipping, Adam, EMA) from the same seed on the same
 global batches: the process with every core as threads, each rank with ``cores / ranks`` threads. Printed:
@@ -35,11 +39,11 @@ from wavediff.models.training.distributed import process_group, world_from_env
 from wavediff.models.training.trainer import TrainConfig, Trainer
 
 
-def _config(args: argparse.Namespace, out: Path, threads: int) -> TrainConfig:
+def _config(args: argparse.Namespace, out: Path, threads: int, device: str = "cpu") -> TrainConfig:
     preset = get_preset(args.preset)
     return TrainConfig(role=args.role, data=str(args.data), out=str(out), preset=args.preset,
                        encoder=args.role == "generator" and preset.encoder is not None, batch_size=args.batch,
-                       ckpt_every=10**9, threads=threads, precision=args.precision)
+                       ckpt_every=10**9, threads=threads, precision=args.precision, device=device)
 
 
 def _steps(trainer: Trainer, n: int, sync: bool = True) -> float:
@@ -68,20 +72,22 @@ def rank_main(args: argparse.Namespace) -> None:
     """One rank (under torchrun): timed synchronised steps, then the no_sync and raw all-reduce timings."""
     world = world_from_env()
     threads = max(1, (os.cpu_count() or 1) // world.size)
-    with process_group(world, "cpu", 600.0) as device:
-        trainer = Trainer(_config(args, Path(args.result).parent / "ranks", threads), world=world)
+    with process_group(world, args.device, 600.0) as device:
+        trainer = Trainer(_config(args, Path(args.result).parent / "ranks", threads, device), world=world)
         _steps(trainer, args.warmup)
         synced = _steps(trainer, args.iters)
         params = _parameters(trainer)
         unsynced = _steps(trainer, args.iters, sync=False)
         grads = torch.zeros(sum(p.numel() for m in trainer.nets.values() for p in m.parameters()), device=device)
-        dist.all_reduce(grads)  # warm the connection
-        dist.barrier()
-        t0 = time.perf_counter()
-        for _ in range(args.iters):
-            dist.all_reduce(grads)
-        raw = (time.perf_counter() - t0) / args.iters
-        dist.barrier()
+        raw = 0.0  # a world of one (a node with one GPU) sends nothing
+        if world.distributed:
+            dist.all_reduce(grads)  # warm the connection
+            dist.barrier()
+            t0 = time.perf_counter()
+            for _ in range(args.iters):
+                dist.all_reduce(grads)
+            raw = (time.perf_counter() - t0) / args.iters
+            dist.barrier()
         if world.main:
             torch.save(params, Path(args.result).with_suffix(".pt"))
             Path(args.result).write_text(json.dumps({"s_per_step": synced, "s_per_step_no_sync": unsynced,
@@ -98,6 +104,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--iters", type=int, default=6)
     ap.add_argument("--precision", default="auto")
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     ap.add_argument("--data", type=Path)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--result", help=argparse.SUPPRESS)  # set for the ranks by the driver
@@ -112,18 +119,21 @@ def main() -> None:
             preset = get_preset(args.preset)
             args.data = Path(tmp) / "data"
             prepare("synth:chair:16:0", args.data, resolution=preset.resolution, levels=preset.levels, workers=1)
-        single = Trainer(_config(args, Path(tmp) / "single", cores))
+        cuda = args.device == "cuda"
+        single = Trainer(_config(args, Path(tmp) / "single", cores, "cuda:0" if cuda else "cpu"))
         _steps(single, args.warmup)
         one = _steps(single, args.iters)
         per_core = cores // args.ranks
-        narrow = Trainer(_config(args, Path(tmp) / "narrow", per_core))  # a rank's threads, for the scaling
-        _steps(narrow, args.warmup)
-        one_narrow = _steps(narrow, args.iters)
+        one_narrow = one
+        if not cuda:  # a rank's threads in one process, for the scaling on shared cores
+            narrow = Trainer(_config(args, Path(tmp) / "narrow", per_core))
+            _steps(narrow, args.warmup)
+            one_narrow = _steps(narrow, args.iters)
         torch.set_num_threads(cores)
         result = Path(tmp) / "ranks.json"
         forwarded = ["--preset", args.preset, "--role", args.role, "--batch", str(args.batch), "--warmup",
                      str(args.warmup), "--iters", str(args.iters), "--precision", args.precision,
-                     "--data", str(args.data), "--result", str(result)]
+                     "--device", args.device, "--data", str(args.data), "--result", str(result)]
         subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node",
                         str(args.ranks), __file__, *forwarded], check=True)
         ranks = json.loads(result.read_text())
@@ -136,7 +146,8 @@ def main() -> None:
     exposed = max(0.0, ranks["s_per_step"] - ranks["s_per_step_no_sync"])
     report = {
         "preset": args.preset, "role": args.role, "global_batch": args.batch, "ranks": n, "cores": cores,
-        "iters": args.iters, "torch": torch.__version__, "precision": "bf16" if single.bf16 else "fp32",
+        "iters": args.iters, "torch": torch.__version__,
+        "precision": "fp64" if single.dtype == torch.float64 else "bf16" if single.bf16 else "fp32",
         "one_process": {"threads": cores, "s_per_step": one, "steps_per_s": 1 / one},
         "one_process_rank_threads": {"threads": per_core, "s_per_step": one_narrow, "steps_per_s": 1 / one_narrow},
         "ranks_gloo": {"threads_per_rank": ranks["threads_per_rank"], "s_per_step": ranks["s_per_step"],

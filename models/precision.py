@@ -6,10 +6,11 @@ from pathlib import Path
 
 import torch
 
-# fp32, or bfloat16 autocast around the network forwards (AMX / AVX-512 BF16 CPUs, CUDA); the samplers'
-# algebra, the wavelet transform and meshing stay fp32. Drift and speed: benchmarks/bench_precision.py,
+# fp32, or bfloat16 autocast around the network forwards (AMX / AVX-512 BF16 CPUs, CUDA), or float16 autocast
+# (CUDA only: CPUs have no fast float16 convolutions); the samplers' algebra, the wavelet transform and meshing
+# stay fp32. Drift and speed: benchmarks/bench_precision.py,
 # benchmarks/bench_nwd_speed.py; training: benchmarks/bench_train_speed.py.
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "fp16")
 
 
 def bf16_supported(device: str) -> bool:
@@ -29,4 +30,6 @@ def resolve_precision(precision: str, device: str, auto: str = "bf16") -> str:
         return auto if bf16_supported(device) else "fp32"
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be auto or one of {PRECISIONS}")
+    if precision == "fp16" and torch.device(device).type != "cuda":
+        raise ValueError(f"precision fp16 runs on CUDA only, not on {device}: use bf16 or fp32")
     return precision

@@ -187,3 +187,12 @@ def test_invert_smooths_its_surface_as_the_model_says(pipe: Pipeline, monkeypatc
     assert smooth.mesh.vertices.shape != plain.mesh.vertices.shape \
         or not np.allclose(smooth.mesh.vertices, plain.mesh.vertices)
     assert len(pipe.generate([1], "ddim", 2)[0].mesh.faces) and seen == [3]
+
+
+def test_fp16_is_a_cuda_precision() -> None:
+    """fp16 autocast is offered for CUDA, where it is fast; on a CPU it is refused with the two that are."""
+    from wavediff.models import precision as module
+
+    assert module.resolve_precision("fp16", "cuda:0") == "fp16"
+    with pytest.raises(ValueError, match="CUDA only"):
+        module.resolve_precision("fp16", "cpu")

@@ -184,3 +184,21 @@ def test_thin_parts_survive_the_models_representation(family: str) -> None:
         mesh = volume_to_mesh(decompose(volume, 2).compact().squeeze().numpy())
         whole += components(mesh).count == 1
     assert whole >= 5
+
+
+def test_closed_cabinets_hold_no_sealed_cavity_and_keep_their_bar_handles() -> None:
+    """A carcass closed by doors or drawers is solid behind them and bar handles are BAR_VOXELS thick: a
+    hollow one came out of the 64³ pyramid as two surfaces (the cavity sealed once the reveals closed), and
+    1.2-voxel bars as loose pieces."""
+    import torch
+
+    from wavediff.models.evaluation.connectivity import components
+    from wavediff.models.representation.wavelet import decompose
+
+    seeds = [s for s in range(60) if make_shape("cabinet", s).attributes["front"] == "doors"
+             and make_shape("cabinet", s).attributes["handles"] == "bar"][:4]
+    assert len(seeds) == 4
+    for s in seeds:
+        volume = torch.from_numpy(make_shape("cabinet", s).tsdf(64))[None, None].double()
+        mesh = volume_to_mesh(decompose(volume, 2).compact().squeeze().numpy())
+        assert components(mesh).count == 1, s

@@ -30,7 +30,7 @@ def worker_cmd(
     precision: str | None = typer.Option(None, "--precision", envvar="WAVEDIFF_PRECISION",
                                          help="auto (default: bf16 where the model's drift was measured "
                                               "negligible and the CPU has AMX / AVX-512 BF16, else fp32), fp32 "
-                                              "or bf16."),
+                                              "bf16, or fp16 (CUDA only)."),
     threads: int | None = typer.Option(None, "--threads", min=1, envvar="WAVEDIFF_THREADS",
                                        help="Torch CPU threads (default: torch's choice)."),
     max_wait_ms: int = typer.Option(50, "--max-wait-ms", min=0, help="How long a batch waits to fill."),

@@ -57,8 +57,8 @@ class WorkerSettings:
             raise ValueError("max_deliveries must be at least 1")
         if min(self.job_timeout_s, self.mesh_timeout_s, self.mesh_memory_mb) < 0:
             raise ValueError("job_timeout_s, mesh_timeout_s and mesh_memory_mb must be >= 0 (0 = no limit)")
-        if self.precision not in ("auto", "fp32", "bf16"):
-            raise ValueError(f"precision must be auto, fp32 or bf16, not {self.precision!r}")
+        if self.precision not in ("auto", "fp32", "bf16", "fp16"):
+            raise ValueError(f"precision must be auto, fp32, bf16 or fp16 (CUDA), not {self.precision!r}")
         unknown = set(self.format_list) - set(EXPORT_FORMATS)
         if unknown:
             raise ValueError(f"unknown formats {sorted(unknown)}; choose from {', '.join(EXPORT_FORMATS)}")

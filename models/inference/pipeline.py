@@ -195,11 +195,12 @@ class Pipeline:
         return out
 
     def _autocast(self) -> AbstractContextManager[object]:
-        """bf16 autocast where the precision asks for it; no context otherwise, so that a device without
-        autocast (``meta``, where tests run the networks for placement) runs as fp32 does."""
-        if self.precision != "bf16":
+        """bf16 (or, on CUDA, fp16) autocast where the precision asks for it; no context otherwise, so that a
+        device without autocast (``meta``, where tests run the networks for placement) runs as fp32 does."""
+        if self.precision == "fp32":
             return nullcontext()
-        return torch.autocast(torch.device(self.device).type, dtype=torch.bfloat16)
+        dtype = torch.float16 if self.precision == "fp16" else torch.bfloat16
+        return torch.autocast(torch.device(self.device).type, dtype=dtype)
 
     @property
     def offset_sizes(self) -> list[int]:

@@ -138,8 +138,8 @@ class Trainer:
         names = ["generator"] + (["encoder"] if cfg.encoder else []) if cfg.role == "generator" else ["detail"]
         on_cuda = self.device.startswith("cuda")
         self.dtype = torch.float64 if cfg.precision == "fp64" else torch.float32
-        self.bf16 = (self.dtype == torch.float32 and resolve_precision(cfg.precision, "cpu") == "bf16"
-                     and not on_cuda)
+        self.bf16 = (not on_cuda and self.dtype == torch.float32  # CUDA: --amp decides (fp16 + GradScaler)
+                     and resolve_precision(cfg.precision, "cpu") == "bf16")
         channels_last = cfg.channels_last if cfg.channels_last is not None else not self.bf16
         self.memory_format = torch.channels_last_3d if channels_last else torch.contiguous_format
         self.nets: dict[str, nn.Module] = {n: nets[n].to(self.device, self.dtype, memory_format=self.memory_format)

@@ -22,7 +22,7 @@ def generate_cmd(
     batch_size: int = typer.Option(8, "--batch-size", min=1),
     detail_backend: str = typer.Option("torch", "--detail-backend", help="torch or onnx."),
     precision: str = typer.Option("auto", "--precision", help="auto (the model's measured default where bf16 is "
-                                  "fast), fp32, or bf16 autocast of the network forwards."),
+                                  "fast), fp32, bf16 autocast of the network forwards, or fp16 autocast (CUDA only)."),
     no_detail: bool = typer.Option(False, "--no-detail", help="Drop the detail predictor (ablation)."),
     out: Path = typer.Option(..., "--out", "-o"),
 ) -> None:

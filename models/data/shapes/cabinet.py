@@ -5,7 +5,10 @@ drawers or both, with knobs or bar handles, standing on a plinth, legs or feet, 
 ``body``, ``fronts`` (doors and drawer fronts), ``shelves``, ``handles``, ``base``.
 
 Panels, fronts' reveals and handles are sized against the longest side so that after normalisation they
-are at least ``MIN_VOXELS`` voxels of the 64³ grid thick (airplane.py's rule).
+are at least ``MIN_VOXELS`` voxels of the 64³ grid thick (airplane.py's rule); bar handles and their
+standoffs at least ``BAR_VOXELS``, as thinner ones came loose in the 64³ pyramid (9 of 28 barred cabinets).
+A closed carcass (doors, drawers) is solid behind its fronts: its fronts' reveals are about one voxel, which
+the pyramid closes, so a hollow one held a sealed cavity (a second surface inside, 6 of 21 with doors).
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ from wavediff.models.data.shapes.airplane import min_thickness
 from wavediff.models.data.shapes.primitives import Cylinder, Primitive, box_from_bounds
 from wavediff.models.data.shapes.shape import ProceduralShape
 
+BAR_VOXELS = 2.0
+
 
 def _handle(parts: list, r: np.random.Generator, style: str, x: float, y: float, z: float, t: float,
             vertical: bool) -> None:
@@ -23,7 +28,7 @@ def _handle(parts: list, r: np.random.Generator, style: str, x: float, y: float,
     if style == "knob":
         parts.append(("handles", Cylinder((x, y, z + t * 0.75), t * r.uniform(0.7, 1.0), t * 0.75, axis=2)))
         return
-    half = t * r.uniform(2.5, 4.0)
+    half = t * r.uniform(2.0, 3.0)
     lo, hi = (np.array([x - half, y - t / 2, z + t]), np.array([x + half, y + t / 2, z + 2 * t]))
     if vertical:
         lo, hi = np.array([x - t / 2, y - half, z + t]), np.array([x + t / 2, y + half, z + 2 * t])
@@ -79,7 +84,9 @@ def make_cabinet(seed: int) -> ProceduralShape:
              "wardrobe": ["doors", "doors", "mixed"]}[shape]
     front_kind = str(r.choice(front))
     inner_lo, inner_hi = y0 + t, top - t
-    if front_kind in ("open", "doors"):
+    if front_kind != "open":  # closed: solid behind the fronts (see the module's docstring)
+        parts.append(("body", box_from_bounds((x0, inner_lo - t / 2, z0), (x1, inner_hi + t / 2, z1))))
+    else:
         n_shelves = int(r.integers(1, 5)) if shape != "bookcase" else int(r.integers(3, 6))
         for y in np.linspace(inner_lo, inner_hi, n_shelves + 2)[1:-1]:
             parts.append(("shelves", box_from_bounds((x0 + t, y - t / 2, z0 + t), (x1 - t, y + t / 2, z1 - t * 0.5))))
@@ -90,7 +97,7 @@ def make_cabinet(seed: int) -> ProceduralShape:
     gap = max(min_thickness(longest, 1.0), longest * r.uniform(0.01, 0.02))
     zf = z1
     style = str(r.choice(["knob", "bar"]))
-    ht = max(min_thickness(longest, 1.2), longest * 0.012)
+    ht = max(min_thickness(longest, BAR_VOXELS if style == "bar" else 1.2), longest * 0.012)
     drawer_top = inner_hi
     if front_kind in ("drawers", "mixed"):
         n_drawers = int(r.integers(3, 7)) if front_kind == "drawers" else int(r.integers(1, 3))
