@@ -169,7 +169,8 @@ def test_the_client_imports_nothing_else_of_ours_nor_torch_nor_fastapi() -> None
 
 def test_the_worker_never_speaks_http_and_only_its_runner_touches_the_core() -> None:
     runners = {"wavediff.worker.runner", "wavediff.worker.manipulate",
-               "wavediff.worker.sandbox"}  # the sandbox's child runs the upload stage of the core
+               "wavediff.worker.sandbox",  # the sandbox's child runs the upload stage of the core
+               "wavediff.worker.uploads"}  # the invert and manipulation runners' shared upload stage
     for module in (m for m in GRAPH if in_package(m, "wavediff.worker")):
         http = third_party(GRAPH[module]) & HTTP
         assert not http, f"{module} imports {sorted(http)}"

@@ -55,8 +55,9 @@ def score_ups(pipe: Pipeline, tsdf: np.ndarray, candidates: tuple[str, ...] = tu
     x0 = coarse * p.coarse_scale
     g = torch.Generator(device="cpu")
     g.manual_seed(seed)
-    t = torch.linspace(0, sched.T - 1, draws + 2)[1:-1].round().long()
-    noise = torch.randn((draws, *x0.shape[1:]), generator=g)
+    # drawn on the CPU and moved, so that a seed gives the same draws on every device
+    t = torch.linspace(0, sched.T - 1, draws + 2, device="cpu")[1:-1].round().long()
+    noise = torch.randn((draws, *x0.shape[1:]), generator=g, device="cpu")
     k = len(candidates)
     x0_r = x0.repeat_interleave(draws, 0)
     t_r = t.repeat(k).to(pipe.device)
