@@ -1,15 +1,16 @@
 #!/usr/bin/env python3
 """Do real meshes come back recognisably from an invert job? Each result against every input of its set.
 
-    .venv/bin/python benchmarks/bench_invert_recognise.py --model lamp --meshes '*lamp*' [--points 2048]
-        [--json OUT]
+    .venv/bin/python benchmarks/bench_invert_recognise.py --model lamp --meshes '*lamp*' [--dir FOLDER]
+        [--points 2048] [--json OUT]
 
-A private redis-server, the API and one worker of ``--model``; each mesh of ``../shared/meshes/furniture``
-matching the globs is uploaded with no options (the defaults users get) and its GLB downloaded through the
-SDK. Every result and every input is then put in its own bounding box (centred, longest side 1.8), as
-two shapes are compared whatever frame either came in, and sampled with ``--points`` surface points. A
-result is *recognised* when it is nearer (Chamfer distance) its own input than any other input of the set.
-Printed per mesh: CD ×10³ to its own input, the nearest other input and its CD, the job's seconds.
+A private redis-server, the API and one worker of ``--model``; each mesh of ``--dir`` (default
+``../shared/meshes/furniture``) matching the globs is uploaded with no options (the defaults users get) and
+its GLB downloaded through the SDK. Every result and every input is then put in its own bounding box
+(centred, longest side 1.8), as two shapes are compared whatever frame either came in, and sampled with
+``--points`` surface points. A result is *recognised* when it is nearer (Chamfer distance) its own input
+than any other input of the set. Printed per mesh: CD ×10³ to its own input, the nearest other input and
+its CD, the job's seconds.
 """
 
 from __future__ import annotations
@@ -33,21 +34,22 @@ REPO = Path(__file__).resolve().parents[1]
 FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
 
 
-def matching(globs: str) -> list[Path]:
+def matching(folder: Path, globs: str) -> list[Path]:
     pats = [g.strip().lower() for g in globs.split(",") if g.strip()]
-    return sorted(p for p in FURNITURE.iterdir() if any(fnmatch.fnmatch(p.name.lower(), g) for g in pats))
+    return sorted(p for p in folder.iterdir() if any(fnmatch.fnmatch(p.name.lower(), g) for g in pats))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", required=True, help="NAME (bundled) or PATH")
     ap.add_argument("--meshes", required=True, help="comma-separated globs, case-insensitive")
+    ap.add_argument("--dir", type=Path, default=FURNITURE, help="the folder of meshes")
     ap.add_argument("--points", type=int, default=2048)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    meshes = matching(args.meshes)
+    meshes = matching(args.dir, args.meshes)
     if len(meshes) < 2:
-        raise SystemExit(f"{args.meshes!r} matches {len(meshes)} meshes in {FURNITURE}: recognition needs two")
+        raise SystemExit(f"{args.meshes!r} matches {len(meshes)} meshes in {args.dir}: recognition needs two")
     inputs = [sample_surface(load_normalized(p), args.points, seed=0) for p in meshes]
     results, seconds = [], []
     with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp, api_stack() as (redis_url, api_url, _), \
@@ -55,8 +57,11 @@ def main() -> None:
             Client(api_url, timeout=60, model=Path(args.model).name) as c:
         for path in meshes:
             t0 = time.perf_counter()
-            job = c.invert(path).wait(timeout=900, progress=False, poll_interval=0.05)
+            job = c.invert(path)
+            info = job.wait(timeout=900, progress=False, poll_interval=0.05)
             seconds.append(time.perf_counter() - t0)
+            if info.status.value != "succeeded":
+                raise SystemExit(f"{path.name}: job {info.status.value}: {info.error}")
             results.append(sample_surface(normalize_mesh(job.mesh()), args.points, seed=1))
             print(f"  {path.name}: {seconds[-1]:.1f} s", flush=True)
     cd = np.array([[chamfer_distance(r, x) for x in inputs] for r in results]) * 1e3

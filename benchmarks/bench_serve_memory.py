@@ -6,8 +6,8 @@ has a ready worker, then reads every process of its tree from ``/proc``: RSS (wh
 library pages count in every process) and PSS (shared pages split between the processes that map them,
 so the PSS of a tree adds up to what it costs the machine). Run it once per worker layout to compare::
 
-    benchmarks/bench_serve_memory.py --models chair,table,airplane,cabinet,lamp
-    benchmarks/bench_serve_memory.py --models chair,table,airplane,cabinet,lamp --shared-worker
+    benchmarks/bench_serve_memory.py --models chair,table,airplane,lamp
+    benchmarks/bench_serve_memory.py --models chair,table,airplane,lamp --shared-worker
 """
 
 from __future__ import annotations
@@ -93,9 +93,8 @@ def main() -> None:
     models = [m for m in args.models.split(",") if m]
     port = free_port()
     wavediff = str(Path(sys.executable).with_name("wavediff"))
-    cmd = [wavediff, "serve", "--port", str(port), *[a for m in models for a in ("--model", m)]]
-    if args.shared_worker:
-        cmd.append("--shared-worker")
+    cmd = [wavediff, "serve", "--port", str(port), *[a for m in models for a in ("--model", m)],
+           "--shared-worker" if args.shared_worker else "--worker-per-model"]  # serve's default is shared
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     t0 = time.monotonic()
     try:
