@@ -14,21 +14,19 @@ the time of the choice beside the TSDF it starts from (an invert job's own first
 from __future__ import annotations
 
 import argparse
-import fnmatch
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from furniture import matching
 
 from wavediff.models.inference.orientation import rotate_volume, score_ups
 from wavediff.models.inference.pipeline import Pipeline
 from wavediff.models.representation.frame import UP_ROTATIONS
 from wavediff.models.representation.mesh_io import load_normalized
 from wavediff.models.representation.tsdf import compute_tsdf
-
-FURNITURE = Path(__file__).resolve().parents[1].parent / "shared" / "meshes" / "furniture"
 
 
 def main() -> None:
@@ -41,8 +39,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     pipe = Pipeline.load(args.model)
-    globs = args.meshes.lower().split(",")
-    paths = sorted(p for p in FURNITURE.iterdir() if any(fnmatch.fnmatch(p.name.lower(), g) for g in globs))
+    paths = matching(args.meshes)
     p = pipe.preset
     rows, tsdf_s, choose_s = [], [], []
     for path in paths:

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import fnmatch
 import json
 import statistics
 import time
@@ -54,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from furniture import FURNITURE, matching
 
 from wavediff.models.config import Preset, get_preset
 from wavediff.models.evaluation import chamfer_distance, sample_surface
@@ -64,10 +64,6 @@ from wavediff.models.representation.mesh_io import load_normalized
 from wavediff.models.representation.meshing import volume_to_mesh
 from wavediff.models.representation.tsdf import compute_tsdf
 from wavediff.models.representation.upload import volume_of_mesh
-
-REPO = Path(__file__).resolve().parents[1]
-FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
-
 
 POINTS = 2048  # set from --points
 
@@ -202,8 +198,7 @@ def main() -> None:
     count_generator_calls(pipe)
     if args.join_gaps is not None:
         pipe.join_gaps = args.join_gaps
-    globs = args.meshes.lower().split(",")
-    paths = sorted(p for p in FURNITURE.iterdir() if any(fnmatch.fnmatch(p.name.lower(), g) for g in globs))
+    paths = matching(args.meshes)
     if not paths:
         raise SystemExit(f"no meshes match {args.meshes!r} in {FURNITURE}")
     other = get_preset(args.also_preset) if args.also_preset else None

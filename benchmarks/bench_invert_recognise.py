@@ -16,7 +16,6 @@ its CD, the job's seconds.
 from __future__ import annotations
 
 import argparse
-import fnmatch
 import json
 import statistics
 import tempfile
@@ -24,19 +23,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from furniture import FURNITURE, matching
 from service_stack import api_stack, worker
 
 from wavediff.client import Client
 from wavediff.models.evaluation import chamfer_distance, sample_surface
 from wavediff.models.representation.mesh_io import load_normalized, normalize_mesh
-
-REPO = Path(__file__).resolve().parents[1]
-FURNITURE = REPO.parent / "shared" / "meshes" / "furniture"
-
-
-def matching(folder: Path, globs: str) -> list[Path]:
-    pats = [g.strip().lower() for g in globs.split(",") if g.strip()]
-    return sorted(p for p in folder.iterdir() if any(fnmatch.fnmatch(p.name.lower(), g) for g in pats))
 
 
 def main() -> None:
@@ -47,7 +39,7 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=2048)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    meshes = matching(args.dir, args.meshes)
+    meshes = matching(args.meshes, args.dir)
     if len(meshes) < 2:
         raise SystemExit(f"{args.meshes!r} matches {len(meshes)} meshes in {args.dir}: recognition needs two")
     inputs = [sample_surface(load_normalized(p), args.points, seed=0) for p in meshes]
