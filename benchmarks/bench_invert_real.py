@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from furniture import FURNITURE, matching
+from furniture import FURNITURE, matching, visible_mesh
 
 from wavediff.models.config import Preset, get_preset
 from wavediff.models.evaluation import chamfer_distance, sample_surface
@@ -130,7 +130,7 @@ def visible_surface(mesh, res: int) -> tuple[object, float]:
     mesh's own surface samples farther than 0.02 from it (faces inside the solid)."""
     from scipy.spatial import cKDTree
 
-    visible = volume_to_mesh(compute_tsdf(mesh, res, 0.1))
+    visible = visible_mesh(mesh, res)
     d, _ = cKDTree(sample_surface(visible, POINTS, seed=1)).query(sample_surface(mesh, POINTS, seed=0))
     return visible, float(np.mean(d > 0.02))
 

@@ -2,15 +2,20 @@
 """Do real meshes come back recognisably from an invert job? Each result against every input of its set.
 
     .venv/bin/python benchmarks/bench_invert_recognise.py --model lamp --meshes '*lamp*' [--dir FOLDER]
-        [--points 2048] [--json OUT]
+        [--points 2048] [--visible-res 256] [--json OUT]
 
 A private redis-server, the API and one worker of ``--model``; each mesh of ``--dir`` (default
 ``../shared/meshes/furniture``) matching the globs is uploaded with no options (the defaults users get) and
 its GLB downloaded through the SDK. Every result and every input is then put in its own bounding box
 (centred, longest side 1.8), as two shapes are compared whatever frame either came in, and sampled with
 ``--points`` surface points. A result is *recognised* when it is nearer (Chamfer distance) its own input
-than any other input of the set. Printed per mesh: CD ×10³ to its own input, the nearest other input and
-its CD, the job's seconds.
+than any other input of the set; files of one geometry (identical surface samples, such as a model in two
+materials) are one input for this, since no inversion can tell them apart. Printed per mesh: CD ×10³ to its
+own input, the nearest other input and its CD, the job's seconds. CD is in the jobs' units (longest side
+1.8); the summary also gives it with each shape in the unit box (longest side 1, so ÷ 1.8² = 3.24).
+With ``--visible-res N`` each input is its visible surface (the zero level set of
+its TSDF at N³, without the faces hidden inside the solid that no SDF can show), as the 20-chair target of
+docs/inversion_real.md is scored.
 """
 
 from __future__ import annotations
@@ -23,12 +28,14 @@ import time
 from pathlib import Path
 
 import numpy as np
-from furniture import FURNITURE, matching
+from furniture import FURNITURE, matching, visible_mesh
 from service_stack import api_stack, worker
 
 from wavediff.client import Client
 from wavediff.models.evaluation import chamfer_distance, sample_surface
 from wavediff.models.representation.mesh_io import load_normalized, normalize_mesh
+
+UNIT_BOX = 1.8**2  # CD scales with the square of size: longest side 1.8 (the jobs') → 1
 
 
 def main() -> None:
@@ -37,12 +44,17 @@ def main() -> None:
     ap.add_argument("--meshes", required=True, help="comma-separated globs, case-insensitive")
     ap.add_argument("--dir", type=Path, default=FURNITURE, help="the folder of meshes")
     ap.add_argument("--points", type=int, default=2048)
+    ap.add_argument("--visible-res", type=int, default=0,
+                    help="score against each input's visible surface, its TSDF's zero level set at this grid")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     meshes = matching(args.meshes, args.dir)
     if len(meshes) < 2:
         raise SystemExit(f"{args.meshes!r} matches {len(meshes)} meshes in {args.dir}: recognition needs two")
-    inputs = [sample_surface(load_normalized(p), args.points, seed=0) for p in meshes]
+    loaded = [load_normalized(p) for p in meshes]
+    if args.visible_res:
+        loaded = [normalize_mesh(visible_mesh(m, args.visible_res)) for m in loaded]
+    inputs = [sample_surface(m, args.points, seed=0) for m in loaded]
     results, seconds = [], []
     with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp, api_stack() as (redis_url, api_url, _), \
             worker(redis_url, args.model, ["--log-level", "warning"], Path(tmp) / "worker.log"), \
@@ -59,21 +71,27 @@ def main() -> None:
     cd = np.array([[chamfer_distance(r, x) for x in inputs] for r in results]) * 1e3
     rows = []
     for i, path in enumerate(meshes):
-        others = [j for j in range(len(meshes)) if j != i]
+        twins = [j for j in range(len(meshes)) if j != i and np.array_equal(inputs[i], inputs[j])]
+        others = [j for j in range(len(meshes)) if j != i and j not in twins]
         nearest_other = min(others, key=lambda j: cd[i, j])
         rows.append({"mesh": path.name, "own_cd_x1e3": float(cd[i, i]), "nearest_other": meshes[nearest_other].name,
                      "nearest_other_cd_x1e3": float(cd[i, nearest_other]),
+                     "same_geometry": [meshes[j].name for j in twins],
                      "recognised": bool(cd[i, i] < cd[i, nearest_other]), "seconds": seconds[i]})
         r = rows[-1]
         print(f"{path.name:40s} own {r['own_cd_x1e3']:6.2f}   nearest other {r['nearest_other_cd_x1e3']:6.2f} "
-              f"({r['nearest_other']}){'' if r['recognised'] else '   NOT RECOGNISED'}")
+              f"({r['nearest_other']}){'' if r['recognised'] else '   NOT RECOGNISED'}"
+              f"{'   same geometry as ' + ', '.join(r['same_geometry']) if twins else ''}")
     own = [r["own_cd_x1e3"] for r in rows]
-    report = {"model": args.model, "meshes": args.meshes, "points": args.points,
+    report = {"model": args.model, "meshes": args.meshes, "points": args.points, "visible_res": args.visible_res,
               "recognised": sum(r["recognised"] for r in rows), "of": len(rows),
               "own_cd_x1e3_mean": statistics.mean(own), "own_cd_x1e3_worst": max(own),
+              "own_cd_unit_box_x1e3_mean": statistics.mean(own) / UNIT_BOX,
+              "own_cd_unit_box_x1e3_worst": max(own) / UNIT_BOX,
               "median_s": statistics.median(seconds), "rows": rows}
     print(f"\n{report['recognised']} of {report['of']} nearer their own input than any other; own CD×10³ mean "
-          f"{report['own_cd_x1e3_mean']:.2f}, worst {report['own_cd_x1e3_worst']:.2f}; "
+          f"{report['own_cd_x1e3_mean']:.2f}, worst {report['own_cd_x1e3_worst']:.2f} (unit box: "
+          f"{report['own_cd_unit_box_x1e3_mean']:.3f}, {report['own_cd_unit_box_x1e3_worst']:.3f}); "
           f"median {report['median_s']:.1f} s per job")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))

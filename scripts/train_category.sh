@@ -9,6 +9,8 @@
 #
 #   scripts/train_category.sh airplane            # GEN_STEPS=4000 DETAIL_STEPS=1500 by default
 #   GEN_STEPS=6000 RUNS=/work/runs scripts/train_category.sh lamp
+#   GEN_STEPS=1200 DETAIL_STEPS=600 LR_SCHEDULE=cosine DETAIL_INIT=models/weights/table \
+#       scripts/train_category.sh cabinet    # a short run: the rate decays to 0, detail warm-started too
 set -euo pipefail
 family=${1:?usage: scripts/train_category.sh FAMILY}
 cd "$(dirname "$0")/.."
@@ -21,6 +23,8 @@ precision=${PRECISION:-auto}
 version=${VERSION:-1}
 n_train=${N_TRAIN:-1200}
 n_holdout=${N_HOLDOUT:-200}
+lr_schedule=${LR_SCHEDULE:-constant}
+detail_init=${DETAIL_INIT:-}
 
 "$wd" prepare "synth:$family:$n_train:0" "$data/${family}64_train" --resolution 64 --levels 2 --workers 2 --chunk-size 100
 "$wd" prepare "synth:$family:$n_holdout:100000" "$data/${family}64_holdout" --resolution 64 --levels 2 --workers 2 \
@@ -30,11 +34,13 @@ resume() { [ -d "$1/latest" ] && echo --resume || echo --init-from=models/weight
 # shellcheck disable=SC2046
 "$wd" train generator --data "$data/${family}64_train" --val-data "$data/${family}64_holdout" --preset cpu \
     --encoder --out "$runs/${family}_gen" --batch-size 8 --lr 3e-4 --ckpt-every 100 --ema-decay 0.995 \
-    --threads 2 --steps "$gen_steps" --high-t-weight 20 --precision "$precision" $(resume "$runs/${family}_gen")
+    --threads 2 --steps "$gen_steps" --high-t-weight 20 --precision "$precision" --lr-schedule "$lr_schedule" \
+    $(resume "$runs/${family}_gen")
 detail_resume=()
-[ -d "$runs/${family}_detail/latest" ] && detail_resume=(--resume)
+if [ -d "$runs/${family}_detail/latest" ]; then detail_resume=(--resume)
+elif [ -n "$detail_init" ]; then detail_resume=(--init-from="$detail_init"); fi
 "$wd" train detail --data "$data/${family}64_train" --val-data "$data/${family}64_holdout" --preset cpu \
     --out "$runs/${family}_detail" --batch-size 8 --lr 5e-4 --ckpt-every 100 --ema-decay 0.995 --threads 2 \
-    --steps "$detail_steps" --precision "$precision" "${detail_resume[@]}"
+    --steps "$detail_steps" --precision "$precision" --lr-schedule "$lr_schedule" "${detail_resume[@]}"
 "$wd" train export --generator "$runs/${family}_gen" --detail "$runs/${family}_detail" \
     --out "models/weights/$family" --category "$family" --version "$version"
