@@ -3,10 +3,8 @@ saves them, then a real redis-server, the API and a worker process serving the f
 for all six job types.
 
 The files hold a random-init model in the authors' architectures at a test size (``nwd-tiny``; the paper
-size is checked by name and shape in test_nwd_import.py and numerically by benchmarks/parity_nwd.py).
-Their output convs are zero with the generators' bias at 3, as the authors' zero-initialised output layers
-plus a bias: every ε̂ is then the constant 3, so deterministic sampling returns (x_T − 3)·c and the shapes
-are a few dozen blobs (tens of thousands of faces) instead of a random field's millions.
+size is checked by name and shape in test_nwd_import.py and numerically by benchmarks/parity_nwd.py),
+written by nwd_files.py.
 """
 
 from __future__ import annotations
@@ -32,30 +30,17 @@ WAIT = {"timeout": 300, "progress": False}
 
 @pytest.fixture(scope="module")
 def nwd_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from nwd_files import write_authors_files
     from typer.testing import CliRunner
 
     from wavediff.cli import app
-    from wavediff.models.nn.checkpoint import build_networks
-    from wavediff.models.nn.nwd_import import nwd_preset
 
     folder = tmp_path_factory.mktemp("nwd")
-    torch.manual_seed(0)
-    nets = build_networks(nwd_preset("nwd-tiny", conditional=True, unconditional=True))
-    gen = nets["generator"]
-    with torch.no_grad():
-        for unet in (gen.conditional, gen.unconditional):
-            unet.out[2].weight.zero_()
-            unet.out[2].bias.fill_(3.0)
-        nets["detail"].out[2].weight.zero_()
-        nets["detail"].out[2].bias.zero_()
-    files = {"conditional": gen.conditional, "unconditional": gen.unconditional, "detail": nets["detail"]}
-    for name, module in files.items():
-        torch.save({f"module.{k}": v for k, v in module.state_dict().items()}, folder / f"{name}.pth")
-    torch.save({f"encoder.{k}": v for k, v in nets["encoder"].state_dict().items()}, folder / "ae.pth")
+    files = write_authors_files(folder, "nwd-tiny", conditional=True)
     out = folder / "imported"
-    result = CliRunner().invoke(app, ["import-nwd", "--generator", str(folder / "conditional.pth"),
-                                      "--detail", str(folder / "detail.pth"), "--encoder", str(folder / "ae.pth"),
-                                      "--unconditional", str(folder / "unconditional.pth"), "--out", str(out),
+    result = CliRunner().invoke(app, ["import-nwd", "--generator", str(files["generator"]),
+                                      "--detail", str(files["detail"]), "--encoder", str(files["encoder"]),
+                                      "--unconditional", str(files["unconditional"]), "--out", str(out),
                                       "--preset", "nwd-tiny", "--category", "chair"])
     assert result.exit_code == 0, result.output
     return out

@@ -2,9 +2,9 @@
 ``train generator`` and ``train detail`` started ``--init-from`` that folder on a user's own 256³ set →
 ``train export`` → a model folder that loads and samples as a served one does.
 
-The files hold a random-init model in the authors' architectures at the test size (``nwd-tiny``), with
-the output convs zeroed and the generator's bias at 3 as in test_e2e_nwd.py, so that sampling gives a few
-blobs rather than a random field's millions of faces. The data are two analytic boxes in the authors'
+The files hold a random-init model in the authors' architectures at the test size (``nwd-tiny``), written
+by nwd_files.py, whose output layers make sampling give a few blobs rather than a random field's millions
+of faces. The data are two analytic boxes in the authors'
 array layout (their ``{cat}_{clip}_{wavelet}_{level}_{pad}.npy`` files), so no mesh is prepared at 256³.
 """
 
@@ -19,22 +19,6 @@ torch = pytest.importorskip("torch")
 pytestmark = pytest.mark.slow
 
 PRESET = "nwd-tiny"
-
-
-def _authors_files(folder: Path) -> None:
-    from wavediff.models.nn.checkpoint import build_networks
-    from wavediff.models.nn.nwd_import import nwd_preset
-
-    torch.manual_seed(0)
-    nets = build_networks(nwd_preset(PRESET))
-    with torch.no_grad():
-        nets["generator"].unconditional.out[2].weight.zero_()
-        nets["generator"].unconditional.out[2].bias.fill_(3.0)
-        nets["detail"].out[2].weight.zero_()
-        nets["detail"].out[2].bias.zero_()
-    torch.save({f"module.{k}": v for k, v in nets["generator"].unconditional.state_dict().items()},
-               folder / "generator.pth")
-    torch.save({f"module.{k}": v for k, v in nets["detail"].state_dict().items()}, folder / "detail.pth")
 
 
 def _box_tsdf(half: tuple[float, float, float], res: int = 256, clip: float = 0.1) -> np.ndarray:
@@ -63,6 +47,8 @@ def _tensors(module: torch.nn.Module) -> dict[str, torch.Tensor]:
 
 
 def test_an_imported_model_fine_tunes_on_own_data_and_the_result_samples(tmp_path: Path) -> None:
+    from nwd_files import write_authors_files
+
     from wavediff.models.inference.pipeline import Pipeline
     from wavediff.models.nn.checkpoint import load_checkpoint
     from wavediff.models.nn.nwd_import import import_nwd
@@ -70,9 +56,9 @@ def test_an_imported_model_fine_tunes_on_own_data_and_the_result_samples(tmp_pat
     from wavediff.models.training.trainer import TrainConfig, Trainer
 
     (tmp_path / "files").mkdir()
-    _authors_files(tmp_path / "files")
+    files = write_authors_files(tmp_path / "files", PRESET)
     imported = tmp_path / "nwd-chair"
-    import_nwd(tmp_path / "files" / "generator.pth", tmp_path / "files" / "detail.pth", imported, preset=PRESET)
+    import_nwd(files["generator"], files["detail"], imported, preset=PRESET)
     _, start = load_checkpoint(imported)
     data = tmp_path / "Dataset"
     data.mkdir()
