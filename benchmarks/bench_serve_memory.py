@@ -6,8 +6,8 @@ has a ready worker, then reads every process of its tree from ``/proc``: RSS (wh
 library pages count in every process) and PSS (shared pages split between the processes that map them,
 so the PSS of a tree adds up to what it costs the machine). Run it once per worker layout to compare::
 
-    benchmarks/bench_serve_memory.py --models chair,table,airplane,lamp
-    benchmarks/bench_serve_memory.py --models chair,table,airplane,lamp --shared-worker
+    benchmarks/bench_serve_memory.py --models chair,table,airplane,cabinet,lamp
+    benchmarks/bench_serve_memory.py --models chair,table,airplane,cabinet,lamp --shared-worker
 """
 
 from __future__ import annotations

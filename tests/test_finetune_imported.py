@@ -4,8 +4,8 @@
 
 The files hold a random-init model in the authors' architectures at the test size (``nwd-tiny``), written
 by nwd_files.py, whose output layers make sampling give a few blobs rather than a random field's millions
-of faces. The data are two analytic boxes in the authors'
-array layout (their ``{cat}_{clip}_{wavelet}_{level}_{pad}.npy`` files), so no mesh is prepared at 256³.
+of faces. The data are two analytic boxes (the procedural shapes' exact ``Box``) in the authors' array layout
+(their ``{cat}_{clip}_{wavelet}_{level}_{pad}.npy`` files), so no mesh is prepared at 256³.
 """
 
 from __future__ import annotations
@@ -21,21 +21,14 @@ pytestmark = pytest.mark.slow
 PRESET = "nwd-tiny"
 
 
-def _box_tsdf(half: tuple[float, float, float], res: int = 256, clip: float = 0.1) -> np.ndarray:
-    """The exact signed distance to an axis-aligned box on ``linspace(-1, 1, res)³`` ('ij'), clipped."""
-    g = np.linspace(-1.0, 1.0, res, dtype=np.float32)
-    q = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1)
-    q = np.abs(q, out=q) - np.asarray(half, np.float32)
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    sdf = outside + np.minimum(q.max(axis=-1), 0.0)
-    return np.clip(sdf, -clip, clip)
-
-
 def _authors_arrays(folder: Path) -> None:
+    from wavediff.models.data.shapes.primitives import Box
+    from wavediff.models.data.shapes.shape import ProceduralShape
     from wavediff.models.representation.wavelet import coarse_detail
 
-    boxes = [(0.5, 0.7, 0.4), (0.8, 0.3, 0.6)]
-    volumes = torch.stack([torch.from_numpy(_box_tsdf(h)) for h in boxes])[:, None]
+    boxes = [ProceduralShape("box", k, [("body", Box((0.0, 0.0, 0.0), half))])
+             for k, half in enumerate([(0.5, 0.7, 0.4), (0.8, 0.3, 0.6)])]
+    volumes = torch.stack([torch.from_numpy(b.tsdf(256)) for b in boxes])[:, None]
     coarse, detail = coarse_detail(volumes, 3)
     for suffix, rows in (("", slice(None)), ("_testing", slice(1, 2))):
         np.save(folder / f"03001627_0.1_bior6.8_3_zero{suffix}.npy", coarse[rows, 0].numpy())
