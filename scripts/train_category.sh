@@ -2,8 +2,9 @@
 # Train a bundled `cpu`-preset model for one procedural family, from nothing to models/weights/FAMILY:
 #   prepare N_TRAIN training shapes (default 1200, seeds from 0) and N_HOLDOUT held-out ones (default 200,
 #   seeds from 100000) at 64³, J=2;
-#   the generator with its encoder, warm-started from the bundled table model, ε-MSE weighted toward large t;
-#   the detail predictor from scratch; export (EMA weights, float16).
+#   the generator with its encoder, warm-started from the bundled table model (GEN_INIT), ε-MSE weighted toward
+#   large t; the detail predictor from scratch (or DETAIL_INIT); export (EMA or raw weights, whichever has
+#   the lower held-out loss, float16).
 # Every stage resumes where it stopped (prepare skips finished chunks, training takes --resume), so the
 # script can be run again after an interruption.
 #
@@ -11,6 +12,8 @@
 #   GEN_STEPS=6000 RUNS=/work/runs scripts/train_category.sh lamp
 #   GEN_STEPS=1200 DETAIL_STEPS=600 LR_SCHEDULE=cosine DETAIL_INIT=models/weights/table \
 #       scripts/train_category.sh cabinet    # a short run: the rate decays to 0, detail warm-started too
+#   GEN_INIT=models/weights/cabinet DETAIL_INIT=models/weights/cabinet GEN_LR=2e-4 DETAIL_LR=4e-4 \
+#       LR_SCHEDULE=cosine RUNS=runs/v2 VERSION=2 scripts/train_category.sh cabinet   # continue a bundled model
 set -euo pipefail
 family=${1:?usage: scripts/train_category.sh FAMILY}
 cd "$(dirname "$0")/.."
@@ -24,23 +27,26 @@ version=${VERSION:-1}
 n_train=${N_TRAIN:-1200}
 n_holdout=${N_HOLDOUT:-200}
 lr_schedule=${LR_SCHEDULE:-constant}
+gen_init=${GEN_INIT:-models/weights/table}
 detail_init=${DETAIL_INIT:-}
+gen_lr=${GEN_LR:-3e-4}
+detail_lr=${DETAIL_LR:-5e-4}
 
 "$wd" prepare "synth:$family:$n_train:0" "$data/${family}64_train" --resolution 64 --levels 2 --workers 2 --chunk-size 100
 "$wd" prepare "synth:$family:$n_holdout:100000" "$data/${family}64_holdout" --resolution 64 --levels 2 --workers 2 \
     --chunk-size 100
 
-resume() { [ -d "$1/latest" ] && echo --resume || echo --init-from=models/weights/table; }
+resume() { [ -d "$1/latest" ] && echo --resume || echo "--init-from=$gen_init"; }
 # shellcheck disable=SC2046
 "$wd" train generator --data "$data/${family}64_train" --val-data "$data/${family}64_holdout" --preset cpu \
-    --encoder --out "$runs/${family}_gen" --batch-size 8 --lr 3e-4 --ckpt-every 100 --ema-decay 0.995 \
+    --encoder --out "$runs/${family}_gen" --batch-size 8 --lr "$gen_lr" --ckpt-every 100 --ema-decay 0.995 \
     --threads 2 --steps "$gen_steps" --high-t-weight 20 --precision "$precision" --lr-schedule "$lr_schedule" \
     $(resume "$runs/${family}_gen")
 detail_resume=()
 if [ -d "$runs/${family}_detail/latest" ]; then detail_resume=(--resume)
 elif [ -n "$detail_init" ]; then detail_resume=(--init-from="$detail_init"); fi
 "$wd" train detail --data "$data/${family}64_train" --val-data "$data/${family}64_holdout" --preset cpu \
-    --out "$runs/${family}_detail" --batch-size 8 --lr 5e-4 --ckpt-every 100 --ema-decay 0.995 --threads 2 \
+    --out "$runs/${family}_detail" --batch-size 8 --lr "$detail_lr" --ckpt-every 100 --ema-decay 0.995 --threads 2 \
     --steps "$detail_steps" --precision "$precision" --lr-schedule "$lr_schedule" "${detail_resume[@]}"
 "$wd" train export --generator "$runs/${family}_gen" --detail "$runs/${family}_detail" \
     --out "models/weights/$family" --category "$family" --version "$version"
