@@ -36,17 +36,18 @@ detail_lr=${DETAIL_LR:-5e-4}
 "$wd" prepare "synth:$family:$n_holdout:100000" "$data/${family}64_holdout" --resolution 64 --levels 2 --workers 2 \
     --chunk-size 100
 
-resume() { [ -d "$1/latest" ] && echo --resume || echo "--init-from=$gen_init"; }
-# shellcheck disable=SC2046
+# Each network resumes its own run where one exists, else starts from its init (the detail predictor's is optional).
+gen_start=(--init-from="$gen_init")
+[ -d "$runs/${family}_gen/latest" ] && gen_start=(--resume)
+detail_start=()
+if [ -d "$runs/${family}_detail/latest" ]; then detail_start=(--resume)
+elif [ -n "$detail_init" ]; then detail_start=(--init-from="$detail_init"); fi
 "$wd" train generator --data "$data/${family}64_train" --val-data "$data/${family}64_holdout" --preset cpu \
     --encoder --out "$runs/${family}_gen" --batch-size 8 --lr "$gen_lr" --ckpt-every 100 --ema-decay 0.995 \
     --threads 2 --steps "$gen_steps" --high-t-weight 20 --precision "$precision" --lr-schedule "$lr_schedule" \
-    $(resume "$runs/${family}_gen")
-detail_resume=()
-if [ -d "$runs/${family}_detail/latest" ]; then detail_resume=(--resume)
-elif [ -n "$detail_init" ]; then detail_resume=(--init-from="$detail_init"); fi
+    "${gen_start[@]}"
 "$wd" train detail --data "$data/${family}64_train" --val-data "$data/${family}64_holdout" --preset cpu \
     --out "$runs/${family}_detail" --batch-size 8 --lr "$detail_lr" --ckpt-every 100 --ema-decay 0.995 --threads 2 \
-    --steps "$detail_steps" --precision "$precision" --lr-schedule "$lr_schedule" "${detail_resume[@]}"
+    --steps "$detail_steps" --precision "$precision" --lr-schedule "$lr_schedule" "${detail_start[@]}"
 "$wd" train export --generator "$runs/${family}_gen" --detail "$runs/${family}_detail" \
     --out "models/weights/$family" --category "$family" --version "$version"
