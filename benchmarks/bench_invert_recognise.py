@@ -16,6 +16,11 @@ own input, the nearest other input and its CD, the job's seconds. CD is in the j
 With ``--visible-res N`` each input is its visible surface (the zero level set of
 its TSDF at N³, without the faces hidden inside the solid that no SDF can show), as the 20-chair target of
 docs/inversion_real.md is scored.
+
+``--floors`` also scores, per input and in the same measure, what no inversion can beat: a second sample of
+the input itself (what ``--points``-point sampling alone costs) and the model's own representation of it (its
+TSDF on the model's grid, inside as the model's uploads, through the exact pyramid with the finest detail
+dropped, at the zero level set), so a target can be read against what the representation allows.
 """
 
 from __future__ import annotations
@@ -46,15 +51,22 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=2048)
     ap.add_argument("--visible-res", type=int, default=0,
                     help="score against each input's visible surface, its TSDF's zero level set at this grid")
+    ap.add_argument("--floors", action="store_true",
+                    help="also score each input's second sample and the model's representation of it")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     meshes = matching(args.meshes, args.dir)
     if len(meshes) < 2:
         raise SystemExit(f"{args.meshes!r} matches {len(meshes)} meshes in {args.dir}: recognition needs two")
     loaded = [load_normalized(p) for p in meshes]
+    floors = representation_floors(args.model, loaded, args.points) if args.floors else None
     if args.visible_res:
         loaded = [normalize_mesh(visible_mesh(m, args.visible_res)) for m in loaded]
     inputs = [sample_surface(m, args.points, seed=0) for m in loaded]
+    if floors is not None:
+        floors = [{"sampling_floor_x1e3": 1e3 * float(chamfer_distance(sample_surface(m, args.points, seed=1), x)),
+                   "representation_x1e3": 1e3 * float(chamfer_distance(r, x))}
+                  for m, r, x in zip(loaded, floors, inputs, strict=True)]
     results, seconds = [], []
     with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp, api_stack() as (redis_url, api_url, _), \
             worker(redis_url, args.model, ["--log-level", "warning"], Path(tmp) / "worker.log"), \
@@ -77,11 +89,14 @@ def main() -> None:
         rows.append({"mesh": path.name, "own_cd_x1e3": float(cd[i, i]), "nearest_other": meshes[nearest_other].name,
                      "nearest_other_cd_x1e3": float(cd[i, nearest_other]),
                      "same_geometry": [meshes[j].name for j in twins],
-                     "recognised": bool(cd[i, i] < cd[i, nearest_other]), "seconds": seconds[i]})
+                     "recognised": bool(cd[i, i] < cd[i, nearest_other]), "seconds": seconds[i],
+                     **(floors[i] if floors else {})})
         r = rows[-1]
         print(f"{path.name:40s} own {r['own_cd_x1e3']:6.2f}   nearest other {r['nearest_other_cd_x1e3']:6.2f} "
               f"({r['nearest_other']}){'' if r['recognised'] else '   NOT RECOGNISED'}"
-              f"{'   same geometry as ' + ', '.join(r['same_geometry']) if twins else ''}")
+              f"{'   same geometry as ' + ', '.join(r['same_geometry']) if twins else ''}"
+              + (f"   floors: sampling {r['sampling_floor_x1e3']:.2f}, representation {r['representation_x1e3']:.2f}"
+                 if floors else ""))
     own = [r["own_cd_x1e3"] for r in rows]
     report = {"model": args.model, "meshes": args.meshes, "points": args.points, "visible_res": args.visible_res,
               "recognised": sum(r["recognised"] for r in rows), "of": len(rows),
@@ -89,12 +104,43 @@ def main() -> None:
               "own_cd_unit_box_x1e3_mean": statistics.mean(own) / UNIT_BOX,
               "own_cd_unit_box_x1e3_worst": max(own) / UNIT_BOX,
               "median_s": statistics.median(seconds), "rows": rows}
+    if floors:
+        for key in ("sampling_floor_x1e3", "representation_x1e3"):
+            values = [f[key] for f in floors]
+            report[key.replace("_x1e3", "_unit_box_x1e3_mean")] = statistics.mean(values) / UNIT_BOX
+            report[key.replace("_x1e3", "_unit_box_x1e3_worst")] = max(values) / UNIT_BOX
     print(f"\n{report['recognised']} of {report['of']} nearer their own input than any other; own CD×10³ mean "
           f"{report['own_cd_x1e3_mean']:.2f}, worst {report['own_cd_x1e3_worst']:.2f} (unit box: "
           f"{report['own_cd_unit_box_x1e3_mean']:.3f}, {report['own_cd_unit_box_x1e3_worst']:.3f}); "
           f"median {report['median_s']:.1f} s per job")
+    if floors:
+        print(f"floors (unit box, mean / worst): sampling {report['sampling_floor_unit_box_x1e3_mean']:.3f} / "
+              f"{report['sampling_floor_unit_box_x1e3_worst']:.3f}, representation "
+              f"{report['representation_unit_box_x1e3_mean']:.3f} / {report['representation_unit_box_x1e3_worst']:.3f}")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))
+
+
+def representation_floors(model: str, meshes: list, n_points: int) -> list[np.ndarray]:
+    """Surface samples (seed 1) of each normalised mesh as the model represents it at best: its upload TSDF
+    on the model's grid through the exact pyramid, the finest detail dropped, meshed at the zero level set and
+    put in its own bounding box like the results."""
+    import torch
+
+    from wavediff.models.inference.pipeline import Pipeline
+    from wavediff.models.representation import wavelet
+    from wavediff.models.representation.meshing import volume_to_mesh
+    from wavediff.models.representation.tsdf import compute_tsdf
+    from wavediff.worker.runner import model_folder
+
+    p = Pipeline.load(model_folder(model)).preset
+    out = []
+    for mesh in meshes:
+        volume = compute_tsdf(mesh, p.resolution, p.clip, p.upload_interior)
+        pyr = wavelet.decompose(torch.from_numpy(volume)[None, None], p.levels, p.wavelet)
+        exact = volume_to_mesh(pyr.compact(p.wavelet)[0, 0].numpy())
+        out.append(sample_surface(normalize_mesh(exact), n_points, seed=1))
+    return out
 
 
 if __name__ == "__main__":
