@@ -59,14 +59,14 @@ def main() -> None:
     if len(meshes) < 2:
         raise SystemExit(f"{args.meshes!r} matches {len(meshes)} meshes in {args.dir}: recognition needs two")
     loaded = [load_normalized(p) for p in meshes]
-    floors = representation_floors(args.model, loaded, args.points) if args.floors else None
+    represented = representation_samples(args.model, loaded, args.points) if args.floors else None
     if args.visible_res:
         loaded = [normalize_mesh(visible_mesh(m, args.visible_res)) for m in loaded]
     inputs = [sample_surface(m, args.points, seed=0) for m in loaded]
-    if floors is not None:
-        floors = [{"sampling_floor_x1e3": 1e3 * float(chamfer_distance(sample_surface(m, args.points, seed=1), x)),
-                   "representation_x1e3": 1e3 * float(chamfer_distance(r, x))}
-                  for m, r, x in zip(loaded, floors, inputs, strict=True)]
+    floors = None if represented is None else [
+        {"sampling_floor_x1e3": 1e3 * float(chamfer_distance(sample_surface(m, args.points, seed=1), x)),
+         "representation_x1e3": 1e3 * float(chamfer_distance(r, x))}
+        for m, r, x in zip(loaded, represented, inputs, strict=True)]
     results, seconds = [], []
     with tempfile.TemporaryDirectory(prefix="wavediff-bench-") as tmp, api_stack() as (redis_url, api_url, _), \
             worker(redis_url, args.model, ["--log-level", "warning"], Path(tmp) / "worker.log"), \
@@ -121,26 +121,22 @@ def main() -> None:
         args.json.write_text(json.dumps(report, indent=1))
 
 
-def representation_floors(model: str, meshes: list, n_points: int) -> list[np.ndarray]:
+def representation_samples(model: str, meshes: list, n_points: int) -> list[np.ndarray]:
     """Surface samples (seed 1) of each normalised mesh as the model represents it at best: its upload TSDF
-    on the model's grid through the exact pyramid, the finest detail dropped, meshed at the zero level set and
-    put in its own bounding box like the results."""
-    import torch
+    (inside as the model's ``upload_interior``) through the exact pyramid with the finest detail dropped
+    (``bench_invert_real.pyramid``), meshed at the zero level set and put in its own bounding box like the
+    results. Only the model's config is read: no network is involved."""
+    from bench_invert_real import pyramid
 
-    from wavediff.models.inference.pipeline import Pipeline
-    from wavediff.models.representation import wavelet
+    from wavediff.models.config import Preset
     from wavediff.models.representation.meshing import volume_to_mesh
     from wavediff.models.representation.tsdf import compute_tsdf
     from wavediff.worker.runner import model_folder
 
-    p = Pipeline.load(model_folder(model)).preset
-    out = []
-    for mesh in meshes:
-        volume = compute_tsdf(mesh, p.resolution, p.clip, p.upload_interior)
-        pyr = wavelet.decompose(torch.from_numpy(volume)[None, None], p.levels, p.wavelet)
-        exact = volume_to_mesh(pyr.compact(p.wavelet)[0, 0].numpy())
-        out.append(sample_surface(normalize_mesh(exact), n_points, seed=1))
-    return out
+    p = Preset.load(model_folder(model) / "config.json")
+    return [sample_surface(normalize_mesh(volume_to_mesh(
+                pyramid(p, mesh, compute_tsdf(mesh, p.resolution, p.clip, p.upload_interior))[1])), n_points, seed=1)
+            for mesh in meshes]
 
 
 if __name__ == "__main__":
