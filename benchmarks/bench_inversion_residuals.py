@@ -52,7 +52,7 @@ def residuals(pipe: Pipeline, path: Path, steps: int, iters: int, tolerance: flo
 
     with contextlib.suppress(Canceled):  # --first
         invert_ddim(recorded, coarse.to(pipe.device) * pipe.preset.coarse_scale, pipe.schedule, steps, stop,
-                    fixed_point=iters, accelerate=True, tolerance=tolerance)
+                    fixed_point=iters, depth=1, tolerance=tolerance)
     return seen
 
 

@@ -19,7 +19,8 @@ faithful inversion), of:
 - **inverted, DDIM k**: the invert job (code = Enc(C), x_T by DDIM inversion in k steps, DDIM sampling back
   in k steps, refine_steps 0); the service's default is ``30:4/3e-3``.
   ``k:f`` adds f fixed-point iterations to each inversion step, Anderson-accelerated as the service runs
-  them (column ``ddimk_fpf``); ``k:fp`` runs them plain, without acceleration (``ddimk_fpfp``), and
+  them (column ``ddimk_fpf``); ``k:fp`` runs them plain, without acceleration (``ddimk_fpfp``), ``k:faM``
+  at Anderson depth M (default 1), ``k:fxN`` lets the two lowest-noise steps iterate N·f times, and
   ``k:f/tol`` ends a step's iterations once they change ε̂ by less than ``tol`` of its norm (``_toltol``);
   ``*_calls`` counts the generator's forwards, the inversion's and the sampling's.
   Meshed with the model's ``join_gaps`` (``--join-gaps`` overrides it); where that is above 0, the column
@@ -47,6 +48,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import statistics
 import time
 from pathlib import Path
@@ -150,18 +152,41 @@ def count_generator_calls(pipe: Pipeline) -> None:
     pipe.eps = counted  # type: ignore[method-assign]
 
 
-def parse_steps(spec: str) -> list[tuple[int, int, bool, float, str]]:
-    """``"50,50:2,50:2p,30:4/1e-3"`` → (steps, fixed-point iterations, Anderson acceleration, tolerance,
-    column name) per inversion row; a trailing ``p`` runs the iterations plain, without acceleration, and
+@dataclasses.dataclass(frozen=True)
+class InversionSpec:
+    """One inversion row: DDIM steps, fixed-point iterations per step, their Anderson depth (0: plain), the
+    factor on the iterations of the two lowest-noise steps, the tolerance, and the row's column name."""
+
+    steps: int
+    fixed_point: int
+    depth: int
+    low_noise_factor: int
+    tolerance: float
+    name: str
+
+    def apply(self, pipe: Pipeline) -> None:
+        """Make ``pipe``'s invert jobs run this inversion (its fixed-point count is passed per job)."""
+        pipe.iterated_noise_steps, pipe.noise_tolerance = self.steps, self.tolerance
+        pipe.noise_depth, pipe.noise_low_noise_factor = self.depth, self.low_noise_factor
+
+
+def parse_steps(spec: str) -> list[InversionSpec]:
+    """``"50,50:2,50:2p,30:4/1e-3,30:4a3x4/1e-3"`` → one :class:`InversionSpec` per inversion row. After the
+    iteration count ``f``: ``p`` runs them plain, without acceleration, ``aM`` Anderson-accelerates them at
+    depth M (unset: depth 1), ``xN`` lets the two lowest-noise steps iterate N times as long (unset: 1);
     ``/tol`` ends a step's iterations once they change ε̂ by less than that fraction."""
     out = []
     for item in filter(None, spec.split(",")):
         item, _, tol = item.partition("/")
         k, _, f = item.partition(":")
-        plain = f.endswith("p")
-        f = f.removesuffix("p")
-        name = f"ddim{k}" + (f"_fp{f}" + ("p" if plain else "") if f and int(f) else "") + (f"_tol{tol}" if tol else "")
-        out.append((int(k), int(f or 0), not plain, float(tol or 0.0), name))
+        match = re.fullmatch(r"(\d*)(p|a\d+)?(x\d+)?", f)
+        if match is None:
+            raise SystemExit(f"bad --steps item {item!r}: expected k[:f[p|aM][xN]][/tol]")
+        count, mix, factor = match.groups()
+        depth = 0 if mix == "p" else int(mix[1:]) if mix else 1
+        name = f"ddim{k}" + (f"_fp{count}{mix or ''}{factor or ''}" if count and int(count) else "")
+        out.append(InversionSpec(int(k), int(count or 0), depth, int(factor[1:]) if factor else 1,
+                                 float(tol or 0.0), name + (f"_tol{tol}" if tol else "")))
     return out
 
 
@@ -204,8 +229,8 @@ def main() -> None:
     other = get_preset(args.also_preset) if args.also_preset else None
     steps = parse_steps(args.steps)  # "" measures the ceilings only
     upsample = pipe.preset.invert_mesh_upsample if args.mesh_upsample is None else args.mesh_upsample
-    if steps:
-        invert(pipe, paths[0].read_bytes(), file_type=paths[0].suffix[1:], steps=steps[0][0], refine_steps=0)  # warm-up
+    if steps:  # warm-up
+        invert(pipe, paths[0].read_bytes(), file_type=paths[0].suffix[1:], steps=steps[0].steps, refine_steps=0)
     rows = []
     for path in paths:
         mesh = load_normalized(path.read_bytes(), file_type=path.suffix[1:])
@@ -215,10 +240,12 @@ def main() -> None:
         row: dict = {"mesh": path.name, "sampling_floor": cd_x1e3(mesh, mesh),
                      **ceilings(pipe, mesh, pyr, exact, other, visible),
                      **({"hidden": hidden} if visible is not None else {})}
-        for k, fp, accelerate, tol, col in steps:
-            pipe.noise_accelerate, pipe.iterated_noise_steps, pipe.noise_tolerance = accelerate, k, tol
+        for spec in steps:
+            spec.apply(pipe)
+            col = spec.name
             t0, calls = time.perf_counter(), CALLS["n"]
-            res = invert(pipe, job_input, steps=k, refine_steps=0, fixed_point=fp, mesh_upsample=upsample)
+            res = invert(pipe, job_input, steps=spec.steps, refine_steps=0, fixed_point=spec.fixed_point,
+                         mesh_upsample=upsample)
             row[f"{col}_s"] = time.perf_counter() - t0
             row[f"{col}_calls"] = CALLS["n"] - calls
             row[col], row[f"{col}_job_cd"] = cd_x1e3(mesh, res.mesh), 1e3 * res.chamfer
@@ -238,16 +265,16 @@ def main() -> None:
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
             *[c for c in ("hidden", "representation_visible", "decoder_visible") if c in rows[0]],
-            *[c for *_, col in steps
+            *[c for col in (s.name for s in steps)
               for c in (col, f"{col}_zero_level", f"{col}_visible", f"{col}_grid_visible",
                         f"{col}_exact_detail_visible") if c in rows[0]]]
     summary = {c: {"mean": statistics.mean(r[c] for r in rows), "median": statistics.median(r[c] for r in rows),
                    "worst": max(r[c] for r in rows)} for c in cols}
-    print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s ({col})" for *_, col in steps) + " |")
+    print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s ({col})" for col in (s.name for s in steps)) + " |")
     print("|---" * (1 + len(cols) + len(steps)) + "|")
     for r in rows:
         print(f"| {r['mesh']} | " + " | ".join(f"{r[c]:.2f}" for c in cols) + " | "
-              + " | ".join(f"{r[f'{col}_s']:.1f}" for *_, col in steps) + " |")
+              + " | ".join(f"{r[f'{col}_s']:.1f}" for col in (s.name for s in steps)) + " |")
     for stat in ("mean", "median", "worst"):
         print(f"| **{stat}** | " + " | ".join(f"{summary[c][stat]:.2f}" for c in cols) + " |" + " |" * len(steps))
     if args.json:

@@ -38,14 +38,16 @@ REFINE_STEPS = 400  # the paper's shape-guided refinement; the default only when
 RefineTarget = Literal["projections", "latent"]
 REFINE_TARGET: RefineTarget = "projections"
 MAX_INVERSION_ITERS = 8  # fixed-point iterations per DDIM inversion step
-# The default inversion of an uploaded shape: 30 DDIM steps, each with up to 4 fixed-point iterations
-# (Anderson-accelerated) that stop once ε̂ changes by less than 0.3%, and an invert job samples back in the
-# same 30. On 20 real chairs this came back closer to their visible surfaces (CD×10³ mean 0.82, worst 2.06)
-# than 2 iterations over 50 steps (1.36 / 3.78) in 68–100 network calls instead of 151
-# (docs/inversion_real.md).
-INVERSION_ITERS = 4
-INVERSION_TOLERANCE = 3e-3
-ITERATED_INVERSION_STEPS = 30
+# The default inversion of an uploaded shape: 20 DDIM steps, each with up to 2 fixed-point iterations
+# (Anderson-accelerated, depth 3) that stop once ε̂ changes by less than 0.1%, the two lowest-noise steps
+# with up to 8 times as many, and an invert job samples back in the same 20. On 20 real chairs this came
+# back closer to their visible surfaces (CD×10³ mean 0.660, worst 1.697, 16384 points) than 30 steps of up
+# to 4 iterations at 0.3% (0.751 / 1.985) in 62–89 network calls instead of 68–104 (docs/inversion_real.md).
+INVERSION_ITERS = 2
+INVERSION_TOLERANCE = 1e-3
+INVERSION_DEPTH = 3  # Anderson depth of those iterations (models.diffusion.samplers.anderson_mix)
+INVERSION_LOW_NOISE_FACTOR = 8  # the two lowest-noise steps iterate up to this many times as long
+ITERATED_INVERSION_STEPS = 20
 SEED_MAX = 2**31 - 1  # seeds are non-negative int32, valid for every backend's generator
 MAX_ALPHAS = 16  # interpolation weights (= output shapes) per manipulation job
 MAX_VARIANTS = 8  # part-regenerate outputs
@@ -262,7 +264,8 @@ class InvertRequest(Placement, NoiseChoice, JobRequest):
     inversion_iters: int | None = Field(None, ge=0, le=MAX_INVERSION_ITERS, description=(
         "Most fixed-point iterations per step of the DDIM inversion that finds the shape's x_T: they make the "
         "round trip retrace the shape more exactly; each costs one network call, and a step's iterations stop "
-        f"once they change ε̂ by less than {INVERSION_TOLERANCE:.1%} (plain inversion: 1 call per step). "
+        f"once they change ε̂ by less than {INVERSION_TOLERANCE:.1%} (plain inversion: 1 call per step); the two "
+        f"lowest-noise steps may take {INVERSION_LOW_NOISE_FACTOR} times as many. "
         f"0: plain DDIM inversion. Unset: the service's default, {INVERSION_ITERS}."))
     mesh_upsample: int | None = Field(None, ge=1, le=MAX_MESH_UPSAMPLE, description=(
         "Take the surface from the decoded field's cubic spline at this many times the model's grid, simplified "

@@ -158,10 +158,10 @@ def test_anderson_acceleration_solves_the_fixed_point_closer_at_no_extra_call() 
     depth 1) cuts the round trip's error 2.7× at 2 iterations (RMS 0.00029 → 0.00011, exact ε, 50 steps)
     with the same network calls, and changes nothing with one iteration, where there is nothing to mix."""
     case = SpreadCase()
-    (plain, plain_calls) = case.round_trip(50, fixed_point=2, accelerate=False)
-    (mixed, mixed_calls) = case.round_trip(50, fixed_point=2, accelerate=True)
+    (plain, plain_calls) = case.round_trip(50, fixed_point=2, depth=0)
+    (mixed, mixed_calls) = case.round_trip(50, fixed_point=2, depth=1)
     assert mixed < 0.5 * plain and mixed_calls == plain_calls == 1 + 2 * 50
-    assert case.round_trip(50, fixed_point=1, accelerate=True) == case.round_trip(50, fixed_point=1)
+    assert case.round_trip(50, fixed_point=1, depth=1) == case.round_trip(50, fixed_point=1)
 
 
 def test_a_tolerance_ends_the_iterations_of_a_settled_step() -> None:
@@ -169,8 +169,8 @@ def test_a_tolerance_ends_the_iterations_of_a_settled_step() -> None:
     takes 76 of 121 calls (30 steps, up to 4 iterations), its error still 0.0002 where plain inversion
     leaves 0.11; no tolerance runs every iteration."""
     case = SpreadCase()
-    full, full_calls = case.round_trip(30, fixed_point=4, accelerate=True)
-    early, early_calls = case.round_trip(30, fixed_point=4, accelerate=True, tolerance=1e-3)
+    full, full_calls = case.round_trip(30, fixed_point=4, depth=1)
+    early, early_calls = case.round_trip(30, fixed_point=4, depth=1, tolerance=1e-3)
     plain, _ = case.round_trip(30)
     assert full_calls == 1 + 4 * 30 and early_calls < 0.7 * full_calls
     assert full < early < 0.01 * plain
@@ -189,8 +189,33 @@ def test_anderson_mix_jumps_to_a_linear_fixed_point_and_is_bounded() -> None:
     e0 = torch.zeros_like(b)
     v0, r0 = step(e0)
     v1, r1 = step(v0)
-    torch.testing.assert_close(anderson_mix(v1, r1, (v0, r0)), b / (1 - lam))
+    torch.testing.assert_close(anderson_mix([(v0, r0), (v1, r1)]), b / (1 - lam))
     lam = torch.full((2, 1, 1), 0.99)
     v0, r0 = step(e0)
     v1, r1 = step(v0)
-    torch.testing.assert_close(anderson_mix(v1, r1, (v0, r0)), v1 + ANDERSON_BOUND * (v1 - v0))
+    torch.testing.assert_close(anderson_mix([(v0, r0), (v1, r1)]), v1 + ANDERSON_BOUND * (v1 - v0))
+
+
+def test_a_deeper_anderson_mix_solves_a_map_that_contracts_differently_per_direction() -> None:
+    """G(ε) = Λε + b with two rates (0.5 and -0.6 on two halves of the voxels): depth 1 has one weight and
+    cannot hit the fixed point, depth 2 has two and lands on it from three evaluations."""
+    lam = torch.cat([torch.full((4,), 0.5), torch.full((4,), -0.6)]).view(1, 8)
+    b = torch.randn((1, 8), generator=torch.Generator().manual_seed(2))
+    history, e = [], torch.zeros_like(b)
+    for _ in range(3):
+        value = lam * e + b
+        history.append((value, value - e))
+        e = value
+    exact = b / (1 - lam)
+    torch.testing.assert_close(anderson_mix(history), exact)
+    assert (anderson_mix(history[1:]) - exact).norm() > 1e-2 * exact.norm()
+
+
+def test_the_low_noise_steps_iterate_to_their_own_cap() -> None:
+    """A higher cap on the two lowest-noise steps spends its calls there (4 steps of at most 2 iterations,
+    those two at most 8: 1 + 2·8 + 2·2 calls) and brings the round trip closer than the flat cap."""
+    case = SpreadCase()
+    flat, flat_calls = case.round_trip(4, fixed_point=2, depth=1)
+    capped, capped_calls = case.round_trip(4, fixed_point=2, depth=1, low_noise_fixed_point=8)
+    assert flat_calls == 1 + 2 * 4 and capped_calls == 1 + 2 * 8 + 2 * 2
+    assert capped < flat

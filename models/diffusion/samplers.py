@@ -25,6 +25,7 @@ SAMPLERS = ("ddpm", "ddim", "dpmsolver")
 # Steps used when a request names a sampler but no step count (ddpm: the paper's 100 of 1000).
 DEFAULT_STEPS = {"ddpm": 100, "ddim": 50, "dpmsolver": 20}
 ANDERSON_BOUND = 2.0  # largest |weight| of an Anderson mix (a contraction factor of 2/3 needs 2)
+LOW_NOISE_STEPS = 2  # an inversion's steps from x₀ to t = 0 and on to the next: invert_ddim's low_noise_fixed_point
 
 
 def space_timesteps(T: int, steps: int) -> list[int]:
@@ -179,17 +180,25 @@ def sample(eps_fn: EpsFn, shape: Sequence[int], seeds: Sequence[int], sampler: S
     return x
 
 
-def anderson_mix(value: torch.Tensor, residual: torch.Tensor,
-                  before: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
-    """Anderson acceleration of depth 1 (the secant step) for the fixed point ε = G(ε): of the last two
-    evaluations, the affine mix whose residual is smallest, one weight per sample. Where G contracts by a
-    factor λ it jumps to the fixed point at once instead of by λᵏ, and where it oscillates (λ < 0) it damps
-    the oscillation; the weight is bounded so that a near-flat difference cannot throw the iterate far."""
-    value_before, residual_before = before
-    dims = tuple(range(1, value.dim()))
-    change = residual - residual_before
-    weight = (residual * change).sum(dims, keepdim=True) / change.pow(2).sum(dims, keepdim=True).clamp_min(1e-12)
-    return value - weight.clamp(-ANDERSON_BOUND, ANDERSON_BOUND) * (value - value_before)
+def anderson_mix(history: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+    """Anderson acceleration (type II) for the fixed point ε = G(ε), from the last evaluations ``history``
+    ((G(ε), G(ε) − ε) pairs, oldest first; depth = len − 1): the affine mix of them whose residual is
+    smallest, weights per sample. Depth 1 is the secant step: where G contracts by a factor λ it jumps to
+    the fixed point at once instead of by λᵏ, and where it oscillates (λ < 0) it damps the oscillation.
+    Deeper mixes follow a contraction that differs by direction (voxel). Each weight is bounded so that a
+    near-flat difference cannot throw the iterate far."""
+    values = torch.stack([v for v, _ in history], 1).flatten(2)  # (B, m + 1, N)
+    residuals = torch.stack([r for _, r in history], 1).flatten(2)
+    dtype = torch.float32 if values.device.type == "mps" else torch.float64  # m × m systems: exact is free
+    d_value = (values[:, 1:] - values[:, :-1]).to(dtype)  # (B, m, N)
+    d_residual = (residuals[:, 1:] - residuals[:, :-1]).to(dtype)
+    gram = d_residual @ d_residual.transpose(1, 2)  # (B, m, m)
+    rhs = d_residual @ residuals[:, -1:].to(dtype).transpose(1, 2)  # (B, m, 1)
+    ridge = 1e-10 * gram.diagonal(dim1=1, dim2=2).sum(-1).clamp_min(1e-12)[:, None, None]
+    weights = torch.linalg.solve(gram + ridge * torch.eye(gram.shape[-1], dtype=dtype, device=gram.device), rhs)
+    weights = weights.clamp(-ANDERSON_BOUND, ANDERSON_BOUND)
+    mixed = values[:, -1] - (weights.transpose(1, 2) @ d_value)[:, 0].to(values.dtype)
+    return mixed.view_as(history[-1][0])
 
 
 def _settled(residual: torch.Tensor, value: torch.Tensor, tolerance: float) -> bool:
@@ -199,7 +208,7 @@ def _settled(residual: torch.Tensor, value: torch.Tensor, tolerance: float) -> b
 
 def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
                 progress: ProgressFn | None = None, stage: str = "noise", fixed_point: int = 0,
-                accelerate: bool = False, tolerance: float = 0.0) -> torch.Tensor:
+                depth: int = 0, tolerance: float = 0.0, low_noise_fixed_point: int | None = None) -> torch.Tensor:
     """x_T whose deterministic DDIM (η = 0) reverse process returns to ``x0``: DDIM's update run upward
     on the respaced chain (Song et al. 2021 §4.3). No clamp of x̂₀: it would break the symmetry with the
     reverse process.
@@ -209,10 +218,13 @@ def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
     step lands back on x (the fixed-point inversion of Pan et al. 2023, "Effective Real Image Editing with
     Accelerated Iterative Diffusion Inversion"). The last iteration's ε̂, taken at the same t a hair from
     where the step ends, starts the next step in place of a fresh call, so k iterations cost k network calls
-    per step (plain inversion: 1). ``accelerate`` mixes each iterate with the one before by Anderson
-    acceleration of depth 1 (:func:`anderson_mix`), from the second iteration on, at no extra call.
+    per step (plain inversion: 1). ``depth`` > 0 mixes each iterate with up to that many before it by
+    Anderson acceleration (:func:`anderson_mix`), from the second iteration on, at no extra call.
     ``tolerance`` ends a step's iterations early once the last one changed ε̂ by less than that fraction of
-    its norm, for every sample: at most steps one call settles ε̂, and the budget goes where it does not."""
+    its norm, for every sample: at most steps one call settles ε̂, and the budget goes where it does not.
+    ``low_noise_fixed_point`` caps the iterations of the :data:`LOW_NOISE_STEPS` lowest-noise steps instead
+    of ``fixed_point``: there the iteration contracts slowest, and a shape far from the training data
+    needs them settled to come back (``docs/inversion_real.md``)."""
     ts = space_timesteps(schedule.T, steps)
     x, cur = x0, -1
     carried: torch.Tensor | None = None
@@ -223,17 +235,19 @@ def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
             # x_next is affine in ε̂ (ddim_move), so the iteration runs on ε̂ and x_next follows from it.
             eps = carried if carried is not None else eps_fn(
                 x, torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long))
-            before: tuple[torch.Tensor, torch.Tensor] | None = None
-            for _ in range(fixed_point):
+            history: list[tuple[torch.Tensor, torch.Tensor]] = []
+            low_noise = low_noise_fixed_point is not None and i < LOW_NOISE_STEPS
+            iterations = low_noise_fixed_point if low_noise else fixed_point
+            for _ in range(iterations):
                 value = eps_fn(schedule.ddim_move(x, cur, t_next, eps),
                                torch.full((x.shape[0],), t_next, device=x.device, dtype=torch.long))
                 residual = value - eps
-                mixed = anderson_mix(value, residual, before) if accelerate and before is not None else value
-                before, eps = (value, residual), mixed
+                history = [*history, (value, residual)][-(depth + 1):]
+                eps = anderson_mix(history) if depth and len(history) > 1 else value
                 if tolerance > 0 and _settled(residual, value, tolerance):
                     break
             x_next = schedule.ddim_move(x, cur, t_next, eps)
-        carried = eps if fixed_point else None
+        carried = eps if iterations else None
         x, cur = x_next, t_next
     if progress is not None:
         progress(stage, len(ts), len(ts))

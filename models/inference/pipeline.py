@@ -18,7 +18,14 @@ import torch
 import trimesh
 from torch import nn
 
-from wavediff.client.contract import INVERSION_ITERS, INVERSION_TOLERANCE, ITERATED_INVERSION_STEPS, ModelCard
+from wavediff.client.contract import (
+    INVERSION_DEPTH,
+    INVERSION_ITERS,
+    INVERSION_LOW_NOISE_FACTOR,
+    INVERSION_TOLERANCE,
+    ITERATED_INVERSION_STEPS,
+    ModelCard,
+)
 from wavediff.models.config import Preset, get_preset
 from wavediff.models.diffusion.samplers import DEFAULT_STEPS, SAMPLERS, Sampler, invert_ddim, make_sampler, sample
 from wavediff.models.diffusion.schedule import Schedule, make_generators, per_sample_noise
@@ -41,11 +48,13 @@ NOISE_MODES = ("inverted", "seed")  # start from each code's own x_T, or from th
 # A job never inverts with more steps than it samples with (Pipeline.noise_steps).
 NOISE_STEPS = 50
 # Most fixed-point iterations per DDIM inversion step (models.diffusion.samplers.invert_ddim),
-# Anderson-accelerated (no extra call) and ended once ε̂ settles (NOISE_TOLERANCE): with the return
-# unclamped they cut the mean CD of inverting the 20 real chairs of benchmarks/bench_invert_real.py from
-# 3.78 (plain) to 0.82 against their visible surfaces, in fewer network calls than plain inversion at 50 steps.
+# Anderson-accelerated (NOISE_DEPTH, no extra call) and ended once ε̂ settles (NOISE_TOLERANCE), the two
+# lowest-noise steps allowed NOISE_LOW_NOISE_FACTOR times as many: with the return unclamped they cut the mean
+# CD of inverting the 20 real chairs of benchmarks/bench_invert_real.py from 3.78 (plain) to 0.66 against
+# their visible surfaces, in fewer network calls than plain inversion at 50 steps (client.contract).
 NOISE_FIXED_POINT = INVERSION_ITERS
-NOISE_ACCELERATE = True
+NOISE_DEPTH = INVERSION_DEPTH
+NOISE_LOW_NOISE_FACTOR = INVERSION_LOW_NOISE_FACTOR
 NOISE_TOLERANCE = INVERSION_TOLERANCE
 
 
@@ -96,7 +105,8 @@ class Pipeline:
                 if role in self.nets:
                     self.nets[role].to(memory_format=torch.channels_last_3d)
         self.schedule = Schedule(preset.timesteps, preset.beta_start, preset.beta_end)
-        self.noise_accelerate = NOISE_ACCELERATE  # benchmarks compare other inversions
+        self.noise_depth = NOISE_DEPTH  # benchmarks compare other inversions
+        self.noise_low_noise_factor = NOISE_LOW_NOISE_FACTOR
         self.iterated_noise_steps = ITERATED_INVERSION_STEPS
         self.noise_tolerance = NOISE_TOLERANCE
         self.name = name or f"{preset.category}-{preset.name}"
@@ -262,7 +272,8 @@ class Pipeline:
         fixed_point = NOISE_FIXED_POINT if fixed_point is None else fixed_point
         x_T = invert_ddim(self.eps_fn(codes), coarse_scaled.to(self.device), self.schedule,
                           self.noise_steps(sampling_steps, fixed_point), progress, fixed_point=fixed_point,
-                          accelerate=self.noise_accelerate, tolerance=self.noise_tolerance)
+                          depth=self.noise_depth, tolerance=self.noise_tolerance,
+                          low_noise_fixed_point=self.noise_low_noise_factor * fixed_point)
         return [None if code is None else code.with_noise(x.cpu().numpy()) for code, x in zip(codes, x_T,
                                                                                                    strict=True)]
 
