@@ -3,16 +3,15 @@
     .venv/bin/python benchmarks/bench_hard_uploads.py [--chairs kenney_chair.glb,...] [--tables kenney_table.glb,...]
         [--variants holes,open_side,single_sided,double_sided,floating] [--generated sheet_metal_chair,...]
         [--precision fp32]
-        [--threads 2] [--visible-res 256] [--points 16384] [--shell 1.0] [--steps 20:2a3x8/1e-3] [--shells 0.5,1.0]
+        [--threads 2] [--visible-res 256] [--points 16384] [--shell 1.0] [--steps SPEC] [--shells 0.5,1.0]
         [--json PATH]
 
 The cases are ``models/data/hardset.py``'s: each variant of each shared real chair (inverted through
 ``models/weights/chair``) and table (``models/weights/table``), and the generated sheet-metal chair, thin-rod chair
 and interpenetrating table beside their closed originals. Each is converted as an upload is (``upload``:
 ``volume_of_mesh`` at the model's grid) and inverted as an invert job at the service's defaults is (the contract's
-DDIM inversion, ``SERVICE_STEPS``, sampling back, the model's ``invert_mesh_upsample``; no refinement; ``--steps``
-sets another). Columns, CD×10³ with ``--points`` surface points
-(``bench_invert_real.cd_x1e3``):
+DDIM inversion, ``bench_invert_real.SERVICE_STEPS``, sampling back, the model's ``invert_mesh_upsample``; no
+refinement; ``--steps`` sets another). Columns, CD×10³ with ``--points`` surface points (``bench_invert_real.cd_x1e3``):
 
 - ``vs_original``: the inversion against the closed original's visible surface (the zero level set of its TSDF at
   ``--visible-res``³: what the uploader meant), for the original and for each variant;
@@ -35,15 +34,8 @@ from pathlib import Path
 
 import bench_invert_real
 import torch
-from bench_invert_real import FURNITURE, cd_x1e3, ceilings, parse_steps, pyramid, visible_surface
+from bench_invert_real import FURNITURE, SERVICE_STEPS, cd_x1e3, ceilings, parse_steps, pyramid, visible_surface
 
-from wavediff.client.contract import (
-    INVERSION_DEPTH,
-    INVERSION_ITERS,
-    INVERSION_LOW_NOISE_FACTOR,
-    INVERSION_TOLERANCE,
-    ITERATED_INVERSION_STEPS,
-)
 from wavediff.models.data import hardset
 from wavediff.models.inference.inversion import invert
 from wavediff.models.inference.pipeline import Pipeline
@@ -54,9 +46,6 @@ from wavediff.models.representation.upload import volume_of_mesh
 REPO = Path(__file__).resolve().parents[1]
 CHAIRS = "kenney_chair.glb,kenney_chairCushion.glb,kenney_chairDesk.glb,kaykit_chair_a.glb,kaykit_armchair.glb"
 TABLES = "kenney_table.glb,kaykit_table_medium.glb,kenney_tableCoffee.glb"
-# The invert job's defaults, in bench_invert_real.parse_steps's notation.
-SERVICE_STEPS = (f"{ITERATED_INVERSION_STEPS}:{INVERSION_ITERS}a{INVERSION_DEPTH}x{INVERSION_LOW_NOISE_FACTOR}"
-                 f"/{INVERSION_TOLERANCE:g}")
 
 
 def invert_case(pipe: Pipeline, mesh, shell: float | None, steps: str = SERVICE_STEPS) -> tuple[object, float, float]:

@@ -17,7 +17,7 @@ faithful inversion), of:
 - **decoder**: the mesh's own coarse volume C through the detail predictor and the inverse pyramid (with
   ``--visible-res``, also against the visible surface: ``decoder_visible``);
 - **inverted, DDIM k**: the invert job (code = Enc(C), x_T by DDIM inversion in k steps, DDIM sampling back
-  in k steps, refine_steps 0); the service's default is ``30:4/3e-3``.
+  in k steps, refine_steps 0); the service's default is :data:`SERVICE_STEPS` (``20:2a3x8/1e-3``).
   ``k:f`` adds f fixed-point iterations to each inversion step, Anderson-accelerated as the service runs
   them (column ``ddimk_fpf``); ``k:fp`` runs them plain, without acceleration (``ddimk_fpfp``), ``k:faM``
   at Anderson depth M (default 1), ``k:fxN`` lets the two lowest-noise steps iterate N·f times, and
@@ -57,6 +57,13 @@ import numpy as np
 import torch
 from furniture import FURNITURE, matching, visible_mesh
 
+from wavediff.client.contract import (
+    INVERSION_DEPTH,
+    INVERSION_ITERS,
+    INVERSION_LOW_NOISE_FACTOR,
+    INVERSION_TOLERANCE,
+    ITERATED_INVERSION_STEPS,
+)
 from wavediff.models.config import Preset, get_preset
 from wavediff.models.evaluation import chamfer_distance, sample_surface
 from wavediff.models.inference.inversion import closer_surface, invert
@@ -68,6 +75,9 @@ from wavediff.models.representation.tsdf import compute_tsdf
 from wavediff.models.representation.upload import volume_of_mesh
 
 POINTS = 2048  # set from --points
+# The invert job's default inversion (client.contract), in parse_steps's notation.
+SERVICE_STEPS = (f"{ITERATED_INVERSION_STEPS}:{INVERSION_ITERS}a{INVERSION_DEPTH}x{INVERSION_LOW_NOISE_FACTOR}"
+                 f"/{INVERSION_TOLERANCE:g}")
 
 
 def cd_x1e3(a, b) -> float:
@@ -263,18 +273,19 @@ def main() -> None:
                     row[f"{col}_grid_visible"] = cd_x1e3(visible, grid_mesh(pipe, volume, job_input.surface))
         rows.append(row)
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
+    names = [spec.name for spec in steps]
     cols = ["sampling_floor", *(["representation_" + other.name] if other else []), "representation", "decoder",
             *[c for c in ("hidden", "representation_visible", "decoder_visible") if c in rows[0]],
-            *[c for col in (s.name for s in steps)
+            *[c for col in names
               for c in (col, f"{col}_zero_level", f"{col}_visible", f"{col}_grid_visible",
                         f"{col}_exact_detail_visible") if c in rows[0]]]
     summary = {c: {"mean": statistics.mean(r[c] for r in rows), "median": statistics.median(r[c] for r in rows),
                    "worst": max(r[c] for r in rows)} for c in cols}
-    print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s ({col})" for col in (s.name for s in steps)) + " |")
+    print("\n| mesh | " + " | ".join(cols) + " | " + " | ".join(f"s ({col})" for col in names) + " |")
     print("|---" * (1 + len(cols) + len(steps)) + "|")
     for r in rows:
         print(f"| {r['mesh']} | " + " | ".join(f"{r[c]:.2f}" for c in cols) + " | "
-              + " | ".join(f"{r[f'{col}_s']:.1f}" for col in (s.name for s in steps)) + " |")
+              + " | ".join(f"{r[f'{col}_s']:.1f}" for col in names) + " |")
     for stat in ("mean", "median", "worst"):
         print(f"| **{stat}** | " + " | ".join(f"{summary[c][stat]:.2f}" for c in cols) + " |" + " |" * len(steps))
     if args.json:
