@@ -31,7 +31,7 @@ from bench_onnx import bench  # best of N after a warm-up (the machine is shared
 
 from wavediff.models.config import get_preset
 from wavediff.models.evaluation import chamfer_distance, sample_surface
-from wavediff.models.inference.pipeline import Pipeline
+from wavediff.models.inference.pipeline import Pipeline, serving_layout
 from wavediff.models.nn.checkpoint import build_networks
 from wavediff.models.nn.networks import detail_input
 from wavediff.models.representation.mesh_io import export_mesh, load_normalized
@@ -69,8 +69,8 @@ def forwards(pipe: Pipeline, bf16: Pipeline, official: torch.nn.Module | None, r
             for p in (pipe, bf16):
                 p.nets["generator"].to(memory_format=fmt)
                 out[f"ours_{p.precision}{suffix}_s"] = bench(lambda p=p, xf=xf: p.eps(xf, t), repeats)
-        bf16.nets["generator"].to(memory_format=torch.channels_last_3d)  # as the bf16 pipeline serves it
-        pipe.nets["generator"].to(memory_format=torch.contiguous_format)
+        for p in (pipe, bf16):  # back to the layout each pipeline serves in
+            p.nets["generator"].to(memory_format=serving_layout(p.device, p.precision))
         if official is not None:
             official.eval()
             out["authors_fp32_s"] = bench(lambda: official(x, t), repeats)

@@ -41,6 +41,27 @@ def test_generate_meshes_and_cancel(pipe: Pipeline) -> None:
         pipe.generate([1], "ddim", 5, progress=lambda st, i, n: not (st == "sampling" and i == 2))
 
 
+def test_cpu_serves_channels_last_with_the_same_outputs(pipe: Pipeline) -> None:
+    """oneDNN's conv3d is faster channels-last on the CPU; the layout must not change what the networks say."""
+    conv = next(m for m in pipe.nets["generator"].modules() if isinstance(m, torch.nn.Conv3d) and m.in_channels > 1)
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last_3d) and not conv.weight.is_contiguous()
+    d = pipe.preset.coarse_size
+    x, t = torch.randn(2, 1, d, d, d, generator=torch.Generator().manual_seed(3)), torch.tensor([10, 900])
+    z = torch.randn(2, pipe.preset.generator.latent_dim, generator=torch.Generator().manual_seed(4))
+    with torch.no_grad():
+        served = pipe.nets["generator"](x, t, z), pipe.nets["detail"](x)
+        for role in ("generator", "detail"):
+            pipe.nets[role].to(memory_format=torch.contiguous_format)
+        try:
+            plain = pipe.nets["generator"](x, t, z), pipe.nets["detail"](x)
+        finally:
+            for role in ("generator", "detail"):
+                pipe.nets[role].to(memory_format=torch.channels_last_3d)
+    for a, b in zip(served, plain, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+        assert a.abs().max() > 1e-3  # a real output, not zeros on both sides
+
+
 def test_onnx_detail_parity(pipe: Pipeline, tmp_path: Path, furniture_dir) -> None:
     pipe.save(tmp_path / "m")
     onnx_pipe = Pipeline.load(tmp_path / "m", detail_backend="onnx")

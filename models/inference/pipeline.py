@@ -86,6 +86,15 @@ def check_noise_mode(noise: str, sampler: str) -> None:
                              "or send noise='seed'")
 
 
+def serving_layout(device: str, precision: str) -> torch.memory_format:
+    """The memory format the generator and detail predictor serve in. oneDNN's conv3d is faster
+    channels-last on the CPU in both precisions (``benchmarks/bench_layout.py``: an fp32 invert job 1.1×,
+    AVX2 or AVX-512), and in bf16 (``benchmarks/bench_nwd_speed.py``); fp32 on CUDA was not measured and
+    stays contiguous."""
+    on_cpu = torch.device(device).type == "cpu"
+    return torch.channels_last_3d if on_cpu or precision == "bf16" else torch.contiguous_format
+
+
 class Pipeline:
     """Owns the networks, the device and the seeds; every method works on a batch."""
 
@@ -100,10 +109,9 @@ class Pipeline:
         self.nets = {k: v.to(device).eval() for k, v in nets.items()}
         self.join_gaps = preset.join_gaps  # what mesh() joins with; a job may change it (joining)
         self.mesh_upsample = 1  # what mesh() smooths with (volume_to_mesh's upsample); invert jobs raise it
-        if precision == "bf16":  # oneDNN's bf16 conv3d is fastest channels-last (benchmarks/bench_nwd_speed.py)
-            for role in ("generator", "detail"):
-                if role in self.nets:
-                    self.nets[role].to(memory_format=torch.channels_last_3d)
+        for role in ("generator", "detail"):
+            if role in self.nets:
+                self.nets[role].to(memory_format=serving_layout(device, precision))
         self.schedule = Schedule(preset.timesteps, preset.beta_start, preset.beta_end)
         self.noise_depth = NOISE_DEPTH  # benchmarks compare other inversions
         self.noise_low_noise_factor = NOISE_LOW_NOISE_FACTOR
