@@ -2,13 +2,16 @@
 
     .venv/bin/python benchmarks/bench_layout.py [--model models/weights/chair] [--meshes '*chair*']
         [--limit 6] [--precisions fp32] [--json OUT]
+    .venv/bin/python benchmarks/bench_layout.py --random-preset nwd --repeats 1
 
 For each precision: the seconds of one generator and one detail-predictor forward at batch 1 in each layout,
 and one invert job per real chair at the service's defaults (upload volume → DDIM inversion → DDIM back →
 detail → mesh), each layout twice per chair in A-B-B-A order so that the CPU's drift over minutes falls
 on both alike. Prints the ratio contiguous / channels-last per chair, its median and range, and each
-layout's own Chamfer distance to the input (the two differ only by fp32 rounding). To see an AVX2-only CPU
-on a newer one, run it with ``ONEDNN_MAX_CPU_ISA=AVX2 ATEN_CPU_CAPABILITY=avx2``.
+layout's own Chamfer distance to the input (the two differ only by fp32 rounding). ``--random-preset nwd``
+times the forwards of the paper's networks at the paper's sizes instead (random weights, as the imported
+256³ models run; no invert jobs). To see an AVX2-only CPU on a newer one, run it with
+``ONEDNN_MAX_CPU_ISA=AVX2 ATEN_CPU_CAPABILITY=avx2``.
 """
 
 from __future__ import annotations
@@ -85,16 +88,21 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=6)
     ap.add_argument("--precisions", default="fp32", help="comma-separated: fp32, bf16 (bf16 only where fast)")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--random-preset", help="time this preset's networks with random weights (no invert jobs)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    paths = matching(args.meshes)[: args.limit]
+    paths = [] if args.random_preset else matching(args.meshes)[: args.limit]
     report: dict = {"torch": torch.__version__, "threads": torch.get_num_threads(), "meshes": len(paths),
                     "precisions": {}}
     for precision in args.precisions.split(","):
         if precision == "bf16" and not bf16_supported("cpu"):
             print("bf16 is not fast on this CPU: skipped")
             continue
-        pipe = Pipeline.load(args.model, precision=precision)
+        if args.random_preset:
+            rnd = Pipeline.random(args.random_preset)
+            pipe = Pipeline(rnd.preset, rnd.nets, precision=precision, name=rnd.name)
+        else:
+            pipe = Pipeline.load(args.model, precision=precision)
         served = "channels_last" if serving_layout("cpu", precision) == torch.channels_last_3d else "contiguous"
         entry = {"served": served, "forwards": forwards(pipe, args.repeats), "invert": invert_rows(pipe, paths)}
         ratios = [r["ratio"] for r in entry["invert"]]
