@@ -24,13 +24,14 @@ from pathlib import Path
 
 import torch
 from bench_conv3d import best_of
-from bench_invert_real import upload
 from furniture import matching
 
+from wavediff.client.contract import ITERATED_INVERSION_STEPS
 from wavediff.models.inference.inversion import invert
 from wavediff.models.inference.pipeline import Pipeline, serving_layout
 from wavediff.models.precision import bf16_supported
 from wavediff.models.representation.mesh_io import load_normalized
+from wavediff.models.representation.upload import volume_of_mesh
 
 LAYOUTS = {"contiguous": torch.contiguous_format, "channels_last": torch.channels_last_3d}
 
@@ -62,15 +63,19 @@ def invert_rows(pipe: Pipeline, paths: list[Path]) -> list[dict]:
     """Per chair: each layout's seconds (the faster of two) and Chamfer, in A-B-B-A order after a warm-up."""
     rows = []
     for path in paths:
-        volume = upload(pipe.preset, load_normalized(path.read_bytes(), file_type=path.suffix[1:]))
-        invert(pipe, volume, steps=20, refine_steps=0)  # warm-up: oneDNN's primitives for this layout
+        p = pipe.preset  # the upload as a job gets it, then the job's inversion and sampling back
+        volume = volume_of_mesh(load_normalized(path.read_bytes(), file_type=path.suffix[1:]), p.resolution, p.clip,
+                                p.upload_interior)
+        for fmt in LAYOUTS.values():  # warm-up: oneDNN's primitives for both layouts
+            set_layout(pipe, fmt)
+            invert(pipe, volume, steps=ITERATED_INVERSION_STEPS, refine_steps=0)
         seconds: dict[str, list[float]] = {k: [] for k in LAYOUTS}
         cd: dict[str, float] = {}
         for order in (list(LAYOUTS), list(LAYOUTS)[::-1]):
             for name in order:
                 set_layout(pipe, LAYOUTS[name])
                 t0 = time.perf_counter()
-                res = invert(pipe, volume, steps=20, refine_steps=0)
+                res = invert(pipe, volume, steps=ITERATED_INVERSION_STEPS, refine_steps=0)
                 seconds[name].append(time.perf_counter() - t0)
                 cd[name] = res.chamfer * 1e3
         row = {"mesh": path.name, **{f"{k}_s": round(min(v), 2) for k, v in seconds.items()},

@@ -88,10 +88,11 @@ def check_noise_mode(noise: str, sampler: str) -> None:
 
 def serving_layout(device: str, precision: str) -> torch.memory_format:
     """The memory format the generator and detail predictor serve in: channels-last on the CPU and in bf16.
-    In fp32 (``benchmarks/bench_layout.py``) an invert job of the bundled models is 1.12× faster with AVX2
-    and 1.14× with AVX-512, and the paper's networks forward 1.15× / 1.02× (generator / detail) faster with
-    AVX2 and 2-4% slower with AVX-512, where ``precision=auto`` serves bf16; bf16 is faster channels-last
-    (``benchmarks/bench_nwd_speed.py``). fp32 on CUDA was not measured and stays contiguous."""
+    In fp32 (``benchmarks/bench_layout.py``) an invert job of the bundled models is 1.05-1.12× faster with
+    AVX2, the CPUs where ``precision=auto`` serves fp32, and the paper's networks forward 1.15× / 1.02×
+    (generator / detail) faster there; with AVX-512, where ``auto`` serves bf16, fp32 shows no clear
+    difference. bf16 is faster channels-last (``benchmarks/bench_nwd_speed.py``). fp32 on CUDA was not
+    measured and stays contiguous."""
     on_cpu = torch.device(device).type == "cpu"
     return torch.channels_last_3d if on_cpu or precision == "bf16" else torch.contiguous_format
 
