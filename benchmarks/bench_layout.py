@@ -36,11 +36,6 @@ from wavediff.models.representation.upload import volume_of_mesh
 LAYOUTS = {"contiguous": torch.contiguous_format, "channels_last": torch.channels_last_3d}
 
 
-def set_layout(pipe: Pipeline, fmt: torch.memory_format) -> None:
-    for role in ("generator", "detail"):
-        pipe.nets[role].to(memory_format=fmt)
-
-
 def forwards(pipe: Pipeline, repeats: int) -> dict[str, float]:
     """Seconds of one batch-1 forward of each network in each layout (best of three means)."""
     p = pipe.preset
@@ -51,7 +46,7 @@ def forwards(pipe: Pipeline, repeats: int) -> dict[str, float]:
     out: dict[str, float] = {}
     with torch.inference_mode():
         for name, fmt in LAYOUTS.items():
-            set_layout(pipe, fmt)
+            pipe.set_layout(fmt)
             out[f"generator_{name}_s"] = round(best_of(lambda: pipe.nets["generator"](x, t, z), repeats), 4)
             out[f"detail_{name}_s"] = round(best_of(lambda: pipe.nets["detail"](xd), repeats), 4)
     for net in ("generator", "detail"):
@@ -61,19 +56,18 @@ def forwards(pipe: Pipeline, repeats: int) -> dict[str, float]:
 
 def invert_rows(pipe: Pipeline, paths: list[Path]) -> list[dict]:
     """Per chair: each layout's seconds (the faster of two) and Chamfer, in A-B-B-A order after a warm-up."""
-    rows = []
-    for path in paths:
-        p = pipe.preset  # the upload as a job gets it, then the job's inversion and sampling back
+    rows, p = [], pipe.preset
+    for path in paths:  # the upload as a job gets it, then the job's inversion and sampling back
         volume = volume_of_mesh(load_normalized(path.read_bytes(), file_type=path.suffix[1:]), p.resolution, p.clip,
                                 p.upload_interior)
         for fmt in LAYOUTS.values():  # warm-up: oneDNN's primitives for both layouts
-            set_layout(pipe, fmt)
+            pipe.set_layout(fmt)
             invert(pipe, volume, steps=ITERATED_INVERSION_STEPS, refine_steps=0)
         seconds: dict[str, list[float]] = {k: [] for k in LAYOUTS}
         cd: dict[str, float] = {}
         for order in (list(LAYOUTS), list(LAYOUTS)[::-1]):
             for name in order:
-                set_layout(pipe, LAYOUTS[name])
+                pipe.set_layout(LAYOUTS[name])
                 t0 = time.perf_counter()
                 res = invert(pipe, volume, steps=ITERATED_INVERSION_STEPS, refine_steps=0)
                 seconds[name].append(time.perf_counter() - t0)
@@ -108,7 +102,7 @@ def main() -> None:
             pipe = Pipeline(rnd.preset, rnd.nets, precision=precision, name=rnd.name)
         else:
             pipe = Pipeline.load(args.model, precision=precision)
-        served = "channels_last" if serving_layout("cpu", precision) == torch.channels_last_3d else "contiguous"
+        served = next(k for k, fmt in LAYOUTS.items() if fmt == serving_layout(pipe.device, precision))
         entry = {"served": served, "forwards": forwards(pipe, args.repeats), "invert": invert_rows(pipe, paths)}
         ratios = [r["ratio"] for r in entry["invert"]]
         if ratios:

@@ -67,10 +67,10 @@ def forwards(pipe: Pipeline, bf16: Pipeline, official: torch.nn.Module | None, r
         for fmt, suffix in ((torch.contiguous_format, ""), (torch.channels_last_3d, "_channels_last")):
             xf = x.contiguous(memory_format=fmt)
             for p in (pipe, bf16):
-                p.nets["generator"].to(memory_format=fmt)
+                p.set_layout(fmt)
                 out[f"ours_{p.precision}{suffix}_s"] = bench(lambda p=p, xf=xf: p.eps(xf, t), repeats)
         for p in (pipe, bf16):  # back to the layout each pipeline serves in
-            p.nets["generator"].to(memory_format=serving_layout(p.device, p.precision))
+            p.set_layout(serving_layout(p.device, p.precision))
         if official is not None:
             official.eval()
             out["authors_fp32_s"] = bench(lambda: official(x, t), repeats)

@@ -50,13 +50,11 @@ def test_cpu_serves_channels_last_with_the_same_outputs(pipe: Pipeline) -> None:
     z = torch.randn(2, pipe.preset.generator.latent_dim, generator=torch.Generator().manual_seed(4))
     with torch.no_grad():
         served = pipe.nets["generator"](x, t, z), pipe.nets["detail"](x)
-        for role in ("generator", "detail"):
-            pipe.nets[role].to(memory_format=torch.contiguous_format)
+        pipe.set_layout(torch.contiguous_format)
         try:
             plain = pipe.nets["generator"](x, t, z), pipe.nets["detail"](x)
         finally:
-            for role in ("generator", "detail"):
-                pipe.nets[role].to(memory_format=torch.channels_last_3d)
+            pipe.set_layout(torch.channels_last_3d)
     for a, b in zip(served, plain, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
         assert a.abs().max() > 1e-3  # a real output, not zeros on both sides

@@ -111,9 +111,7 @@ class Pipeline:
         self.nets = {k: v.to(device).eval() for k, v in nets.items()}
         self.join_gaps = preset.join_gaps  # what mesh() joins with; a job may change it (joining)
         self.mesh_upsample = 1  # what mesh() smooths with (volume_to_mesh's upsample); invert jobs raise it
-        for role in ("generator", "detail"):
-            if role in self.nets:
-                self.nets[role].to(memory_format=serving_layout(device, precision))
+        self.set_layout(serving_layout(device, precision))
         self.schedule = Schedule(preset.timesteps, preset.beta_start, preset.beta_end)
         self.noise_depth = NOISE_DEPTH  # benchmarks compare other inversions
         self.noise_low_noise_factor = NOISE_LOW_NOISE_FACTOR
@@ -129,6 +127,13 @@ class Pipeline:
             self._onnx_session = detail_session(self.nets["detail"], preset.detail_size, source)
         elif detail_backend != "torch":
             raise ValueError("detail_backend must be 'torch' or 'onnx'")
+
+    def set_layout(self, fmt: torch.memory_format) -> None:
+        """Put the generator and the detail predictor (where present) in memory format ``fmt``; the pipeline
+        serves in :func:`serving_layout`'s, and benchmarks and tests compare others."""
+        for role in ("generator", "detail"):
+            if role in self.nets:
+                self.nets[role].to(memory_format=fmt)
 
     @property
     def coarse_range(self) -> tuple[float, float] | None:
