@@ -78,6 +78,7 @@ POINTS = 2048  # set from --points
 # The invert job's default inversion (client.contract), in parse_steps's notation.
 SERVICE_STEPS = (f"{ITERATED_INVERSION_STEPS}:{INVERSION_ITERS}a{INVERSION_DEPTH}x{INVERSION_LOW_NOISE_FACTOR}"
                  f"/{INVERSION_TOLERANCE:g}")
+STALL_ABOVE = 1e-2  # the change of ε̂ above which ``sR`` counts a stall (docs/inversion_real.md)
 
 
 def cd_x1e3(a, b) -> float:
@@ -165,38 +166,46 @@ def count_generator_calls(pipe: Pipeline) -> None:
 @dataclasses.dataclass(frozen=True)
 class InversionSpec:
     """One inversion row: DDIM steps, fixed-point iterations per step, their Anderson depth (0: plain), the
-    factor on the iterations of the two lowest-noise steps, the tolerance, and the row's column name."""
+    factor on the iterations of the two lowest-noise steps, the tolerance, the stall factor (0: none) and the
+    change above which a stall counts, and the row's column name."""
 
     steps: int
     fixed_point: int
     depth: int
     low_noise_factor: int
     tolerance: float
+    stall: float
+    stall_above: float
     name: str
 
     def apply(self, pipe: Pipeline) -> None:
         """Make ``pipe``'s invert jobs run this inversion (its fixed-point count is passed per job)."""
         pipe.iterated_noise_steps, pipe.noise_tolerance = self.steps, self.tolerance
         pipe.noise_depth, pipe.noise_low_noise_factor = self.depth, self.low_noise_factor
+        pipe.noise_stall, pipe.noise_stall_above = self.stall, self.stall_above
 
 
 def parse_steps(spec: str) -> list[InversionSpec]:
     """``"50,50:2,50:2p,30:4/1e-3,30:4a3x4/1e-3"`` → one :class:`InversionSpec` per inversion row. After the
     iteration count ``f``: ``p`` runs them plain, without acceleration, ``aM`` Anderson-accelerates them at
-    depth M (unset: depth 1), ``xN`` lets the two lowest-noise steps iterate N times as long (unset: 1);
+    depth M (unset: depth 1), ``xN`` lets the two lowest-noise steps iterate N times as long (unset: 1),
+    ``sR`` ends a step's iterations once two of them shrink ε̂'s change, while above :data:`STALL_ABOVE`, by
+    less than a factor R (``sR@F``: while above F; unset: never, as the service runs);
     ``/tol`` ends a step's iterations once they change ε̂ by less than that fraction."""
     out = []
     for item in filter(None, spec.split(",")):
         item, _, tol = item.partition("/")
         k, _, f = item.partition(":")
-        match = re.fullmatch(r"(\d*)(p|a\d+)?(x\d+)?", f)
+        match = re.fullmatch(r"(\d*)(p|a\d+)?(x\d+)?(s[\d.]+(?:@[\d.e-]+)?)?", f)
         if match is None:
-            raise SystemExit(f"bad --steps item {item!r}: expected k[:f[p|aM][xN]][/tol]")
-        count, mix, factor = match.groups()
+            raise SystemExit(f"bad --steps item {item!r}: expected k[:f[p|aM][xN][sR[@F]]][/tol]")
+        count, mix, factor, stall = match.groups()
         depth = 0 if mix == "p" else int(mix[1:]) if mix else 1
-        name = f"ddim{k}" + (f"_fp{count}{mix or ''}{factor or ''}" if count and int(count) else "")
+        name = f"ddim{k}" + (f"_fp{count}{mix or ''}{factor or ''}{stall or ''}" if count and int(count) else "")
         out.append(InversionSpec(int(k), int(count or 0), depth, int(factor[1:]) if factor else 1,
-                                 float(tol or 0.0), name + (f"_tol{tol}" if tol else "")))
+                                 float(tol or 0.0), float(stall[1:].partition("@")[0]) if stall else 0.0,
+                                 float(stall.partition("@")[2] or STALL_ABOVE) if stall else 0.0,
+                                 name + (f"_tol{tol}" if tol else "")))
     return out
 
 

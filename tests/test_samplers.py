@@ -176,6 +176,31 @@ def test_a_tolerance_ends_the_iterations_of_a_settled_step() -> None:
     assert full < early < 0.01 * plain
 
 
+class RoughCase(SpreadCase):
+    """The spread case with a rough part added to ε (0.1·sin(3000x)) that no iteration can settle: each
+    step's change of ε̂ stalls at that floor, as it does at a real chair's lowest-noise steps."""
+
+    def eps(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return super().eps(x, t) + 0.1 * torch.sin(3e3 * x)
+
+
+def test_a_stalled_step_ends_its_iterations_and_a_converging_one_does_not() -> None:
+    """At the service's inversion (20 steps, 2 iterations, 16 at the two lowest-noise steps, depth 3, 0.1%):
+    where ε̂'s change stalls above 1%, a stall stop of 0.8 (benchmarks' ``s0.8``) ends those steps early,
+    69 → 48 calls, for an error 3% larger (0.107 → 0.110, the floor the rough part sets); below its threshold
+    a stall does not count, and where the iterations converge the stop changes nothing."""
+    service = {"fixed_point": 2, "depth": 3, "tolerance": 1e-3, "low_noise_fixed_point": 16}
+    stop = {"stall": 0.8, "stall_above": 1e-2}
+    smooth = SpreadCase()
+    assert smooth.round_trip(20, **service, **stop) == smooth.round_trip(20, **service)
+    rough = RoughCase()
+    (full, full_calls), (stopped, stopped_calls) = rough.round_trip(20, **service), rough.round_trip(
+        20, **service, **stop)
+    assert stopped_calls < 0.8 * full_calls
+    assert stopped < 1.05 * full
+    assert rough.round_trip(20, **service, stall=0.8, stall_above=1.0) == (full, full_calls)
+
+
 def test_anderson_mix_jumps_to_a_linear_fixed_point_and_is_bounded() -> None:
     """For G(ε) = λε + b the mix of two evaluations is the fixed point b / (1 - λ) itself, per sample;
     a contraction too slow to trust (λ near 1) moves by at most ANDERSON_BOUND times the last change."""

@@ -201,14 +201,25 @@ def anderson_mix(history: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> torch.
     return mixed.view_as(history[-1][0])
 
 
-def _settled(residual: torch.Tensor, value: torch.Tensor, tolerance: float) -> bool:
-    """Whether every sample's last change of ε̂ is below ``tolerance`` of its norm."""
-    return bool((residual.flatten(1).norm(dim=1) <= tolerance * value.flatten(1).norm(dim=1)).all())
+def _relative_change(residual: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+    """Each sample's last change of ε̂ as a fraction of its norm, (B,)."""
+    return residual.flatten(1).norm(dim=1) / value.flatten(1).norm(dim=1).clamp_min(1e-30)
+
+
+def _step_done(changes: list[torch.Tensor], tolerance: float, stall: float, stall_above: float) -> bool:
+    """Whether every sample has settled (its last change of ε̂ below ``tolerance``) or stalled far from it (the
+    last two iterations shrank a change still above ``stall_above`` by less than a factor ``stall``)."""
+    last = changes[-1]
+    done = last <= tolerance
+    if stall > 0 and len(changes) > 2:
+        done = done | ((last > stall * changes[-3]) & (last > stall_above))
+    return bool(done.all())
 
 
 def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
                 progress: ProgressFn | None = None, stage: str = "noise", fixed_point: int = 0,
-                depth: int = 0, tolerance: float = 0.0, low_noise_fixed_point: int | None = None) -> torch.Tensor:
+                depth: int = 0, tolerance: float = 0.0, low_noise_fixed_point: int | None = None,
+                stall: float = 0.0, stall_above: float = 0.0) -> torch.Tensor:
     """x_T whose deterministic DDIM (η = 0) reverse process returns to ``x0``: DDIM's update run upward
     on the respaced chain (Song et al. 2021 §4.3). No clamp of x̂₀: it would break the symmetry with the
     reverse process.
@@ -224,7 +235,11 @@ def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
     its norm, for every sample: at most steps one call settles ε̂, and the budget goes where it does not.
     ``low_noise_fixed_point`` caps the iterations of the :data:`LOW_NOISE_STEPS` lowest-noise steps instead
     of ``fixed_point``: there the iteration contracts slowest, and a shape far from the training data
-    needs them settled to come back (``docs/inversion_real.md``)."""
+    needs them settled to come back (``docs/inversion_real.md``). ``stall`` > 0 also ends a step once the
+    last two iterations shrank each unsettled sample's change of ε̂, still above ``stall_above``, by less than
+    that factor: a chair near the training set stalls at 1–5% in those steps and its further iterations
+    change nothing that shows, while a shape far from it converges below 1% and needs every one of them. The
+    service leaves it off: it also ends a converging step at a pause (``docs/inversion_real.md``)."""
     ts = space_timesteps(schedule.T, steps)
     x, cur = x0, -1
     carried: torch.Tensor | None = None
@@ -236,6 +251,7 @@ def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
             eps = carried if carried is not None else eps_fn(
                 x, torch.full((x.shape[0],), max(cur, 0), device=x.device, dtype=torch.long))
             history: list[tuple[torch.Tensor, torch.Tensor]] = []
+            changes: list[torch.Tensor] = []
             low_noise = low_noise_fixed_point is not None and i < LOW_NOISE_STEPS
             iterations = low_noise_fixed_point if low_noise else fixed_point
             for _ in range(iterations):
@@ -244,8 +260,10 @@ def invert_ddim(eps_fn: EpsFn, x0: torch.Tensor, schedule: Schedule, steps: int,
                 residual = value - eps
                 history = [*history, (value, residual)][-(depth + 1):]
                 eps = anderson_mix(history) if depth and len(history) > 1 else value
-                if tolerance > 0 and _settled(residual, value, tolerance):
-                    break
+                if tolerance > 0 or stall > 0:
+                    changes.append(_relative_change(residual, value))
+                    if _step_done(changes, tolerance, stall, stall_above):
+                        break
             x_next = schedule.ddim_move(x, cur, t_next, eps)
         carried = eps if iterations else None
         x, cur = x_next, t_next

@@ -117,6 +117,9 @@ class Pipeline:
         self.noise_low_noise_factor = NOISE_LOW_NOISE_FACTOR
         self.iterated_noise_steps = ITERATED_INVERSION_STEPS
         self.noise_tolerance = NOISE_TOLERANCE
+        # Off: stopping a stalled step saved 8% of the calls on the real chairs but cut a converging table's
+        # iterations short (docs/inversion_real.md); benchmarks set both to compare it.
+        self.noise_stall, self.noise_stall_above = 0.0, 0.0
         self.name = name or f"{preset.category}-{preset.name}"
         self.source = source
         self.detail_backend = detail_backend
@@ -288,7 +291,8 @@ class Pipeline:
         x_T = invert_ddim(self.eps_fn(codes), coarse_scaled.to(self.device), self.schedule,
                           self.noise_steps(sampling_steps, fixed_point), progress, fixed_point=fixed_point,
                           depth=self.noise_depth, tolerance=self.noise_tolerance,
-                          low_noise_fixed_point=self.noise_low_noise_factor * fixed_point)
+                          low_noise_fixed_point=self.noise_low_noise_factor * fixed_point,
+                          stall=self.noise_stall, stall_above=self.noise_stall_above)
         return [None if code is None else code.with_noise(x.cpu().numpy()) for code, x in zip(codes, x_T,
                                                                                                    strict=True)]
 
