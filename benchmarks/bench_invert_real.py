@@ -201,10 +201,10 @@ def parse_steps(spec: str) -> list[InversionSpec]:
             raise SystemExit(f"bad --steps item {item!r}: expected k[:f[p|aM][xN][sR[@F]]][/tol]")
         count, mix, factor, stall = match.groups()
         depth = 0 if mix == "p" else int(mix[1:]) if mix else 1
+        ratio, _, above = stall[1:].partition("@") if stall else ("0", "", "0")
         name = f"ddim{k}" + (f"_fp{count}{mix or ''}{factor or ''}{stall or ''}" if count and int(count) else "")
         out.append(InversionSpec(int(k), int(count or 0), depth, int(factor[1:]) if factor else 1,
-                                 float(tol or 0.0), float(stall[1:].partition("@")[0]) if stall else 0.0,
-                                 float(stall.partition("@")[2] or STALL_ABOVE) if stall else 0.0,
+                                 float(tol or 0.0), float(ratio), float(above) if above else STALL_ABOVE,
                                  name + (f"_tol{tol}" if tol else "")))
     return out
 
